@@ -1,0 +1,93 @@
+"""Arguments and helpers shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from abs_hil.controllers import CONTROLLERS
+from plant_emulator.actuators import ACTUATORS
+from plant_emulator.scenario import Scenario, ScenarioError, load_scenario
+
+
+class CliError(Exception):
+    """Bad input found while running a subcommand (a scenario, a file, a value)."""
+
+
+def gains_pair(text: str) -> tuple[float, float]:
+    """Parse ``--gains Kf,Kr``."""
+    try:
+        kf, kr = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two numbers K_front,K_rear, got {text!r}") from None
+    if not (kf >= 0.0 and kr >= 0.0):
+        raise argparse.ArgumentTypeError("gains must be non-negative numbers")
+    return kf, kr
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0.0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
+    """--scenario, --actuator, --plant-step: how the plant is set up."""
+    parser.add_argument("--scenario", default="high_mu", help="shipped scenario name or YAML path (default high_mu)")
+    parser.add_argument("--actuator", choices=sorted(ACTUATORS), default="ideal", help="brake actuator model")
+    parser.add_argument(
+        "--plant-step",
+        type=positive_float,
+        default=None,
+        metavar="S",
+        help="plant integration step in seconds (default 0.0005)",
+    )
+
+
+def add_controller_arguments(parser: argparse.ArgumentParser, flag: str = "--controller") -> None:
+    """The controller choice and its tuning."""
+    parser.add_argument(
+        flag,
+        dest="controller",
+        choices=sorted(CONTROLLERS),
+        default="smc-ndob",
+        help="control algorithm (default smc-ndob)",
+    )
+    parser.add_argument(
+        "--gains",
+        type=gains_pair,
+        default=None,
+        metavar="KF,KR",
+        help="SMC gains K_front,K_rear in 1/s (default: the scenario's, paper Table 3)",
+    )
+    parser.add_argument(
+        "--control-period",
+        type=positive_float,
+        default=0.001,
+        metavar="S",
+        help="control period in seconds (default 0.001)",
+    )
+    parser.add_argument(
+        "--tire-model-error",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="scale the controller's nominal tire model by 1+FRACTION (e.g. 0.15), a robustness study",
+    )
+
+
+def scenario_from(args: argparse.Namespace) -> Scenario:
+    try:
+        return load_scenario(args.scenario)
+    except ScenarioError as exc:
+        raise CliError(str(exc)) from None
+
+
+def print_json(obj: object) -> None:
+    json.dump(obj, sys.stdout, indent=2)
+    sys.stdout.write("\n")

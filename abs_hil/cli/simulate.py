@@ -1,0 +1,77 @@
+"""``abs-hil simulate``: one stop in the offline closed loop, no bus, deterministic."""
+
+from __future__ import annotations
+
+import argparse
+
+from abs_hil.cli.common import add_controller_arguments, add_plant_arguments, print_json, scenario_from
+from abs_hil.series import write_csv
+from abs_hil.simulation import RunConfig, RunResult, simulate
+from plant_emulator.plant import DEFAULT_PLANT_STEP_S
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "simulate",
+        help="run one stop offline (no CAN bus)",
+        description="Run one braking stop in the offline closed loop and print its KPIs.",
+    )
+    add_plant_arguments(parser)
+    add_controller_arguments(parser)
+    parser.add_argument("--out", metavar="CSV", help="write the time series (one row per control period)")
+    parser.add_argument("--plot", metavar="PNG", help="write the paper-style figure of the run")
+    parser.add_argument("--format", choices=("text", "json"), default="text")
+    parser.set_defaults(func=run)
+
+
+def run_config(args: argparse.Namespace) -> RunConfig:
+    return RunConfig(
+        controller=args.controller,
+        actuator=args.actuator,
+        gains=args.gains,
+        control_period_s=args.control_period,
+        plant_step_s=args.plant_step or DEFAULT_PLANT_STEP_S,
+        tire_model_error=args.tire_model_error,
+    )
+
+
+def format_text(summary: dict) -> str:
+    """A short human-readable summary of a run."""
+    lines = [
+        f"scenario {summary['scenario']}, controller {summary['controller']} (K = {summary['gains'][0]:g}, "
+        f"{summary['gains'][1]:g} 1/s), actuator {summary['actuator']}",
+        f"  braking distance  {summary['bd_m']:.3f} m  (bound {summary['bd_min_m']:.3f} m, "
+        f"ratio {summary['bd_ratio']:.4f})",
+        f"  stop time         {summary['stop_time_s']:.3f} s",
+        f"  ISE               {summary['ise']:.6f} s  (per wheel FL FR RL RR: "
+        + " ".join(f"{v:.6f}" for v in summary["ise_per_wheel"])
+        + ")",
+        f"  IACA              {summary['iaca_nm']:.4g} N m",
+        f"  wheel lock        {'YES' if summary['wheel_lock'] else 'no'}",
+        f"  simulated {summary['sim_s']:.3f} s in {summary['wall_s']:.3f} s wall "
+        f"({summary['sim_s'] / max(summary['wall_s'], 1e-9):.1f}x real time)",
+    ]
+    if not summary["reached_exit"]:
+        lines.append("  WARNING: the exit speed was not reached within the scenario's max_time_s")
+    return "\n".join(lines)
+
+
+def report_result(result: RunResult, args: argparse.Namespace) -> None:
+    """Write the requested files and print the summary."""
+    if args.out:
+        write_csv(result.series, args.out)
+    if args.plot:
+        from abs_hil.plots import plot_run
+
+        plot_run(result, args.plot)
+    summary = result.summary()
+    if args.format == "json":
+        print_json(summary)
+    else:
+        print(format_text(summary))
+
+
+def run(args: argparse.Namespace) -> int:
+    result = simulate(scenario_from(args), run_config(args))
+    report_result(result, args)
+    return 0

@@ -1,0 +1,90 @@
+"""Key performance indicators (eq. 35-37, as defined in SPEC-NOTES) of any braking time series.
+
+Works on plain arrays, so the offline loop and recorded CAN logs share it. The window
+runs from brake onset (the first sample) until the vehicle speed first reaches the
+exit speed; samples are taken as piecewise linear in between.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: A wheel whose slip falls below this while the vehicle is above the exit speed is locked.
+LOCK_SLIP = -0.9
+
+
+@dataclass(frozen=True)
+class Kpis:
+    """The KPIs of one stop."""
+
+    bd_m: float  # braking distance, eq. 35
+    stop_time_s: float  # time from brake onset to the exit speed
+    iaca_nm: float  # total variation of the applied brake torque summed over wheels, eq. 36
+    ise: float  # integral of the squared slip error summed over wheels [s], eq. 37
+    ise_per_wheel: tuple[float, ...]  # the same per wheel, FL, FR, RL, RR
+    wheel_lock: bool  # any wheel below LOCK_SLIP while above the exit speed
+    reached_exit: bool  # False if the series ended before the exit speed
+
+
+def exit_time(t: np.ndarray, vx: np.ndarray, v_exit: float) -> tuple[float, int, bool]:
+    """Time the speed first reaches v_exit (linearly interpolated), the index of the last
+    sample before it, and whether it was reached at all."""
+    below = np.flatnonzero(vx <= v_exit)
+    if below.size == 0:
+        return float(t[-1]), len(t) - 1, False
+    k = int(below[0])
+    if k == 0:
+        return float(t[0]), 0, True
+    frac = (vx[k - 1] - v_exit) / (vx[k - 1] - vx[k])
+    return float(t[k - 1] + frac * (t[k] - t[k - 1])), k - 1, True
+
+
+def _clipped(t: np.ndarray, y: np.ndarray, k: int, t_end: float) -> tuple[np.ndarray, np.ndarray]:
+    """Samples 0..k plus y linearly interpolated at t_end (t[k] <= t_end <= t[k+1])."""
+    tt, yy = t[: k + 1], y[: k + 1]
+    if k + 1 < len(t) and t_end > t[k]:
+        w = (t_end - t[k]) / (t[k + 1] - t[k])
+        tt = np.append(tt, t_end)
+        yy = np.concatenate([yy, (y[k] + w * (y[k + 1] - y[k]))[None]])
+    return tt, yy
+
+
+def braking_distance(t: np.ndarray, vx: np.ndarray, v_exit: float) -> float:
+    """BD = integral of vx dt from brake onset to the exit speed [m] (eq. 35)."""
+    t_end, k, _ = exit_time(t, vx, v_exit)
+    tt, vv = _clipped(t, vx, k, t_end)
+    return float(np.trapezoid(vv, tt))
+
+
+def integral_absolute_control_action(t: np.ndarray, brake_torque: np.ndarray, t_end: float) -> float:
+    """IACA = integral of sum_k |dT_b,k/dt| dt [N m] (eq. 36): total variation of the torque."""
+    k = int(np.searchsorted(t, t_end, side="right")) - 1
+    _, tb = _clipped(t, brake_torque, k, t_end)
+    return float(np.abs(np.diff(tb, axis=0)).sum())
+
+
+def integral_squared_error(t: np.ndarray, slip: np.ndarray, slip_ref: np.ndarray, t_end: float) -> np.ndarray:
+    """ISE per wheel = integral of (lam_ref - lam)^2 dt [s] (eq. 37), slip as a fraction."""
+    k = int(np.searchsorted(t, t_end, side="right")) - 1
+    tt, err = _clipped(t, slip_ref - slip, k, t_end)
+    return np.trapezoid(err**2, tt, axis=0)
+
+
+def compute_kpis(
+    t: np.ndarray, vx: np.ndarray, slip: np.ndarray, slip_ref: np.ndarray, brake_torque: np.ndarray, v_exit: float
+) -> Kpis:
+    """All KPIs of one stop from its time series (wheel arrays shaped [n, 4])."""
+    t_end, k, reached = exit_time(t, vx, v_exit)
+    per_wheel = integral_squared_error(t, slip, slip_ref, t_end)
+    moving = vx[: k + 1] > v_exit
+    return Kpis(
+        bd_m=braking_distance(t, vx, v_exit),
+        stop_time_s=t_end - float(t[0]),
+        iaca_nm=integral_absolute_control_action(t, brake_torque, t_end),
+        ise=float(per_wheel.sum()),
+        ise_per_wheel=tuple(float(v) for v in per_wheel),
+        wheel_lock=bool((slip[: k + 1][moving] < LOCK_SLIP).any()),
+        reached_exit=reached,
+    )

@@ -1,0 +1,47 @@
+"""Run time series as CSV: one row per control period, named columns with units."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from plant_emulator.vehicle import WHEELS
+
+#: Column name and unit of each recorded series.
+UNITS = {
+    "t": "s",
+    "x": "m",
+    "vx": "mps",
+    "ax": "mps2",
+    "yaw_rate": "radps",
+    "psi": "rad",
+    "omega": "radps",
+    "slip": "",
+    "slip_ref": "",
+    "brake_torque": "nm",
+    "command": "nm",
+    "fz": "n",
+    "mu": "",
+}
+
+
+def column_names(series: dict[str, np.ndarray]) -> list[str]:
+    names = []
+    for key, values in series.items():
+        unit = f"_{UNITS[key]}" if UNITS.get(key) else ""
+        if values.ndim == 1:
+            names.append(f"{key}{unit}")
+        else:
+            names.extend(f"{key}_{w}{unit}" for w in WHEELS)
+    return names
+
+
+def write_csv(series: dict[str, np.ndarray], path: str | Path) -> None:
+    """Write the series with a header row; wheel series become four columns FL FR RL RR."""
+    columns = np.column_stack([v if v.ndim == 2 else v[:, None] for v in series.values()])
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(column_names(series))
+        writer.writerows(columns.tolist())

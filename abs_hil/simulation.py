@@ -1,0 +1,122 @@
+"""The offline closed loop: plant and controller in one process, no bus, deterministic.
+
+Each control period: read the plant, run the controller, hand the command to the
+actuator, integrate the plant for one period at its finer step. One row per period is
+recorded: the state at the period's start with the torque applied just before it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from abs_hil.controllers import ControllerConfig, Measurement, make_controller
+from abs_hil.kpi import Kpis, compute_kpis
+from plant_emulator.bounds import bd_min
+from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
+from plant_emulator.scenario import Scenario
+
+WHEEL_SERIES = ("omega", "slip", "slip_ref", "brake_torque", "command", "fz", "mu")
+SCALAR_SERIES = ("t", "x", "vx", "ax", "yaw_rate", "psi")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """How one offline run is set up."""
+
+    controller: str = "smc-ndob"
+    actuator: str = "ideal"
+    gains: tuple[float, float] | None = None  # None: the scenario's default for the controller
+    control_period_s: float = 0.001
+    plant_step_s: float = DEFAULT_PLANT_STEP_S
+    tire_model_error: float = 0.0  # relative error of the controller's nominal tire, e.g. 0.15
+
+
+@dataclass
+class RunResult:
+    """A finished run: its series (arrays, wheel ones shaped [n, 4]), KPIs and timing."""
+
+    scenario: Scenario
+    config: RunConfig
+    gains: tuple[float, float]
+    series: dict[str, np.ndarray]
+    kpis: Kpis
+    bd_min_m: float
+    wall_s: float
+    extra: dict[str, float] = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        """The JSON summary printed by ``simulate`` and ``run``."""
+        k = self.kpis
+        return {
+            "scenario": self.scenario.name,
+            "controller": self.config.controller,
+            "actuator": self.config.actuator,
+            "gains": list(self.gains),
+            "bd_m": round(k.bd_m, 4),
+            "bd_min_m": round(self.bd_min_m, 4),
+            "bd_ratio": round(k.bd_m / self.bd_min_m, 5),
+            "ise": round(k.ise, 6),
+            "ise_per_wheel": [round(v, 6) for v in k.ise_per_wheel],
+            "iaca_nm": round(k.iaca_nm, 1),
+            "stop_time_s": round(k.stop_time_s, 4),
+            "sim_s": round(float(self.series["t"][-1]), 4),
+            "wall_s": round(self.wall_s, 4),
+            "wheel_lock": k.wheel_lock,
+            "reached_exit": k.reached_exit,
+            "control_period_s": self.config.control_period_s,
+            "plant_step_s": self.config.plant_step_s,
+            "tire_model_error": self.config.tire_model_error,
+        }
+
+
+def default_gains(scenario: Scenario, controller: str) -> tuple[float, float]:
+    """The scenario's gains for a controller (Table 3), or the SMC+NDOB defaults."""
+    return scenario.gains.get(controller, scenario.gains.get("smc-ndob", ControllerConfig().gains))
+
+
+def measurement(out: PlantOutputs) -> Measurement:
+    """What the controller gets from the plant (the paper's measurement assumptions)."""
+    return Measurement(out.t, out.omega, out.vx, out.ax, out.fz, out.driver_torque)
+
+
+def controller_config(scenario: Scenario, cfg: RunConfig, gains: tuple[float, float]) -> ControllerConfig:
+    """The controller's nominal knowledge of the vehicle plus its tuning."""
+    v = scenario.vehicle
+    return ControllerConfig(
+        gains=gains,
+        control_period_s=cfg.control_period_s,
+        wheel_inertia_kgm2=v.wheel_inertia_kgm2,
+        r_eff_m=v.r_eff_m,
+        max_torque_nm=scenario.actuator.max_torque_nm,
+        tire_model_scale=1.0 + cfg.tire_model_error,
+    )
+
+
+def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
+    """Run one stop offline until the exit speed (or the scenario's time limit)."""
+    gains = cfg.gains or default_gains(scenario, cfg.controller)
+    controller = make_controller(cfg.controller, controller_config(scenario, cfg, gains))
+    plant = Plant(scenario, cfg.actuator, cfg.plant_step_s)
+    rows: list[tuple] = []
+    n_max = int(scenario.max_time_s / cfg.control_period_s)
+    start = time.perf_counter()
+    for _ in range(n_max + 1):
+        out = plant.outputs()
+        command = controller.step(measurement(out)).brake_torque
+        rows.append((out, command))
+        if plant.stopped:
+            break
+        plant.command(command)
+        plant.advance(cfg.control_period_s)
+    wall = time.perf_counter() - start
+    series = {name: np.array([getattr(o, name) for o, _ in rows]) for name in SCALAR_SERIES}
+    for name in WHEEL_SERIES:
+        values = [c for _, c in rows] if name == "command" else [getattr(o, name) for o, _ in rows]
+        series[name] = np.array(values, dtype=float).reshape(len(rows), 4)
+    kpis = compute_kpis(
+        series["t"], series["vx"], series["slip"], series["slip_ref"], series["brake_torque"], scenario.exit_speed_mps
+    )
+    return RunResult(scenario, cfg, gains, series, kpis, bd_min(scenario), wall)

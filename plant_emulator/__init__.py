@@ -1,0 +1,1 @@
+"""Plant emulator: the vehicle, tire, actuators, road and scenarios that abs-hil brakes."""

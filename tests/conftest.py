@@ -1,0 +1,36 @@
+"""Shared fixtures: scenarios and cached offline runs (each run is deterministic)."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import pytest
+
+from abs_hil.simulation import RunConfig, RunResult, simulate
+from plant_emulator.scenario import Scenario, load_scenario
+
+
+@cache
+def scenario(name: str) -> Scenario:
+    return load_scenario(name)
+
+
+@cache
+def run(
+    name: str,
+    controller: str,
+    actuator: str = "ideal",
+    gains: tuple[float, float] | None = None,
+    plant_step_s: float | None = None,
+    tire_model_error: float = 0.0,
+) -> RunResult:
+    """One offline stop, computed once per session."""
+    cfg = RunConfig(controller=controller, actuator=actuator, gains=gains, tire_model_error=tire_model_error)
+    if plant_step_s is not None:
+        cfg = RunConfig(**{**cfg.__dict__, "plant_step_s": plant_step_s})
+    return simulate(scenario(name), cfg)
+
+
+@pytest.fixture(params=["high_mu", "low_mu"])
+def scenario_name(request: pytest.FixtureRequest) -> str:
+    return request.param

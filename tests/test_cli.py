@@ -1,0 +1,133 @@
+"""The abs-hil command as a user runs it: real processes, exit codes, one-line errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def abs_hil(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run(
+        [sys.executable, "-m", "abs_hil", *args], capture_output=True, text=True, cwd=cwd or ROOT, env=env, timeout=300
+    )
+
+
+def test_simulate_json_has_the_promised_keys(tmp_path: Path) -> None:
+    out, fig = tmp_path / "run.csv", tmp_path / "fig.png"
+    p = abs_hil(
+        "simulate",
+        "--scenario",
+        "high_mu",
+        "--controller",
+        "smc-ndob",
+        "--format",
+        "json",
+        "--out",
+        str(out),
+        "--plot",
+        str(fig),
+    )
+    assert p.returncode == 0, p.stderr
+    summary = json.loads(p.stdout)
+    for key in (
+        "scenario",
+        "controller",
+        "actuator",
+        "bd_m",
+        "bd_min_m",
+        "ise",
+        "ise_per_wheel",
+        "iaca_nm",
+        "stop_time_s",
+        "sim_s",
+        "wall_s",
+        "wheel_lock",
+    ):
+        assert key in summary
+    assert summary["scenario"] == "high_mu" and summary["controller"] == "smc-ndob"
+    assert len(summary["ise_per_wheel"]) == 4
+    with out.open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert float(rows[-1]["vx_mps"]) <= 5 / 3.6
+    assert "slip_FL" in rows[0] and "brake_torque_RR_nm" in rows[0]
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_simulate_options_take_effect() -> None:
+    p = abs_hil(
+        "simulate",
+        "--scenario",
+        "low_mu",
+        "--controller",
+        "smc",
+        "--gains",
+        "16,15",
+        "--actuator",
+        "lag",
+        "--control-period",
+        "0.002",
+        "--format",
+        "json",
+    )
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert (s["gains"], s["actuator"], s["control_period_s"]) == ([16.0, 15.0], "lag", 0.002)
+
+
+def test_text_summary() -> None:
+    p = abs_hil("simulate", "--controller", "none")
+    assert p.returncode == 0
+    assert "braking distance" in p.stdout and "wheel lock        YES" in p.stdout
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("simulate", "--controller", "pid"),
+        ("simulate", "--gains", "54"),
+        ("simulate", "--gains", "a,b"),
+        ("simulate", "--control-period", "-1"),
+        ("simulate", "--no-such-flag"),
+        ("simulate", "--scenario", "nowhere"),
+        ("frobnicate",),
+    ],
+)
+def test_bad_flags_give_one_line_and_exit_2(args: tuple[str, ...]) -> None:
+    p = abs_hil(*args)
+    assert p.returncode == 2
+    assert p.stdout == ""
+    assert len(p.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in p.stderr
+
+
+def test_malformed_scenario_file(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(
+        "name: x\ninitial_speed_kmh: 50\nexit_speed_kmh: 60\nroad: {mu: 1}\n"
+        "driver: {brake_torque_front_nm: 1, brake_torque_rear_nm: 1}\n"
+    )
+    p = abs_hil("simulate", "--scenario", str(bad))
+    assert p.returncode == 2
+    assert p.stderr.strip().count("\n") == 0
+    assert str(bad) in p.stderr and "exit_speed_kmh" in p.stderr
+
+
+def test_report_writes_table_and_figures(tmp_path: Path) -> None:
+    p = abs_hil("report", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    md = (tmp_path / "report.md").read_text()
+    assert "SMC+NDOB (paper)" in md and "70.53" in md and "BD_min" in md
+    runs = json.loads((tmp_path / "report.json").read_text())
+    assert {(r["scenario"], r["variant"]) for r in runs} >= {("high_mu", "smc"), ("low_mu", "smc-low")}
+    for name in ("high_mu", "low_mu"):
+        for fig in ("slip", "torque", "force_slip", "kpi"):
+            assert (tmp_path / f"fig_{name}_{fig}.png").stat().st_size > 10_000
