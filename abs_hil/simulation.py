@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from abs_hil.codec import Quantiser
 from abs_hil.controllers import ControllerConfig, Measurement, make_controller
 from abs_hil.kpi import Kpis, compute_kpis
 from plant_emulator.bounds import bd_min
@@ -32,6 +33,7 @@ class RunConfig:
     control_period_s: float = 0.001
     plant_step_s: float = DEFAULT_PLANT_STEP_S
     tire_model_error: float = 0.0  # relative error of the controller's nominal tire, e.g. 0.15
+    quantise: bool = False  # pass measurements and commands through the DBC's encoding, as the bus does
 
 
 @dataclass
@@ -40,12 +42,12 @@ class RunResult:
 
     scenario: Scenario
     config: RunConfig
-    gains: tuple[float, float]
+    gains: tuple[float, float] | None
     series: dict[str, np.ndarray]
     kpis: Kpis
     bd_min_m: float
     wall_s: float
-    extra: dict[str, float] = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         """The JSON summary printed by ``simulate`` and ``run``."""
@@ -54,7 +56,7 @@ class RunResult:
             "scenario": self.scenario.name,
             "controller": self.config.controller,
             "actuator": self.config.actuator,
-            "gains": list(self.gains),
+            "gains": list(self.gains) if self.gains else None,
             "bd_m": round(k.bd_m, 4),
             "bd_min_m": round(self.bd_min_m, 4),
             "bd_ratio": round(k.bd_m / self.bd_min_m, 5),
@@ -69,6 +71,8 @@ class RunResult:
             "control_period_s": self.config.control_period_s,
             "plant_step_s": self.config.plant_step_s,
             "tire_model_error": self.config.tire_model_error,
+            "quantised": self.config.quantise,
+            **self.extra,
         }
 
 
@@ -95,28 +99,53 @@ def controller_config(scenario: Scenario, cfg: RunConfig, gains: tuple[float, fl
     )
 
 
+class Recorder:
+    """One row per control period: the plant's outputs and the command issued then."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[PlantOutputs, tuple[float, ...]]] = []
+
+    def add(self, out: PlantOutputs, command: tuple[float, ...]) -> None:
+        self.rows.append((out, command))
+
+    def series(self) -> dict[str, np.ndarray]:
+        rows = self.rows
+        series = {name: np.array([getattr(o, name) for o, _ in rows], dtype=float) for name in SCALAR_SERIES}
+        for name in WHEEL_SERIES:
+            values = [c for _, c in rows] if name == "command" else [getattr(o, name) for o, _ in rows]
+            series[name] = np.array(values, dtype=float).reshape(len(rows), 4)
+        return series
+
+
+def result_from(scenario: Scenario, cfg: RunConfig, gains: tuple[float, float] | None,
+                recorder: Recorder, wall_s: float) -> RunResult:
+    """KPIs of a recorded stop, the same whether it ran offline or over a bus."""
+    series = recorder.series()
+    kpis = compute_kpis(series["t"], series["vx"], series["slip"], series["slip_ref"], series["brake_torque"],
+                        scenario.exit_speed_mps)
+    return RunResult(scenario, cfg, gains, series, kpis, bd_min(scenario), wall_s)
+
+
 def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
     """Run one stop offline until the exit speed (or the scenario's time limit)."""
     gains = cfg.gains or default_gains(scenario, cfg.controller)
     controller = make_controller(cfg.controller, controller_config(scenario, cfg, gains))
     plant = Plant(scenario, cfg.actuator, cfg.plant_step_s)
-    rows: list[tuple] = []
+    quantiser = Quantiser(control_period_s=cfg.control_period_s) if cfg.quantise else None
+    recorder = Recorder()
     n_max = int(scenario.max_time_s / cfg.control_period_s)
     start = time.perf_counter()
     for _ in range(n_max + 1):
         out = plant.outputs()
-        command = controller.step(measurement(out)).brake_torque
-        rows.append((out, command))
+        m = measurement(out)
+        if quantiser:
+            m = quantiser.measurement(m)
+        command = controller.step(m)
+        if quantiser:
+            command = quantiser.command(command)
+        recorder.add(out, command.brake_torque)
         if plant.stopped:
             break
-        plant.command(command)
+        plant.command(command.brake_torque)
         plant.advance(cfg.control_period_s)
-    wall = time.perf_counter() - start
-    series = {name: np.array([getattr(o, name) for o, _ in rows]) for name in SCALAR_SERIES}
-    for name in WHEEL_SERIES:
-        values = [c for _, c in rows] if name == "command" else [getattr(o, name) for o, _ in rows]
-        series[name] = np.array(values, dtype=float).reshape(len(rows), 4)
-    kpis = compute_kpis(
-        series["t"], series["vx"], series["slip"], series["slip_ref"], series["brake_torque"], scenario.exit_speed_mps
-    )
-    return RunResult(scenario, cfg, gains, series, kpis, bd_min(scenario), wall)
+    return result_from(scenario, cfg, gains, recorder, time.perf_counter() - start)

@@ -7,10 +7,10 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from abs_hil.cli import report, simulate
+from abs_hil.cli import busload, controller, plant, report, run, simulate
 from abs_hil.cli.common import CliError
 
-SUBCOMMANDS = (simulate, report)
+SUBCOMMANDS = (run, simulate, report, plant, controller, busload)
 
 
 class UsageError(Exception):

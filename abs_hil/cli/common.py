@@ -49,10 +49,11 @@ def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def add_controller_arguments(parser: argparse.ArgumentParser, flag: str = "--controller") -> None:
-    """The controller choice and its tuning."""
+def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
+    """The controller choice (--controller, or --algo) and its tuning."""
     parser.add_argument(
-        flag,
+        "--controller",
+        "--algo",
         dest="controller",
         choices=sorted(CONTROLLERS),
         default="smc-ndob",

@@ -66,6 +66,7 @@ class SlidingMode(Controller):
         self._slip_prev: list[float | None] = [None] * 4
         self._torque_prev = [0.0] * 4
         self._d_hat = [0.0] * 4
+        self._t_prev: float | None = None
 
     @property
     def d_hat(self) -> tuple[float, ...]:

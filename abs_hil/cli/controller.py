@@ -1,0 +1,75 @@
+"""``abs-hil controller``: the ABS controller as a long-running service on a CAN bus."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from abs_hil.bus import add_bus_arguments
+from abs_hil.cli.common import CliError, add_controller_arguments, print_json, scenario_from
+from abs_hil.cli.nodes import (
+    add_controller_node_arguments,
+    add_dbc_argument,
+    bus_spec,
+    load_codec,
+    open_node_bus,
+    service_config,
+    stop_on_signals,
+)
+from abs_hil.service import LISTEN, ControllerService
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("controller", help="run the ABS controller service on a CAN bus",
+                            description="Serve brake commands for every sensor cycle on the bus until "
+                                        "SIGINT/SIGTERM, run after run; then print a summary.")
+    add_bus_arguments(parser)
+    add_controller_arguments(parser)
+    parser.add_argument("--scenario", default="high_mu",
+                        help="take the default gains and nominal vehicle from this scenario (default high_mu)")
+    parser.add_argument("--output", choices=("torque",), default="torque",
+                        help="command output: per-wheel brake torque (valve modes come with the hydraulic actuator)")
+    add_controller_node_arguments(parser)
+    add_dbc_argument(parser)
+    parser.add_argument("--format", choices=("text", "json"), default="text")
+    parser.set_defaults(func=run)
+
+
+def format_text(summary: dict) -> str:
+    lat = summary["latency"]
+    rej = ", ".join(f"{k} {v}" for k, v in summary["rejections"].items() if v) or "none"
+    lines = [
+        f"controller {summary['algo']} (K {summary['gains'][0]:g}/{summary['gains'][1]:g}): "
+        f"{summary['cycles']} cycles over {summary['runs_started']} run(s), state {summary['state']}",
+        f"  rejected frames   {summary['rejected_total']} ({rej}); incomplete cycles {summary['incomplete_cycles']}; "
+        f"foreign senders on our IDs {summary['foreign_sender_on_command_ids']}",
+        f"  passive episodes  {summary['passive_episodes']}",
+    ]
+    if lat["count"]:
+        lines.append(f"  latency rx->tx    p50 {lat['p50_us']:.0f} us, p99 {lat['p99_us']:.0f} us, "
+                     f"max {lat['max_us']:.0f} us over {lat['count']} cycles")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.watchdog_cycles < 1:
+        raise CliError("--watchdog-cycles must be at least 1")
+    cfg = service_config(args, scenario_from(args))
+    spec = bus_spec(args)
+    codec = load_codec(args.dbc)
+    bus = open_node_bus(spec, codec, LISTEN)
+    try:
+        service = ControllerService(bus, cfg, codec)
+        with stop_on_signals() as stop:
+            print(f"abs-hil controller: {cfg.algo} on {spec.describe()}, serving (Ctrl-C to stop)",
+                  file=sys.stderr, flush=True)
+            service.serve(stop)
+    finally:
+        bus.shutdown()
+    summary = service.summary()
+    if args.format == "json":
+        print_json(summary)
+    else:
+        print(format_text(summary))
+    return 0
+

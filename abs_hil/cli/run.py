@@ -1,0 +1,69 @@
+"""``abs-hil run``: plant and controller on one bus through one stop; the README's main job."""
+
+from __future__ import annotations
+
+import argparse
+
+from abs_hil.bus import BusError, add_bus_arguments
+from abs_hil.cli.common import CliError, add_controller_arguments, add_plant_arguments, print_json, scenario_from
+from abs_hil.cli.controller import format_text as controller_text
+from abs_hil.cli.nodes import (
+    add_controller_node_arguments,
+    add_dbc_argument,
+    add_plant_node_arguments,
+    bus_spec,
+    load_codec,
+    plant_config,
+    service_config,
+    stop_on_signals,
+)
+from abs_hil.cli.plant import plant_text
+from abs_hil.cli.simulate import format_text
+from abs_hil.runner import NodeFailed, run_in_processes, run_in_threads
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("run", help="run plant and controller on a bus through one stop",
+                            description="Start the plant emulator and the controller service on one bus "
+                                        "(as threads on the in-process virtual bus, the default; as separate "
+                                        "processes on any other), run one stop and print its KPIs.")
+    add_bus_arguments(parser)
+    add_plant_arguments(parser)
+    add_controller_arguments(parser)
+    add_plant_node_arguments(parser)
+    add_controller_node_arguments(parser)
+    add_dbc_argument(parser)
+    parser.add_argument("--timeout", type=float, default=300.0, metavar="S",
+                        help="give up (and kill the nodes) after this many seconds (default 300)")
+    parser.add_argument("--format", choices=("text", "json"), default="text")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = scenario_from(args)
+    load_codec(args.dbc)  # a DBC that does not match fails here, before any node starts
+    service_cfg = service_config(args, scenario)
+    plant_cfg = plant_config(args, args.controller, service_cfg.controller.gains)
+    if service_cfg.controller.control_period_s != 1.0 / args.rate:
+        raise CliError("--control-period must equal 1/--rate on a bus: the plant sets the cycle")
+    spec = bus_spec(args)
+    with stop_on_signals() as stop:
+        try:
+            if spec.interface in (None, "virtual"):
+                outcome = run_in_threads(scenario, service_cfg, plant_cfg, stop, spec.channel)
+            else:
+                outcome = run_in_processes(scenario, args.scenario, spec, service_cfg, plant_cfg, stop, args.timeout)
+        except (BusError, NodeFailed) as exc:
+            raise CliError(str(exc)) from None
+    summary = outcome.summary
+    summary["nodes_ok"] = outcome.ok
+    summary["failures"] = outcome.failures
+    if args.format == "json":
+        print_json(summary)
+    else:
+        text = [format_text(summary), plant_text(summary["plant"])]
+        if summary.get("controller_node"):
+            text.append(controller_text(summary["controller_node"]))
+        text += [f"  FAILED: {f}" for f in outcome.failures]
+        print("\n".join(text))
+    return 0 if outcome.ok else 1

@@ -1,0 +1,354 @@
+"""The one codec of the bus contract ``dbc/abs_hil.dbc``: every frame is encoded and decoded
+through cantools, protected with AUTOSAR E2E profile 2 (cantools' helpers), and checked on
+receipt. A frame that fails a check is rejected and counted by cause, never used.
+
+Profile 2 layout (all messages): CRC in byte 0, alive counter 0-15 in the low nibble of
+byte 1; the CRC covers bytes 1-7 and the message's Data ID for that counter value, taken
+from the DBC's ``E2E_DataIDList`` attribute.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import can
+import cantools
+from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
+
+from abs_hil.controllers.base import BrakeCommand, Measurement
+
+#: The bus contract shipped with abs-hil (override with --dbc or ABS_HIL_DBC).
+DEFAULT_DBC = Path(__file__).resolve().parent.parent / "dbc" / "abs_hil.dbc"
+
+WHEEL_SUFFIX = ("FL", "FR", "RL", "RR")
+
+#: Messages and signals the code relies on; a DBC lacking one is refused at start-up.
+REQUIRED: dict[str, tuple[str, ...]] = {
+    "RunControl": ("Command", "RunId"),
+    "BrakeTorqueCommand": ("SensorCounter", *(f"BrakeTorque_{w}" for w in WHEEL_SUFFIX)),
+    "ValveModeCommand": ("SensorCounter", *(f"ValveMode_{w}" for w in WHEEL_SUFFIX)),
+    "WheelSpeedsFront": ("WheelSpeed_FL", "WheelSpeed_FR"),
+    "WheelSpeedsRear": ("WheelSpeed_RL", "WheelSpeed_RR"),
+    "VehicleReference": ("VehicleSpeed", "VehicleAccel", "PlantStep"),
+    "WheelLoads": tuple(f"WheelLoad_{w}" for w in WHEEL_SUFFIX),
+    "DriverBrakeDemand": ("DriverTorqueFront", "DriverTorqueRear", "BrakePedal"),
+    "ControllerStatus": ("Algorithm", "ControllerState", "OutputMode", "WarningLamp", "FaultFlags", "RunId",
+                         "Rejections", "CyclesLow"),
+    "PlantStatus": ("PlantState", "PlantMode", "SimTime", "StepCounter"),
+}
+E2E_SIGNALS = ("CRC", "Counter")
+
+#: The frames of one sensor cycle, in the order the plant sends them; the last completes it.
+SENSOR_MESSAGES = ("WheelLoads", "WheelSpeedsFront", "WheelSpeedsRear", "VehicleReference")
+COMMAND_MESSAGES = ("BrakeTorqueCommand", "ValveModeCommand")
+
+#: Rejection causes, as counted and reported.
+CRC, REPEATED, SKIPPED, DLC, RANGE, MALFORMED = (
+    "bad_crc", "repeated_counter", "skipped_counter", "wrong_dlc", "out_of_range", "malformed")
+REJECTION_CAUSES = (CRC, REPEATED, SKIPPED, DLC, RANGE, MALFORMED)
+
+RUN_COMMANDS = {"none": 0, "start": 1, "stop": 2, "reset": 3}
+ALGORITHMS = {"none": 0, "smc": 1, "smc-ndob": 2, "rule-based": 3}
+CONTROLLER_STATES = {"passive": 0, "active": 1, "fault": 2}
+PLANT_STATES = {"idle": 0, "braking": 1, "stopped": 2, "base_braking": 3, "failed": 4}
+#: ControllerStatus.FaultFlags bits.
+FAULT_SENSOR_TIMEOUT, FAULT_CRC, FAULT_COUNTER, FAULT_DLC, FAULT_RANGE, FAULT_FOREIGN = (1, 2, 4, 8, 16, 32)
+FAULT_BY_CAUSE = {CRC: FAULT_CRC, REPEATED: FAULT_COUNTER, SKIPPED: FAULT_COUNTER, DLC: FAULT_DLC,
+                  RANGE: FAULT_RANGE, MALFORMED: FAULT_DLC}
+
+
+class DbcError(ValueError):
+    """A DBC that cannot serve as the bus contract; the message is one line."""
+
+
+class Decoded(NamedTuple):
+    """A frame that passed every check."""
+
+    name: str
+    signals: dict[str, float]
+    counter: int
+    timestamp: float
+
+
+def dbc_path(explicit: str | None = None) -> Path:
+    """The DBC to use: the explicit path, else $ABS_HIL_DBC, else the shipped one."""
+    return Path(explicit or os.environ.get("ABS_HIL_DBC") or DEFAULT_DBC)
+
+
+def load_database(path: str | Path | None = None) -> cantools.database.can.Database:
+    """Load and check the bus contract; raise DbcError naming what is wrong."""
+    p = dbc_path(str(path) if path else None)
+    if not p.is_file():
+        raise DbcError(f"{p}: no such DBC file")
+    try:
+        db = cantools.database.load_file(p, strict=True)
+    except Exception as exc:  # cantools raises several types for a bad file
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise DbcError(f"{p}: not a valid DBC: {reason}") from None
+    for name, signals in REQUIRED.items():
+        try:
+            msg = db.get_message_by_name(name)
+        except KeyError:
+            raise DbcError(f"{p}: message {name!r} is missing") from None
+        have = {s.name for s in msg.signals}
+        for sig in (*E2E_SIGNALS, *signals):
+            if sig not in have:
+                raise DbcError(f"{p}: message {name!r} lacks signal {sig!r}")
+        if msg.length != 8:
+            raise DbcError(f"{p}: message {name!r} must be 8 bytes, not {msg.length}")
+        if len(_data_ids(msg, p)) != 16:
+            raise DbcError(f"{p}: message {name!r}: E2E_DataIDList must list 16 data IDs")
+    return db
+
+
+def _data_ids(msg: cantools.database.can.Message, path: Path) -> tuple[int, ...]:
+    attr = msg.dbc.attributes.get("E2E_DataIDList") if msg.dbc else None
+    if attr is None:
+        raise DbcError(f"{path}: message {msg.name!r} has no E2E_DataIDList attribute")
+    try:
+        return tuple(int(v, 0) & 0xFF for v in str(attr.value).split(","))
+    except ValueError:
+        raise DbcError(f"{path}: message {msg.name!r}: E2E_DataIDList is not a list of numbers") from None
+
+
+@dataclass
+class _RxState:
+    last_counter: int | None = None
+
+
+class Codec:
+    """Encode and decode the contract's messages for one node.
+
+    Each node owns one Codec: it keeps the node's transmit counters and, per received
+    message, the last accepted alive counter (E2E profile 2, max delta counter 1 by default).
+    """
+
+    def __init__(self, path: str | Path | None = None, max_delta_counter: int = 1) -> None:
+        self.db = load_database(path)
+        self.max_delta_counter = max_delta_counter
+        self._by_name = {m.name: m for m in self.db.messages}
+        #: (minimum, maximum) of every signal, per message
+        self.ranges = {m.name: {s.name: (s.minimum, s.maximum) for s in m.signals} for m in self.db.messages}
+        self._by_id = {m.frame_id: m for m in self.db.messages}
+        self._data_ids = {m.name: _data_ids(m, dbc_path(str(path) if path else None)) for m in self.db.messages}
+        self._tx_counter: Counter[str] = Counter()
+        self._rx: dict[str, _RxState] = {}
+        self.rejections: Counter[str] = Counter()
+        self.rejections_by_message: Counter[tuple[str, str]] = Counter()
+        self.accepted = 0
+        self.foreign = 0  # frames with IDs not in the contract
+        self.last_rejection: str | None = None
+
+    def frame_id(self, name: str) -> int:
+        return self._by_name[name].frame_id
+
+    def name_of(self, frame_id: int) -> str | None:
+        msg = self._by_id.get(frame_id)
+        return msg.name if msg else None
+
+    # --- transmit -------------------------------------------------------------------
+    def encode(self, name: str, signals: dict[str, float], counter: int | None = None,
+               protect: bool = True, checked: bool = True) -> can.Message:
+        """Encode, number and protect one frame. Values outside the DBC range raise ValueError
+        unless ``checked=False`` (the caller clamped them already).
+        ``protect=False`` leaves the CRC byte zero (for offline quantisation only)."""
+        msg = self._by_name[name]
+        if counter is None:
+            counter = self._tx_counter[name] % 16
+            self._tx_counter[name] += 1
+        data = msg.encode({**signals, "CRC": 0, "Counter": counter}, strict=checked)
+        if protect:
+            data = apply_profile2_crc(data, self._data_ids[name][counter])
+        return can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False)
+
+    def last_tx_counter(self, name: str) -> int:
+        return (self._tx_counter[name] - 1) % 16
+
+    # --- receive --------------------------------------------------------------------
+    def reject(self, name: str, cause: str) -> None:
+        self.last_rejection = cause
+        self.rejections[cause] += 1
+        self.rejections_by_message[(name, cause)] += 1
+
+    def decode(self, frame: can.Message, verify: bool = True) -> Decoded | None:
+        """Check and decode a received frame; None if it is not ours or was rejected (counted).
+        ``verify=False`` skips the E2E checks (for offline quantisation only)."""
+        if frame.is_extended_id or frame.is_remote_frame or frame.is_error_frame:
+            self.foreign += 1
+            return None
+        msg = self._by_id.get(frame.arbitration_id)
+        if msg is None:
+            self.foreign += 1
+            return None
+        data = bytes(frame.data)
+        if len(data) != msg.length or frame.dlc != msg.length:
+            self.reject(msg.name, DLC)
+            return None
+        counter = data[1] & 0x0F
+        if verify and not check_profile2_crc(data, self._data_ids[msg.name][counter]):
+            self.reject(msg.name, CRC)
+            return None
+        try:
+            signals = msg.decode(data, decode_choices=False)
+        except Exception:  # cantools' decode errors have several types
+            self.reject(msg.name, MALFORMED)
+            return None
+        for sig in msg.signals:
+            value = signals[sig.name]
+            if (sig.minimum is not None and value < sig.minimum - 1e-9) or (
+                sig.maximum is not None and value > sig.maximum + 1e-9
+            ):
+                self.reject(msg.name, RANGE)
+                return None
+        if verify:
+            state = self._rx.setdefault(msg.name, _RxState())
+            last = state.last_counter
+            state.last_counter = counter
+            if last is not None:
+                delta = (counter - last) % 16
+                if delta == 0:
+                    self.reject(msg.name, REPEATED)
+                    return None
+                if delta > self.max_delta_counter:
+                    self.reject(msg.name, SKIPPED)
+                    return None
+        self.accepted += 1
+        return Decoded(msg.name, signals, counter, frame.timestamp)
+
+    def resync(self, name: str | None = None) -> None:
+        """Forget the last counters (a sender restarted, or a new run began)."""
+        if name is None:
+            self._rx.clear()
+        else:
+            self._rx.pop(name, None)
+
+    @property
+    def rejected(self) -> int:
+        return sum(self.rejections.values())
+
+
+# --- the typed layer: the contract's messages as the nodes use them -----------------------
+
+
+def sensor_signals(step: int, omega: tuple[float, ...], v_ref: float, a_ref: float,
+                   fz: tuple[float, ...]) -> dict[str, dict[str, float]]:
+    """Signal values of one sensor cycle, per message."""
+    return {
+        "WheelLoads": {f"WheelLoad_{w}": f for w, f in zip(WHEEL_SUFFIX, fz, strict=True)},
+        "WheelSpeedsFront": {"WheelSpeed_FL": omega[0], "WheelSpeed_FR": omega[1]},
+        "WheelSpeedsRear": {"WheelSpeed_RL": omega[2], "WheelSpeed_RR": omega[3]},
+        "VehicleReference": {"VehicleSpeed": v_ref, "VehicleAccel": a_ref, "PlantStep": step % 65536},
+    }
+
+
+def clamp_to_signal(codec: Codec, name: str, signals: dict[str, float]) -> dict[str, float]:
+    """Clamp physical values into their signals' DBC ranges (a sensor saturates)."""
+    ranges = codec.ranges[name]
+    out = {}
+    for key, value in signals.items():
+        lo, hi = ranges[key]
+        out[key] = lo if value < lo else (hi if value > hi else value)
+    return out
+
+
+def sensor_frames(codec: Codec, step: int, omega: tuple[float, ...], v_ref: float, a_ref: float,
+                  fz: tuple[float, ...], protect: bool = True) -> list[can.Message]:
+    """The four frames of one sensor cycle, VehicleReference last."""
+    values = sensor_signals(step, omega, v_ref, a_ref, fz)
+    return [codec.encode(name, clamp_to_signal(codec, name, values[name]), protect=protect, checked=False)
+            for name in SENSOR_MESSAGES]
+
+
+def torque_command_frame(codec: Codec, sensor_counter: int, command: BrakeCommand,
+                         protect: bool = True) -> can.Message:
+    signals = {f"BrakeTorque_{w}": round(t) for w, t in zip(WHEEL_SUFFIX, command.brake_torque, strict=True)}
+    return codec.encode("BrakeTorqueCommand", {"SensorCounter": sensor_counter,
+                                               **clamp_to_signal(codec, "BrakeTorqueCommand", signals)},
+                        protect=protect, checked=False)
+
+
+def command_torques(decoded: Decoded) -> tuple[float, float, float, float]:
+    return tuple(decoded.signals[f"BrakeTorque_{w}"] for w in WHEEL_SUFFIX)  # type: ignore[return-value]
+
+
+def driver_demand_frame(codec: Codec, driver_torque: tuple[float, ...]) -> can.Message:
+    return codec.encode("DriverBrakeDemand", clamp_to_signal(codec, "DriverBrakeDemand", {
+        "DriverTorqueFront": driver_torque[0], "DriverTorqueRear": driver_torque[2],
+        "BrakePedal": 1.0 if max(driver_torque) > 0.0 else 0.0}))
+
+
+def driver_torque_from(decoded: Decoded) -> tuple[float, float, float, float]:
+    front, rear = decoded.signals["DriverTorqueFront"], decoded.signals["DriverTorqueRear"]
+    return (front, front, rear, rear)
+
+
+class SensorAssembler:
+    """Collects the four frames of one sensor cycle into a controller Measurement.
+
+    The cycle is complete when VehicleReference arrives and the other three frames with the
+    same alive counter have arrived since the previous cycle; a missing or rejected frame
+    makes the cycle incomplete (counted), never filled in with another cycle's data.
+    """
+
+    def __init__(self, control_period_s: float) -> None:
+        self.control_period_s = control_period_s
+        self.driver_torque: tuple[float, float, float, float] | None = None
+        self._parts: dict[str, Decoded] = {}
+        self.incomplete = 0
+
+    def reset(self) -> None:
+        self._parts.clear()
+
+    def feed(self, d: Decoded) -> tuple[Measurement, int, float] | None:
+        """Take a decoded frame; return (measurement, sensor counter, rx timestamp) once a cycle is complete."""
+        if d.name == "DriverBrakeDemand":
+            self.driver_torque = driver_torque_from(d)
+            return None
+        if d.name not in SENSOR_MESSAGES:
+            return None
+        if d.name != "VehicleReference":
+            self._parts[d.name] = d
+            return None
+        parts, self._parts = self._parts, {}
+        if len(parts) != 3 or any(p.counter != d.counter for p in parts.values()) or self.driver_torque is None:
+            self.incomplete += 1
+            return None
+        s = d.signals
+        omega = (parts["WheelSpeedsFront"].signals["WheelSpeed_FL"], parts["WheelSpeedsFront"].signals["WheelSpeed_FR"],
+                 parts["WheelSpeedsRear"].signals["WheelSpeed_RL"], parts["WheelSpeedsRear"].signals["WheelSpeed_RR"])
+        fz = tuple(parts["WheelLoads"].signals[f"WheelLoad_{w}"] for w in WHEEL_SUFFIX)
+        step = int(s["PlantStep"])
+        m = Measurement(step * self.control_period_s, omega, s["VehicleSpeed"], s["VehicleAccel"], fz,  # type: ignore[arg-type]
+                        self.driver_torque)
+        return m, d.counter, d.timestamp
+
+
+class Quantiser:
+    """Passes a measurement and a command through the DBC's encoding and back, exactly as
+    the bus does, so the offline loop can reproduce a bus run bit for bit."""
+
+    def __init__(self, path: str | Path | None = None, control_period_s: float = 0.001) -> None:
+        self.codec = Codec(path)
+        self.control_period_s = control_period_s
+        self._step = 0
+
+    def measurement(self, m: Measurement) -> Measurement:
+        assembler = SensorAssembler(self.control_period_s)
+        assembler.feed(self.codec.decode(driver_demand_frame(self.codec, m.driver_torque)))
+        step = round(m.t / self.control_period_s)
+        out = None
+        for frame in sensor_frames(self.codec, step, m.omega, m.v_ref, m.a_ref, m.fz, protect=False):
+            decoded = self.codec.decode(frame, verify=False)
+            assert decoded is not None, "a frame the codec itself encoded failed its own checks"
+            out = assembler.feed(decoded)
+        assert out is not None
+        return Measurement(m.t, *out[0][1:])
+
+    def command(self, command: BrakeCommand) -> BrakeCommand:
+        decoded = self.codec.decode(torque_command_frame(self.codec, 0, command, protect=False), verify=False)
+        assert decoded is not None
+        return BrakeCommand(command_torques(decoded))

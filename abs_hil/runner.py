@@ -1,0 +1,154 @@
+"""``abs-hil run``: plant and controller on one bus, one stop, one KPI summary.
+
+On python-can's in-process ``virtual`` interface (the embedded default, no CAN needed) the
+two nodes run as threads of this process; on any other bus as two OS processes
+(``abs-hil controller`` and ``abs-hil plant``), exactly as a user would start them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import uuid
+from dataclasses import dataclass, field
+
+from abs_hil.bus import BusSpec, open_bus
+from abs_hil.codec import Codec
+from abs_hil.service import LISTEN as CONTROLLER_LISTEN
+from abs_hil.service import ControllerService, ServiceConfig
+from plant_emulator.process import LISTEN as PLANT_LISTEN
+from plant_emulator.process import PlantNode, PlantNodeConfig
+from plant_emulator.scenario import Scenario
+
+
+class NodeFailed(Exception):
+    """A node crashed or exited non-zero; the message is one line."""
+
+
+@dataclass
+class RunOutcome:
+    """The run's KPI summary (as ``simulate`` prints it) and the nodes' own summaries."""
+
+    summary: dict
+    failures: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures
+
+
+def _label(summary: dict, service_cfg: ServiceConfig) -> dict:
+    summary["controller"] = service_cfg.algo
+    summary["gains"] = list(service_cfg.controller.gains)
+    summary["tire_model_error"] = round(service_cfg.controller.tire_model_scale - 1.0, 12)
+    return summary
+
+
+def run_in_threads(scenario: Scenario, service_cfg: ServiceConfig, plant_cfg: PlantNodeConfig,
+                   stop: threading.Event, channel: str | None = None) -> RunOutcome:
+    """Both nodes as threads on a private python-can ``virtual`` channel."""
+    spec = BusSpec("virtual", channel or f"abs-hil-{uuid.uuid4().hex[:8]}")
+    codec_c, codec_p = Codec(service_cfg.dbc), Codec(plant_cfg.dbc)
+    bus_c = open_bus(spec, [codec_c.frame_id(n) for n in CONTROLLER_LISTEN])
+    bus_p = open_bus(spec, [codec_p.frame_id(n) for n in PLANT_LISTEN])
+    service = ControllerService(bus_c, service_cfg, codec_c)
+    stop_controller = threading.Event()
+    failures: list[str] = []
+
+    def serve() -> None:
+        try:
+            service.serve(stop_controller)
+        except Exception as exc:  # a node failure must not take the run down silently
+            failures.append(f"controller failed: {type(exc).__name__}: {exc}")
+
+    thread = threading.Thread(target=serve, name="abs-hil-controller", daemon=True)
+    thread.start()
+    try:
+        result = PlantNode(bus_p, scenario, plant_cfg, codec_p).run(stop)
+    finally:
+        stop_controller.set()
+        thread.join(timeout=5.0)
+        bus_c.shutdown()
+        bus_p.shutdown()
+    summary = _label(result.summary(), service_cfg)
+    summary["controller_node"] = service.summary()
+    return RunOutcome(summary, failures)
+
+
+def _child_command(subcommand: str, args: list[str]) -> list[str]:
+    return [sys.executable, "-m", "abs_hil", subcommand, *args]
+
+
+def controller_args(spec: BusSpec, scenario_arg: str, cfg: ServiceConfig) -> list[str]:
+    c = cfg.controller
+    out = [*spec.to_args(), "--algo", cfg.algo, "--scenario", scenario_arg, "--gains", f"{c.gains[0]},{c.gains[1]}",
+           "--control-period", repr(c.control_period_s), "--tire-model-error", repr(c.tire_model_scale - 1.0),
+           "--watchdog-cycles", str(cfg.watchdog_cycles), "--format", "json"]
+    return out + (["--dbc", cfg.dbc] if cfg.dbc else [])
+
+
+def plant_args(spec: BusSpec, scenario_arg: str, cfg: PlantNodeConfig) -> list[str]:
+    out = [*spec.to_args(), "--scenario", scenario_arg, "--mode", cfg.mode, "--rate", repr(cfg.rate_hz),
+           "--actuator", cfg.actuator, "--plant-step", repr(cfg.plant_step_s),
+           "--command-timeout", repr(cfg.command_timeout_s), "--wait-controller", repr(cfg.wait_controller_s),
+           "--format", "json"]
+    return out + (["--dbc", cfg.dbc] if cfg.dbc else [])
+
+
+def _last_line(text: str) -> str:
+    lines = [line for line in text.strip().splitlines() if line.strip()]
+    return lines[-1] if lines else "(no output)"
+
+
+def run_in_processes(scenario: Scenario, scenario_arg: str, spec: BusSpec, service_cfg: ServiceConfig,
+                     plant_cfg: PlantNodeConfig, stop: threading.Event, timeout_s: float) -> RunOutcome:
+    """Controller and plant as two OS processes on the given bus."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    failures: list[str] = []
+    controller = subprocess.Popen(_child_command("controller", controller_args(spec, scenario_arg, service_cfg)),
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                                  start_new_session=True)
+    plant: subprocess.Popen | None = None
+    try:
+        plant = subprocess.Popen(_child_command("plant", plant_args(spec, scenario_arg, plant_cfg)),
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                                 start_new_session=True)
+        plant_out, plant_err = _wait(plant, stop, timeout_s)
+        if controller.poll() is not None:
+            failures.append(f"controller exited early with code {controller.returncode}")
+        controller.send_signal(signal.SIGINT)
+        ctrl_out, ctrl_err = _wait(controller, threading.Event(), 10.0)
+    finally:
+        for proc in (plant, controller):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    if plant.returncode != 0:
+        raise NodeFailed(f"plant failed (exit {plant.returncode}): {_last_line(plant_err)}")
+    summary = _label(json.loads(plant_out), service_cfg)
+    if controller.returncode == 0 and not failures:
+        summary["controller_node"] = json.loads(ctrl_out)
+    else:
+        if controller.returncode != 0:
+            failures.append(f"controller failed (exit {controller.returncode}): {_last_line(ctrl_err)}")
+        summary["controller_node"] = None
+    return RunOutcome(summary, failures)
+
+
+def _wait(proc: subprocess.Popen, stop: threading.Event, timeout_s: float) -> tuple[str, str]:
+    """Wait for a child, forwarding a stop request as SIGINT; kill it past the timeout."""
+    deadline_checks = max(1, int(timeout_s / 0.1))
+    for _ in range(deadline_checks):
+        try:
+            return proc.communicate(timeout=0.1)
+        except subprocess.TimeoutExpired:
+            if stop.is_set():
+                proc.send_signal(signal.SIGINT)
+                stop.clear()
+    proc.kill()
+    proc.communicate()
+    raise NodeFailed(f"{proc.args[3]} did not finish within {timeout_s:g} s and was killed")

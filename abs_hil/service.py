@@ -1,0 +1,197 @@
+"""The ABS controller as a long-running CAN service.
+
+It runs the same controller code as the offline loop on each complete sensor cycle and
+sends the command at once; sends its status frame at its own cycle; goes passive (stops
+commanding, flags the fault) after ``watchdog_cycles`` control periods without a valid
+sensor cycle and active again when they return; resets for each run on RunControl
+start; and never acts on a rejected frame.
+"""
+
+from __future__ import annotations
+
+import gc
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+
+import can
+
+from abs_hil import codec as c
+from abs_hil.controllers import Controller, ControllerConfig, make_controller
+from abs_hil.realtime import no_gc_pauses
+from abs_hil.stats import Histogram
+
+#: In lockstep a cycle has no fixed wall-clock length: the watchdog counts cycles of this length.
+LOCKSTEP_WATCHDOG_PERIOD_S = 0.05
+
+#: IDs the controller listens to (its own command IDs too: to catch a third node using them).
+LISTEN = ("RunControl", "WheelLoads", "WheelSpeedsFront", "WheelSpeedsRear", "VehicleReference",
+          "DriverBrakeDemand", "PlantStatus", "BrakeTorqueCommand", "ValveModeCommand")
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """How the controller service runs."""
+
+    algo: str = "smc-ndob"
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    watchdog_cycles: int = 3
+    status_period_s: float = 0.02
+    dbc: str | None = None
+
+
+class ControllerService:
+    """One controller node on one bus; ``serve`` until ``stop`` is set."""
+
+    def __init__(self, bus: can.BusABC, cfg: ServiceConfig, codec: c.Codec | None = None) -> None:
+        self.bus = bus
+        self.cfg = cfg
+        self.codec = codec or c.Codec(cfg.dbc)
+        self.controller: Controller = make_controller(cfg.algo, cfg.controller)
+        self.assembler = c.SensorAssembler(cfg.controller.control_period_s)
+        self.state = "passive"
+        self.run_id = 0
+        self.cycles = 0
+        self.commands_sent = 0
+        self.runs_started = 0
+        self.passive_episodes = 0
+        self.send_errors = 0
+        self.latency = Histogram()
+        self.faults_seen: Counter[str] = Counter()
+        self._flags_since_status = 0
+        self._last_sensor = -1.0
+        self._sent_payloads: deque[bytes] = deque(maxlen=32)
+        self._own_command_ids = {self.codec.frame_id(n) for n in c.COMMAND_MESSAGES}
+        self.plant_mode = "realtime"  # as the plant announces it in PlantStatus
+
+    # --- the loop -------------------------------------------------------------------
+    def serve(self, stop: threading.Event) -> None:
+        """Serve until ``stop`` is set; the cyclic GC runs only between runs."""
+        with no_gc_pauses():
+            self._serve(stop)
+
+    def _serve(self, stop: threading.Event) -> None:
+        period = self.cfg.status_period_s
+        next_status = time.monotonic()
+        while not stop.is_set():
+            now = time.monotonic()
+            watchdog = self.watchdog_s
+            if now >= next_status:
+                self._send_status()
+                next_status = max(next_status + period, now)
+            wait = next_status - now
+            if self.state == "active":
+                wait = min(wait, self._last_sensor + watchdog - now)
+            frame = self.bus.recv(timeout=max(0.0, min(wait, 0.05)))
+            if frame is not None:
+                self.handle(frame)
+            elif self.state == "active" and time.monotonic() - self._last_sensor > watchdog:
+                self._go_passive()
+
+    def handle(self, frame: can.Message) -> None:
+        """Process one received frame."""
+        if frame.arbitration_id in self._own_command_ids:
+            if bytes(frame.data) in self._sent_payloads:
+                return  # our own frame looped back (udp_multicast)
+            self.faults_seen["foreign_sender"] += 1
+            self._flags_since_status |= c.FAULT_FOREIGN
+            return
+        before = self.codec.rejected
+        d = self.codec.decode(frame)
+        if d is None:
+            if self.codec.rejected > before and self.codec.last_rejection:
+                self._flags_since_status |= c.FAULT_BY_CAUSE.get(self.codec.last_rejection, 0)
+            return
+        if d.name == "RunControl":
+            self._run_control(int(d.signals["Command"]), int(d.signals["RunId"]))
+            return
+        if d.name == "PlantStatus":
+            self.plant_mode = "lockstep" if int(d.signals["PlantMode"]) == 0 else "realtime"
+            return
+        complete = self.assembler.feed(d)
+        if complete is None:
+            return
+        measurement, sensor_counter, rx_timestamp = complete
+        self._last_sensor = time.monotonic()
+        if self.state != "active":
+            self.state = "active"
+        command = self.controller.step(measurement)
+        out = c.torque_command_frame(self.codec, sensor_counter, command)
+        try:
+            self.bus.send(out)
+        except can.CanError:
+            self.send_errors += 1
+            return
+        self._sent_payloads.append(bytes(out.data))
+        self.cycles += 1
+        self.commands_sent += 1
+        if rx_timestamp:
+            self.latency.add(time.time() - rx_timestamp)
+
+    @property
+    def watchdog_s(self) -> float:
+        """Silence after which the controller goes passive: N control periods in realtime,
+        N x LOCKSTEP_WATCHDOG_PERIOD_S when the plant runs in lockstep."""
+        period = self.cfg.controller.control_period_s
+        if self.plant_mode == "lockstep":
+            period = max(period, LOCKSTEP_WATCHDOG_PERIOD_S)
+        return self.cfg.watchdog_cycles * period
+
+    def _run_control(self, command: int, run_id: int) -> None:
+        if command in (c.RUN_COMMANDS["start"], c.RUN_COMMANDS["reset"]):
+            self.controller.reset()
+            self.assembler.reset()
+            self.codec.resync()
+            self.run_id = run_id
+            if command == c.RUN_COMMANDS["start"]:
+                self.runs_started += 1
+        elif command == c.RUN_COMMANDS["stop"]:
+            self.assembler.reset()
+            gc.collect()  # between runs: the only time a GC pause cannot cost a cycle
+
+    def _go_passive(self) -> None:
+        self.state = "passive"
+        self.passive_episodes += 1
+        self.faults_seen["sensor_timeout"] += 1
+
+    def _send_status(self) -> None:
+        flags = self._flags_since_status
+        if self.state == "passive" and self.runs_started:
+            flags |= c.FAULT_SENSOR_TIMEOUT
+        self._flags_since_status = 0
+        frame = self.codec.encode("ControllerStatus", {
+            "Algorithm": c.ALGORITHMS.get(self.cfg.algo, 0),
+            "ControllerState": c.CONTROLLER_STATES[self.state],
+            "OutputMode": 0,
+            "WarningLamp": 1 if flags else 0,
+            "FaultFlags": flags,
+            "RunId": self.run_id,
+            "Rejections": min(self.codec.rejected, 65535),
+            "CyclesLow": self.cycles % 4096,
+        })
+        try:
+            self.bus.send(frame)
+        except can.CanError:
+            self.send_errors += 1
+
+    def summary(self) -> dict:
+        """What the service did: cycles, rejections by cause, latency (sensor rx -> command tx)."""
+        return {
+            "node": "controller",
+            "algo": self.cfg.algo,
+            "gains": list(self.cfg.controller.gains),
+            "cycles": self.cycles,
+            "commands_sent": self.commands_sent,
+            "runs_started": self.runs_started,
+            "state": self.state,
+            "watchdog_s": self.watchdog_s,
+            "passive_episodes": self.passive_episodes,
+            "incomplete_cycles": self.assembler.incomplete,
+            "rejections": {cause: self.codec.rejections.get(cause, 0) for cause in c.REJECTION_CAUSES},
+            "rejected_total": self.codec.rejected,
+            "foreign_frames": self.codec.foreign,
+            "foreign_sender_on_command_ids": self.faults_seen["foreign_sender"],
+            "send_errors": self.send_errors,
+            "latency": self.latency.summary_us(),
+        }

@@ -1,0 +1,253 @@
+"""The plant emulator as a CAN node: steps the physics, publishes the sensor frames each
+cycle and applies the latest valid brake command.
+
+- *lockstep*: after publishing cycle k it waits for the command that answers cycle k
+  (its SensorCounter), then advances: deterministic, as fast as the bus allows.
+- *realtime*: steps against the wall clock at ``rate_hz`` with absolute deadlines (sleep,
+  then a short spin), counting late steps and cycles that got no new command.
+
+With no valid command for ``command_timeout_s`` it falls back to base braking (the
+driver's torque, no ABS), as a car with ABS off does, says so in PlantStatus and in its
+summary, and resumes ABS when valid commands return.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import can
+
+from abs_hil import codec as c
+from abs_hil.realtime import no_gc_pauses
+from abs_hil.simulation import Recorder, RunConfig, RunResult, result_from
+from abs_hil.stats import Histogram
+from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
+from plant_emulator.scenario import Scenario
+
+LISTEN = ("RunControl", "BrakeTorqueCommand", "ValveModeCommand", "ControllerStatus")
+#: A step this much past its deadline counts as late.
+LATE_S = 0.0002
+#: Spin (rather than sleep) for the last stretch before a deadline.
+SPIN_S = 0.0002
+
+
+@dataclass(frozen=True)
+class PlantNodeConfig:
+    """How the plant node runs."""
+
+    mode: str = "lockstep"  # or "realtime"
+    rate_hz: float = 1000.0
+    actuator: str = "ideal"
+    plant_step_s: float = DEFAULT_PLANT_STEP_S
+    command_timeout_s: float = 0.01  # realtime: no valid command this long -> base braking
+    lockstep_timeout_s: float = 1.0  # lockstep: wait this long for a cycle's command
+    wait_controller_s: float = 5.0  # before the run, wait this long for a ControllerStatus
+    status_period_s: float = 0.05
+    driver_period_s: float = 0.02
+    run_id: int = 1
+    dbc: str | None = None
+    controller_label: str = "external"
+    gains_label: tuple[float, float] | None = None
+
+
+class PlantNode:
+    """One plant emulator on one bus, one stop per ``run``."""
+
+    def __init__(self, bus: can.BusABC, scenario: Scenario, cfg: PlantNodeConfig, codec: c.Codec | None = None) -> None:
+        if cfg.mode not in ("lockstep", "realtime"):
+            raise ValueError(f"unknown mode {cfg.mode!r}; choose lockstep or realtime")
+        self.bus = bus
+        self.scenario = scenario
+        self.cfg = cfg
+        self.codec = codec or c.Codec(cfg.dbc)
+        self.period = 1.0 / cfg.rate_hz
+        self.plant = Plant(scenario, cfg.actuator, cfg.plant_step_s)
+        self.recorder = Recorder()
+        self.step = 0
+        self.base_braking = False
+        self.abs_lost_at_s: float | None = None
+        self.abs_regained_at_s: float | None = None
+        self.base_braking_cycles = 0
+        self.missing_commands = 0
+        self.late_steps = 0
+        self.lateness = Histogram()
+        self.stale_commands = 0
+        self.controller_seen = False
+        self.controller_algo: int | None = None
+        self._command: tuple[float, ...] = scenario.driver_torque_nm
+        self._fresh = False
+        self._last_valid = 0.0
+        self._next_status = 0.0
+        self._next_driver = 0.0
+        self.failed: str | None = None
+
+    # --- frames ---------------------------------------------------------------------
+    def _send(self, frame: can.Message) -> None:
+        try:
+            self.bus.send(frame)
+        except can.CanError as exc:
+            raise RuntimeError(f"cannot send on the bus: {exc}") from None
+
+    def _run_control(self, command: str) -> None:
+        self._send(self.codec.encode("RunControl", {"Command": c.RUN_COMMANDS[command], "RunId": self.cfg.run_id}))
+
+    def _status(self, now: float, final: bool = False) -> None:
+        if not final and now < self._next_status:
+            return
+        self._next_status = now + self.cfg.status_period_s
+        state = "stopped" if self.plant.stopped else ("base_braking" if self.base_braking else "braking")
+        self._send(self.codec.encode("PlantStatus", {
+            "PlantState": c.PLANT_STATES[state], "PlantMode": 0 if self.cfg.mode == "lockstep" else 1,
+            "SimTime": min(self.plant.state.t, 16777.215), "StepCounter": self.step % 16777216}))
+
+    def _driver(self, now: float) -> None:
+        if now >= self._next_driver:
+            self._next_driver = now + self.cfg.driver_period_s
+            self._send(c.driver_demand_frame(self.codec, self.scenario.driver_torque_nm))
+
+    def _publish(self, out: PlantOutputs) -> int:
+        """Send this cycle's sensor frames; return the VehicleReference counter."""
+        for frame in c.sensor_frames(self.codec, self.step, out.omega, out.vx, out.ax, out.fz):
+            self._send(frame)
+        return self.codec.last_tx_counter("VehicleReference")
+
+    def _handle(self, frame: can.Message, expected_counter: int | None) -> bool:
+        """Take one received frame; True if it is a valid command for the expected cycle."""
+        d = self.codec.decode(frame)
+        if d is None:
+            return False
+        if d.name == "ControllerStatus":
+            self.controller_seen = True
+            self.controller_algo = int(d.signals["Algorithm"])
+            return False
+        if d.name != "BrakeTorqueCommand":
+            return False
+        if expected_counter is not None and int(d.signals["SensorCounter"]) != expected_counter:
+            self.stale_commands += 1
+            return False
+        self._command = c.command_torques(d)
+        self._fresh = True
+        self._last_valid = time.monotonic()
+        return True
+
+    # --- the run --------------------------------------------------------------------
+    def _wait_for_controller(self, stop: threading.Event) -> None:
+        deadline = time.monotonic() + self.cfg.wait_controller_s
+        while not self.controller_seen and not stop.is_set() and time.monotonic() < deadline:
+            frame = self.bus.recv(timeout=0.05)
+            if frame is not None:
+                self._handle(frame, None)
+
+    def _apply(self, sim_t: float) -> None:
+        """Choose the torque for the coming period: the latest valid command, or base braking."""
+        if self._fresh:
+            if self.base_braking:
+                self.base_braking = False
+                self.abs_regained_at_s = sim_t
+            self._fresh = False
+        else:
+            self.missing_commands += 1
+            if not self.base_braking and time.monotonic() - self._last_valid > self._timeout():
+                self.base_braking = True
+                self.abs_lost_at_s = sim_t
+        if self.base_braking:
+            self.base_braking_cycles += 1
+            self._command = self.scenario.driver_torque_nm
+
+    def _timeout(self) -> float:
+        return self.cfg.command_timeout_s if self.cfg.mode == "realtime" else self.cfg.lockstep_timeout_s
+
+    def run(self, stop: threading.Event | None = None) -> RunResult:
+        """Drive one stop to the exit speed (or the time limit, or ``stop``); return its KPIs."""
+        stop = stop or threading.Event()
+        self._wait_for_controller(stop)
+        start = time.perf_counter()
+        self._run_control("start")
+        self._driver(time.monotonic())
+        n_max = int(self.scenario.max_time_s * self.cfg.rate_hz)
+        with no_gc_pauses():
+            self._loop(stop, n_max)
+        self._status(time.monotonic(), final=True)
+        self._run_control("stop")
+        return self.result(time.perf_counter() - start)
+
+    def _loop(self, stop: threading.Event, n_max: int) -> None:
+        self._last_valid = time.monotonic()
+        t0 = time.perf_counter()
+        while not stop.is_set():
+            now = time.monotonic()
+            self._driver(now)
+            self._status(now)
+            out = self.plant.outputs()
+            counter = self._publish(out)
+            if self.cfg.mode == "lockstep":
+                self._await_command(counter, stop)
+            else:
+                self._until(t0 + (self.step + 1) * self.period, stop)
+            self._apply(out.t)
+            self.recorder.add(out, tuple(self._command))
+            if self.plant.stopped or self.step >= n_max:
+                break
+            self.plant.command(tuple(self._command))
+            self.plant.advance(self.period)
+            self.step += 1
+
+    def _await_command(self, counter: int, stop: threading.Event) -> None:
+        """Lockstep: wait for the command answering this cycle (not while in base braking)."""
+        deadline = time.monotonic() + (self.period if self.base_braking else self._timeout())
+        while not stop.is_set():
+            remaining = deadline - time.monotonic()
+            frame = self.bus.recv(timeout=max(0.0, min(remaining, 0.05)))
+            if frame is not None:
+                if self._handle(frame, counter):
+                    return
+                continue
+            if remaining <= 0.0:
+                return
+
+    def _until(self, deadline: float, stop: threading.Event) -> None:
+        """Realtime: take frames until the absolute deadline (sleeping in recv, then polling
+        for the last stretch), then record the lateness."""
+        while not stop.is_set():
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0.0:
+                break
+            frame = self.bus.recv(timeout=remaining - SPIN_S if remaining > SPIN_S else 0.0)
+            if frame is not None:
+                self._handle(frame, None)
+        late = time.perf_counter() - deadline
+        self.lateness.add(late)
+        if late > LATE_S:
+            self.late_steps += 1
+
+    def result(self, wall_s: float) -> RunResult:
+        cfg = RunConfig(controller=self.cfg.controller_label, actuator=self.cfg.actuator,
+                        gains=self.cfg.gains_label, control_period_s=self.period, plant_step_s=self.cfg.plant_step_s)
+        result = result_from(self.scenario, cfg, self.cfg.gains_label, self.recorder, wall_s)
+        result.extra = {"plant": self.summary()}
+        return result
+
+    def summary(self) -> dict:
+        """What the plant node saw: commands, fallbacks, timing, rejections."""
+        algo = {v: k for k, v in c.ALGORITHMS.items()}.get(self.controller_algo) if self.controller_algo is not None \
+            else None
+        return {
+            "node": "plant",
+            "mode": self.cfg.mode,
+            "rate_hz": self.cfg.rate_hz,
+            "steps": self.step,
+            "controller_seen": self.controller_seen,
+            "controller_algo": algo,
+            "abs_lost_at_s": self.abs_lost_at_s,
+            "abs_regained_at_s": self.abs_regained_at_s,
+            "base_braking_cycles": self.base_braking_cycles,
+            "missing_commands": self.missing_commands,
+            "stale_commands": self.stale_commands,
+            "late_steps": self.late_steps,
+            "lateness": self.lateness.summary_us() if self.cfg.mode == "realtime" else None,
+            "rejections": {cause: self.codec.rejections.get(cause, 0) for cause in c.REJECTION_CAUSES},
+            "rejected_total": self.codec.rejected,
+            "foreign_frames": self.codec.foreign,
+        }
