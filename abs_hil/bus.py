@@ -75,8 +75,12 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--iface", metavar="NAME", help="SocketCAN interface, e.g. vcan0 or can0")
     group.add_argument("--interface", metavar="NAME", help="python-can interface: virtual, udp_multicast, pcan, ...")
     group.add_argument("--channel", metavar="CH", help="channel for --interface")
-    group.add_argument("--bus-option", action="append", metavar="KEY=VALUE",
-                       help="extra python-can bus argument, e.g. bitrate=1000000 (repeatable)")
+    group.add_argument(
+        "--bus-option",
+        action="append",
+        metavar="KEY=VALUE",
+        help="extra python-can bus argument, e.g. bitrate=1000000 (repeatable)",
+    )
 
 
 def open_bus(spec: BusSpec, filters: Iterable[int] | None = None) -> can.BusABC:
@@ -95,8 +99,9 @@ def open_bus(spec: BusSpec, filters: Iterable[int] | None = None) -> can.BusABC:
         if spec.interface is None and spec.channel is None:
             config = can.util.load_config()
             if not config.get("interface"):
-                raise BusError("no bus given: use --iface vcan0, --interface NAME --channel CH, "
-                               "or a python-can configuration file")
+                raise BusError(
+                    "no bus given: use --iface vcan0, --interface NAME --channel CH, or a python-can configuration file"
+                )
         return can.Bus(interface=spec.interface, channel=spec.channel, **kwargs)
     except BusError:
         raise
@@ -116,6 +121,8 @@ def _os_error_message(spec: BusSpec, exc: OSError) -> str:
     if exc.errno == errno.ENODEV:
         return f"no CAN interface {ch!r}: " + VCAN_HELP.format(ch=ch)
     if exc.errno == errno.EAFNOSUPPORT:
-        return (f"cannot open {spec.describe()}: this kernel has no SocketCAN (AF_CAN unsupported); "
-                "use --interface virtual or udp_multicast, or run inside vcan-vm")
+        return (
+            f"cannot open {spec.describe()}: this kernel has no SocketCAN (AF_CAN unsupported); "
+            "use --interface virtual or udp_multicast, or run inside vcan-vm"
+        )
     return f"cannot open {spec.describe()}: {exc.strerror or exc}"

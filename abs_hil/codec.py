@@ -36,8 +36,16 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     "VehicleReference": ("VehicleSpeed", "VehicleAccel", "PlantStep"),
     "WheelLoads": tuple(f"WheelLoad_{w}" for w in WHEEL_SUFFIX),
     "DriverBrakeDemand": ("DriverTorqueFront", "DriverTorqueRear", "BrakePedal"),
-    "ControllerStatus": ("Algorithm", "ControllerState", "OutputMode", "WarningLamp", "FaultFlags", "RunId",
-                         "Rejections", "CyclesLow"),
+    "ControllerStatus": (
+        "Algorithm",
+        "ControllerState",
+        "OutputMode",
+        "WarningLamp",
+        "FaultFlags",
+        "RunId",
+        "Rejections",
+        "CyclesLow",
+    ),
     "PlantStatus": ("PlantState", "PlantMode", "SimTime", "StepCounter"),
 }
 E2E_SIGNALS = ("CRC", "Counter")
@@ -48,7 +56,13 @@ COMMAND_MESSAGES = ("BrakeTorqueCommand", "ValveModeCommand")
 
 #: Rejection causes, as counted and reported.
 CRC, REPEATED, SKIPPED, DLC, RANGE, MALFORMED = (
-    "bad_crc", "repeated_counter", "skipped_counter", "wrong_dlc", "out_of_range", "malformed")
+    "bad_crc",
+    "repeated_counter",
+    "skipped_counter",
+    "wrong_dlc",
+    "out_of_range",
+    "malformed",
+)
 REJECTION_CAUSES = (CRC, REPEATED, SKIPPED, DLC, RANGE, MALFORMED)
 
 RUN_COMMANDS = {"none": 0, "start": 1, "stop": 2, "reset": 3}
@@ -57,8 +71,14 @@ CONTROLLER_STATES = {"passive": 0, "active": 1, "fault": 2}
 PLANT_STATES = {"idle": 0, "braking": 1, "stopped": 2, "base_braking": 3, "failed": 4}
 #: ControllerStatus.FaultFlags bits.
 FAULT_SENSOR_TIMEOUT, FAULT_CRC, FAULT_COUNTER, FAULT_DLC, FAULT_RANGE, FAULT_FOREIGN = (1, 2, 4, 8, 16, 32)
-FAULT_BY_CAUSE = {CRC: FAULT_CRC, REPEATED: FAULT_COUNTER, SKIPPED: FAULT_COUNTER, DLC: FAULT_DLC,
-                  RANGE: FAULT_RANGE, MALFORMED: FAULT_DLC}
+FAULT_BY_CAUSE = {
+    CRC: FAULT_CRC,
+    REPEATED: FAULT_COUNTER,
+    SKIPPED: FAULT_COUNTER,
+    DLC: FAULT_DLC,
+    RANGE: FAULT_RANGE,
+    MALFORMED: FAULT_DLC,
+}
 
 
 class DbcError(ValueError):
@@ -115,6 +135,15 @@ def _data_ids(msg: cantools.database.can.Message, path: Path) -> tuple[int, ...]
         raise DbcError(f"{path}: message {msg.name!r}: E2E_DataIDList is not a list of numbers") from None
 
 
+def _send_type(msg: cantools.database.can.Message) -> str:
+    attr = msg.dbc.attributes.get("GenMsgSendType") if msg.dbc else None
+    if attr is None:
+        return "Cyclic"
+    choices = attr.definition.choices or []
+    value = attr.value
+    return choices[value] if isinstance(value, int) and value < len(choices) else str(value)
+
+
 @dataclass
 class _RxState:
     last_counter: int | None = None
@@ -124,13 +153,18 @@ class Codec:
     """Encode and decode the contract's messages for one node.
 
     Each node owns one Codec: it keeps the node's transmit counters and, per received
-    message, the last accepted alive counter (E2E profile 2, max delta counter 1 by default).
+    message, the last alive counter. E2E profile 2 with MaxDeltaCounter 2 by default: a
+    frame after one lost frame is accepted (the loss is counted in ``lost``), a larger gap
+    is a "skipped counter" rejection, after which the receiver resynchronises.
     """
 
-    def __init__(self, path: str | Path | None = None, max_delta_counter: int = 1) -> None:
+    def __init__(self, path: str | Path | None = None, max_delta_counter: int = 2) -> None:
         self.db = load_database(path)
         self.max_delta_counter = max_delta_counter
         self._by_name = {m.name: m for m in self.db.messages}
+        #: messages whose alive counter is checked for sequence: the cyclic ones (an event
+        #: message such as RunControl may come from a freshly started sender)
+        self._sequenced = {m.name for m in self.db.messages if _send_type(m) != "Event"}
         #: (minimum, maximum) of every signal, per message
         self.ranges = {m.name: {s.name: (s.minimum, s.maximum) for s in m.signals} for m in self.db.messages}
         self._by_id = {m.frame_id: m for m in self.db.messages}
@@ -142,6 +176,7 @@ class Codec:
         self.accepted = 0
         self.foreign = 0  # frames with IDs not in the contract
         self.last_rejection: str | None = None
+        self.lost = 0  # frames missing between two accepted ones (counter gaps within MaxDeltaCounter)
 
     def frame_id(self, name: str) -> int:
         return self._by_name[name].frame_id
@@ -151,8 +186,14 @@ class Codec:
         return msg.name if msg else None
 
     # --- transmit -------------------------------------------------------------------
-    def encode(self, name: str, signals: dict[str, float], counter: int | None = None,
-               protect: bool = True, checked: bool = True) -> can.Message:
+    def encode(
+        self,
+        name: str,
+        signals: dict[str, float],
+        counter: int | None = None,
+        protect: bool = True,
+        checked: bool = True,
+    ) -> can.Message:
         """Encode, number and protect one frame. Values outside the DBC range raise ValueError
         unless ``checked=False`` (the caller clamped them already).
         ``protect=False`` leaves the CRC byte zero (for offline quantisation only)."""
@@ -204,7 +245,7 @@ class Codec:
             ):
                 self.reject(msg.name, RANGE)
                 return None
-        if verify:
+        if verify and msg.name in self._sequenced:
             state = self._rx.setdefault(msg.name, _RxState())
             last = state.last_counter
             state.last_counter = counter
@@ -216,6 +257,7 @@ class Codec:
                 if delta > self.max_delta_counter:
                     self.reject(msg.name, SKIPPED)
                     return None
+                self.lost += delta - 1
         self.accepted += 1
         return Decoded(msg.name, signals, counter, frame.timestamp)
 
@@ -234,8 +276,9 @@ class Codec:
 # --- the typed layer: the contract's messages as the nodes use them -----------------------
 
 
-def sensor_signals(step: int, omega: tuple[float, ...], v_ref: float, a_ref: float,
-                   fz: tuple[float, ...]) -> dict[str, dict[str, float]]:
+def sensor_signals(
+    step: int, omega: tuple[float, ...], v_ref: float, a_ref: float, fz: tuple[float, ...]
+) -> dict[str, dict[str, float]]:
     """Signal values of one sensor cycle, per message."""
     return {
         "WheelLoads": {f"WheelLoad_{w}": f for w, f in zip(WHEEL_SUFFIX, fz, strict=True)},
@@ -255,20 +298,31 @@ def clamp_to_signal(codec: Codec, name: str, signals: dict[str, float]) -> dict[
     return out
 
 
-def sensor_frames(codec: Codec, step: int, omega: tuple[float, ...], v_ref: float, a_ref: float,
-                  fz: tuple[float, ...], protect: bool = True) -> list[can.Message]:
+def sensor_frames(
+    codec: Codec,
+    step: int,
+    omega: tuple[float, ...],
+    v_ref: float,
+    a_ref: float,
+    fz: tuple[float, ...],
+    protect: bool = True,
+) -> list[can.Message]:
     """The four frames of one sensor cycle, VehicleReference last."""
     values = sensor_signals(step, omega, v_ref, a_ref, fz)
-    return [codec.encode(name, clamp_to_signal(codec, name, values[name]), protect=protect, checked=False)
-            for name in SENSOR_MESSAGES]
+    return [
+        codec.encode(name, clamp_to_signal(codec, name, values[name]), protect=protect, checked=False)
+        for name in SENSOR_MESSAGES
+    ]
 
 
-def torque_command_frame(codec: Codec, sensor_counter: int, command: BrakeCommand,
-                         protect: bool = True) -> can.Message:
+def torque_command_frame(codec: Codec, sensor_counter: int, command: BrakeCommand, protect: bool = True) -> can.Message:
     signals = {f"BrakeTorque_{w}": round(t) for w, t in zip(WHEEL_SUFFIX, command.brake_torque, strict=True)}
-    return codec.encode("BrakeTorqueCommand", {"SensorCounter": sensor_counter,
-                                               **clamp_to_signal(codec, "BrakeTorqueCommand", signals)},
-                        protect=protect, checked=False)
+    return codec.encode(
+        "BrakeTorqueCommand",
+        {"SensorCounter": sensor_counter, **clamp_to_signal(codec, "BrakeTorqueCommand", signals)},
+        protect=protect,
+        checked=False,
+    )
 
 
 def command_torques(decoded: Decoded) -> tuple[float, float, float, float]:
@@ -276,9 +330,18 @@ def command_torques(decoded: Decoded) -> tuple[float, float, float, float]:
 
 
 def driver_demand_frame(codec: Codec, driver_torque: tuple[float, ...]) -> can.Message:
-    return codec.encode("DriverBrakeDemand", clamp_to_signal(codec, "DriverBrakeDemand", {
-        "DriverTorqueFront": driver_torque[0], "DriverTorqueRear": driver_torque[2],
-        "BrakePedal": 1.0 if max(driver_torque) > 0.0 else 0.0}))
+    return codec.encode(
+        "DriverBrakeDemand",
+        clamp_to_signal(
+            codec,
+            "DriverBrakeDemand",
+            {
+                "DriverTorqueFront": driver_torque[0],
+                "DriverTorqueRear": driver_torque[2],
+                "BrakePedal": 1.0 if max(driver_torque) > 0.0 else 0.0,
+            },
+        ),
+    )
 
 
 def driver_torque_from(decoded: Decoded) -> tuple[float, float, float, float]:
@@ -318,12 +381,22 @@ class SensorAssembler:
             self.incomplete += 1
             return None
         s = d.signals
-        omega = (parts["WheelSpeedsFront"].signals["WheelSpeed_FL"], parts["WheelSpeedsFront"].signals["WheelSpeed_FR"],
-                 parts["WheelSpeedsRear"].signals["WheelSpeed_RL"], parts["WheelSpeedsRear"].signals["WheelSpeed_RR"])
+        omega = (
+            parts["WheelSpeedsFront"].signals["WheelSpeed_FL"],
+            parts["WheelSpeedsFront"].signals["WheelSpeed_FR"],
+            parts["WheelSpeedsRear"].signals["WheelSpeed_RL"],
+            parts["WheelSpeedsRear"].signals["WheelSpeed_RR"],
+        )
         fz = tuple(parts["WheelLoads"].signals[f"WheelLoad_{w}"] for w in WHEEL_SUFFIX)
         step = int(s["PlantStep"])
-        m = Measurement(step * self.control_period_s, omega, s["VehicleSpeed"], s["VehicleAccel"], fz,  # type: ignore[arg-type]
-                        self.driver_torque)
+        m = Measurement(
+            step * self.control_period_s,
+            omega,
+            s["VehicleSpeed"],
+            s["VehicleAccel"],
+            fz,  # type: ignore[arg-type]
+            self.driver_torque,
+        )
         return m, d.counter, d.timestamp
 
 

@@ -20,4 +20,3 @@ def no_gc_pauses() -> Iterator[None]:
         if was_enabled:
             gc.enable()
         gc.collect()
-

@@ -48,8 +48,13 @@ def _label(summary: dict, service_cfg: ServiceConfig) -> dict:
     return summary
 
 
-def run_in_threads(scenario: Scenario, service_cfg: ServiceConfig, plant_cfg: PlantNodeConfig,
-                   stop: threading.Event, channel: str | None = None) -> RunOutcome:
+def run_in_threads(
+    scenario: Scenario,
+    service_cfg: ServiceConfig,
+    plant_cfg: PlantNodeConfig,
+    stop: threading.Event,
+    channel: str | None = None,
+) -> RunOutcome:
     """Both nodes as threads on a private python-can ``virtual`` channel."""
     spec = BusSpec("virtual", channel or f"abs-hil-{uuid.uuid4().hex[:8]}")
     codec_c, codec_p = Codec(service_cfg.dbc), Codec(plant_cfg.dbc)
@@ -85,17 +90,46 @@ def _child_command(subcommand: str, args: list[str]) -> list[str]:
 
 def controller_args(spec: BusSpec, scenario_arg: str, cfg: ServiceConfig) -> list[str]:
     c = cfg.controller
-    out = [*spec.to_args(), "--algo", cfg.algo, "--scenario", scenario_arg, "--gains", f"{c.gains[0]},{c.gains[1]}",
-           "--control-period", repr(c.control_period_s), "--tire-model-error", repr(c.tire_model_scale - 1.0),
-           "--watchdog-cycles", str(cfg.watchdog_cycles), "--format", "json"]
+    out = [
+        *spec.to_args(),
+        "--algo",
+        cfg.algo,
+        "--scenario",
+        scenario_arg,
+        "--gains",
+        f"{c.gains[0]},{c.gains[1]}",
+        "--control-period",
+        repr(c.control_period_s),
+        "--tire-model-error",
+        repr(c.tire_model_scale - 1.0),
+        "--watchdog-cycles",
+        str(cfg.watchdog_cycles),
+        "--format",
+        "json",
+    ]
     return out + (["--dbc", cfg.dbc] if cfg.dbc else [])
 
 
 def plant_args(spec: BusSpec, scenario_arg: str, cfg: PlantNodeConfig) -> list[str]:
-    out = [*spec.to_args(), "--scenario", scenario_arg, "--mode", cfg.mode, "--rate", repr(cfg.rate_hz),
-           "--actuator", cfg.actuator, "--plant-step", repr(cfg.plant_step_s),
-           "--command-timeout", repr(cfg.command_timeout_s), "--wait-controller", repr(cfg.wait_controller_s),
-           "--format", "json"]
+    out = [
+        *spec.to_args(),
+        "--scenario",
+        scenario_arg,
+        "--mode",
+        cfg.mode,
+        "--rate",
+        repr(cfg.rate_hz),
+        "--actuator",
+        cfg.actuator,
+        "--plant-step",
+        repr(cfg.plant_step_s),
+        "--command-timeout",
+        repr(cfg.command_timeout_s),
+        "--wait-controller",
+        repr(cfg.wait_controller_s),
+        "--format",
+        "json",
+    ]
     return out + (["--dbc", cfg.dbc] if cfg.dbc else [])
 
 
@@ -104,19 +138,36 @@ def _last_line(text: str) -> str:
     return lines[-1] if lines else "(no output)"
 
 
-def run_in_processes(scenario: Scenario, scenario_arg: str, spec: BusSpec, service_cfg: ServiceConfig,
-                     plant_cfg: PlantNodeConfig, stop: threading.Event, timeout_s: float) -> RunOutcome:
+def run_in_processes(
+    scenario: Scenario,
+    scenario_arg: str,
+    spec: BusSpec,
+    service_cfg: ServiceConfig,
+    plant_cfg: PlantNodeConfig,
+    stop: threading.Event,
+    timeout_s: float,
+) -> RunOutcome:
     """Controller and plant as two OS processes on the given bus."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     failures: list[str] = []
-    controller = subprocess.Popen(_child_command("controller", controller_args(spec, scenario_arg, service_cfg)),
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                                  start_new_session=True)
+    controller = subprocess.Popen(
+        _child_command("controller", controller_args(spec, scenario_arg, service_cfg)),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
     plant: subprocess.Popen | None = None
     try:
-        plant = subprocess.Popen(_child_command("plant", plant_args(spec, scenario_arg, plant_cfg)),
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                                 start_new_session=True)
+        plant = subprocess.Popen(
+            _child_command("plant", plant_args(spec, scenario_arg, plant_cfg)),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+            start_new_session=True,
+        )
         plant_out, plant_err = _wait(plant, stop, timeout_s)
         if controller.poll() is not None:
             failures.append(f"controller exited early with code {controller.returncode}")

@@ -26,8 +26,17 @@ from abs_hil.stats import Histogram
 LOCKSTEP_WATCHDOG_PERIOD_S = 0.05
 
 #: IDs the controller listens to (its own command IDs too: to catch a third node using them).
-LISTEN = ("RunControl", "WheelLoads", "WheelSpeedsFront", "WheelSpeedsRear", "VehicleReference",
-          "DriverBrakeDemand", "PlantStatus", "BrakeTorqueCommand", "ValveModeCommand")
+LISTEN = (
+    "RunControl",
+    "WheelLoads",
+    "WheelSpeedsFront",
+    "WheelSpeedsRear",
+    "VehicleReference",
+    "DriverBrakeDemand",
+    "PlantStatus",
+    "BrakeTorqueCommand",
+    "ValveModeCommand",
+)
 
 
 @dataclass(frozen=True)
@@ -160,16 +169,19 @@ class ControllerService:
         if self.state == "passive" and self.runs_started:
             flags |= c.FAULT_SENSOR_TIMEOUT
         self._flags_since_status = 0
-        frame = self.codec.encode("ControllerStatus", {
-            "Algorithm": c.ALGORITHMS.get(self.cfg.algo, 0),
-            "ControllerState": c.CONTROLLER_STATES[self.state],
-            "OutputMode": 0,
-            "WarningLamp": 1 if flags else 0,
-            "FaultFlags": flags,
-            "RunId": self.run_id,
-            "Rejections": min(self.codec.rejected, 65535),
-            "CyclesLow": self.cycles % 4096,
-        })
+        frame = self.codec.encode(
+            "ControllerStatus",
+            {
+                "Algorithm": c.ALGORITHMS.get(self.cfg.algo, 0),
+                "ControllerState": c.CONTROLLER_STATES[self.state],
+                "OutputMode": 0,
+                "WarningLamp": 1 if flags else 0,
+                "FaultFlags": flags,
+                "RunId": self.run_id,
+                "Rejections": min(self.codec.rejected, 65535),
+                "CyclesLow": self.cycles % 4096,
+            },
+        )
         try:
             self.bus.send(frame)
         except can.CanError:

@@ -117,12 +117,14 @@ class Recorder:
         return series
 
 
-def result_from(scenario: Scenario, cfg: RunConfig, gains: tuple[float, float] | None,
-                recorder: Recorder, wall_s: float) -> RunResult:
+def result_from(
+    scenario: Scenario, cfg: RunConfig, gains: tuple[float, float] | None, recorder: Recorder, wall_s: float
+) -> RunResult:
     """KPIs of a recorded stop, the same whether it ran offline or over a bus."""
     series = recorder.series()
-    kpis = compute_kpis(series["t"], series["vx"], series["slip"], series["slip_ref"], series["brake_torque"],
-                        scenario.exit_speed_mps)
+    kpis = compute_kpis(
+        series["t"], series["vx"], series["slip"], series["slip_ref"], series["brake_torque"], scenario.exit_speed_mps
+    )
     return RunResult(scenario, cfg, gains, series, kpis, bd_min(scenario), wall_s)
 
 

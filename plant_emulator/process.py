@@ -98,9 +98,17 @@ class PlantNode:
             return
         self._next_status = now + self.cfg.status_period_s
         state = "stopped" if self.plant.stopped else ("base_braking" if self.base_braking else "braking")
-        self._send(self.codec.encode("PlantStatus", {
-            "PlantState": c.PLANT_STATES[state], "PlantMode": 0 if self.cfg.mode == "lockstep" else 1,
-            "SimTime": min(self.plant.state.t, 16777.215), "StepCounter": self.step % 16777216}))
+        self._send(
+            self.codec.encode(
+                "PlantStatus",
+                {
+                    "PlantState": c.PLANT_STATES[state],
+                    "PlantMode": 0 if self.cfg.mode == "lockstep" else 1,
+                    "SimTime": min(self.plant.state.t, 16777.215),
+                    "StepCounter": self.step % 16777216,
+                },
+            )
+        )
 
     def _driver(self, now: float) -> None:
         if now >= self._next_driver:
@@ -223,16 +231,24 @@ class PlantNode:
             self.late_steps += 1
 
     def result(self, wall_s: float) -> RunResult:
-        cfg = RunConfig(controller=self.cfg.controller_label, actuator=self.cfg.actuator,
-                        gains=self.cfg.gains_label, control_period_s=self.period, plant_step_s=self.cfg.plant_step_s)
+        cfg = RunConfig(
+            controller=self.cfg.controller_label,
+            actuator=self.cfg.actuator,
+            gains=self.cfg.gains_label,
+            control_period_s=self.period,
+            plant_step_s=self.cfg.plant_step_s,
+        )
         result = result_from(self.scenario, cfg, self.cfg.gains_label, self.recorder, wall_s)
         result.extra = {"plant": self.summary()}
         return result
 
     def summary(self) -> dict:
         """What the plant node saw: commands, fallbacks, timing, rejections."""
-        algo = {v: k for k, v in c.ALGORITHMS.items()}.get(self.controller_algo) if self.controller_algo is not None \
+        algo = (
+            {v: k for k, v in c.ALGORITHMS.items()}.get(self.controller_algo)
+            if self.controller_algo is not None
             else None
+        )
         return {
             "node": "plant",
             "mode": self.cfg.mode,

@@ -131,3 +131,61 @@ def test_report_writes_table_and_figures(tmp_path: Path) -> None:
     for name in ("high_mu", "low_mu"):
         for fig in ("slip", "torque", "force_slip", "kpi"):
             assert (tmp_path / f"fig_{name}_{fig}.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("run", "--interface", "nosuch"), "unknown interface 'nosuch'"),
+        (("controller", "--interface", "nosuch"), "unknown interface 'nosuch'"),
+        (("plant", "--iface", "vcan0", "--interface", "virtual"), "either --iface"),
+        (("run", "--dbc", "/nonexistent.dbc"), "no such DBC file"),
+        (("run", "--rate", "500"), "--control-period must equal 1/--rate"),
+        (("controller", "--output", "valve"), "invalid choice"),
+    ],
+)
+def test_bad_bus_input_is_one_line(args: tuple[str, ...], needle: str) -> None:
+    p = abs_hil(*args)
+    assert p.returncode == 2, p.stderr
+    assert needle in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_socketcan_without_kernel_support_says_so() -> None:
+    import socket
+
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+        pytest.skip("this kernel has SocketCAN; the vcan-vm tests cover the real path")
+    except OSError:
+        pass
+    p = abs_hil("controller", "--iface", "vcan0")
+    assert p.returncode == 2
+    assert "no SocketCAN" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_run_on_the_embedded_default_bus() -> None:
+    p = abs_hil("run", "--scenario", "low_mu", "--format", "json")
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    for key in (
+        "scenario",
+        "controller",
+        "actuator",
+        "bd_m",
+        "bd_min_m",
+        "ise",
+        "ise_per_wheel",
+        "iaca_nm",
+        "stop_time_s",
+        "sim_s",
+        "wall_s",
+        "wheel_lock",
+    ):
+        assert key in s
+    assert s["nodes_ok"] and s["plant"]["mode"] == "lockstep" and s["controller_node"]["cycles"] > 0
+
+
+def test_busload_command() -> None:
+    p = abs_hil("busload", "--format", "json")
+    assert p.returncode == 0
+    assert json.loads(p.stdout)["total_worst_pct"] <= 70.0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
@@ -34,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit code."""
+    # python-can logs opening failures itself; we report them once, in one line.
+    logging.getLogger("can").addHandler(logging.NullHandler())
     try:
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)

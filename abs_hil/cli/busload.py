@@ -28,23 +28,32 @@ def bus_load(db, rate_hz: float, bitrate: float) -> dict:
         if not cycle or (msg.name in COMMAND_MESSAGES and msg.name != COMMAND_MESSAGES[0]):
             continue
         per_s = rate_hz if cycle == CONTROL_CYCLE_MS else 1000.0 / cycle
-        rows.append({
-            "message": msg.name, "id": f"0x{msg.frame_id:03X}", "cycle_ms": round(1000.0 / per_s, 3),
-            "frames_per_s": per_s,
-            "load_worst_pct": round(100.0 * per_s * frame_bits(msg.length, True) / bitrate, 2),
-            "load_nominal_pct": round(100.0 * per_s * frame_bits(msg.length, False) / bitrate, 2),
-        })
+        rows.append(
+            {
+                "message": msg.name,
+                "id": f"0x{msg.frame_id:03X}",
+                "cycle_ms": round(1000.0 / per_s, 3),
+                "frames_per_s": per_s,
+                "load_worst_pct": round(100.0 * per_s * frame_bits(msg.length, True) / bitrate, 2),
+                "load_nominal_pct": round(100.0 * per_s * frame_bits(msg.length, False) / bitrate, 2),
+            }
+        )
     return {
-        "rate_hz": rate_hz, "bitrate": bitrate, "messages": rows,
+        "rate_hz": rate_hz,
+        "bitrate": bitrate,
+        "messages": rows,
         "total_worst_pct": round(sum(r["load_worst_pct"] for r in rows), 2),
         "total_nominal_pct": round(sum(r["load_nominal_pct"] for r in rows), 2),
     }
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("busload", help="print the DBC's bus load at a control rate",
-                            description="Bus load of the contract's cyclic messages on classic CAN, worst-case "
-                                        "bit stuffing and without stuffing. Event messages are not counted.")
+    parser = sub.add_parser(
+        "busload",
+        help="print the DBC's bus load at a control rate",
+        description="Bus load of the contract's cyclic messages on classic CAN, worst-case "
+        "bit stuffing and without stuffing. Event messages are not counted.",
+    )
     add_dbc_argument(parser)
     parser.add_argument("--rate", type=positive_float, default=1000.0, metavar="HZ", help="control rate (default 1000)")
     parser.add_argument("--bitrate", type=positive_float, default=1_000_000.0, metavar="BIT/S")
@@ -60,7 +69,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"bus load at {args.rate:g} Hz control rate, {args.bitrate / 1e6:g} Mbit/s classic CAN")
     print(f"{'message':20} {'id':>5} {'cycle ms':>8} {'frames/s':>9} {'worst %':>8} {'nominal %':>9}")
     for r in report["messages"]:
-        print(f"{r['message']:20} {r['id']:>5} {r['cycle_ms']:8g} {r['frames_per_s']:9g} "
-              f"{r['load_worst_pct']:8.2f} {r['load_nominal_pct']:9.2f}")
+        print(
+            f"{r['message']:20} {r['id']:>5} {r['cycle_ms']:8g} {r['frames_per_s']:9g} "
+            f"{r['load_worst_pct']:8.2f} {r['load_nominal_pct']:9.2f}"
+        )
     print(f"{'total':20} {'':>5} {'':>8} {'':>9} {report['total_worst_pct']:8.2f} {report['total_nominal_pct']:9.2f}")
     return 0

@@ -20,15 +20,25 @@ from abs_hil.service import LISTEN, ControllerService
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("controller", help="run the ABS controller service on a CAN bus",
-                            description="Serve brake commands for every sensor cycle on the bus until "
-                                        "SIGINT/SIGTERM, run after run; then print a summary.")
+    parser = sub.add_parser(
+        "controller",
+        help="run the ABS controller service on a CAN bus",
+        description="Serve brake commands for every sensor cycle on the bus until "
+        "SIGINT/SIGTERM, run after run; then print a summary.",
+    )
     add_bus_arguments(parser)
     add_controller_arguments(parser)
-    parser.add_argument("--scenario", default="high_mu",
-                        help="take the default gains and nominal vehicle from this scenario (default high_mu)")
-    parser.add_argument("--output", choices=("torque",), default="torque",
-                        help="command output: per-wheel brake torque (valve modes come with the hydraulic actuator)")
+    parser.add_argument(
+        "--scenario",
+        default="high_mu",
+        help="take the default gains and nominal vehicle from this scenario (default high_mu)",
+    )
+    parser.add_argument(
+        "--output",
+        choices=("torque",),
+        default="torque",
+        help="command output: per-wheel brake torque (valve modes come with the hydraulic actuator)",
+    )
     add_controller_node_arguments(parser)
     add_dbc_argument(parser)
     parser.add_argument("--format", choices=("text", "json"), default="text")
@@ -46,8 +56,10 @@ def format_text(summary: dict) -> str:
         f"  passive episodes  {summary['passive_episodes']}",
     ]
     if lat["count"]:
-        lines.append(f"  latency rx->tx    p50 {lat['p50_us']:.0f} us, p99 {lat['p99_us']:.0f} us, "
-                     f"max {lat['max_us']:.0f} us over {lat['count']} cycles")
+        lines.append(
+            f"  latency rx->tx    p50 {lat['p50_us']:.0f} us, p99 {lat['p99_us']:.0f} us, "
+            f"max {lat['max_us']:.0f} us over {lat['count']} cycles"
+        )
     return "\n".join(lines)
 
 
@@ -61,8 +73,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         service = ControllerService(bus, cfg, codec)
         with stop_on_signals() as stop:
-            print(f"abs-hil controller: {cfg.algo} on {spec.describe()}, serving (Ctrl-C to stop)",
-                  file=sys.stderr, flush=True)
+            print(
+                f"abs-hil controller: {cfg.algo} on {spec.describe()}, serving (Ctrl-C to stop)",
+                file=sys.stderr,
+                flush=True,
+            )
             service.serve(stop)
     finally:
         bus.shutdown()
@@ -72,4 +87,3 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_text(summary))
     return 0
-

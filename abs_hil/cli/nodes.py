@@ -57,20 +57,36 @@ def open_node_bus(spec: BusSpec, codec: Codec, listen: tuple[str, ...]) -> can.B
 def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfig:
     """The controller service's setup from the command line, as the offline loop builds it."""
     gains = args.gains or default_gains(scenario, args.controller)
-    cfg = RunConfig(controller=args.controller, gains=gains, control_period_s=args.control_period,
-                    tire_model_error=args.tire_model_error)
-    return ServiceConfig(algo=args.controller, controller=controller_config(scenario, cfg, gains),
-                         watchdog_cycles=args.watchdog_cycles, dbc=args.dbc)
+    cfg = RunConfig(
+        controller=args.controller,
+        gains=gains,
+        control_period_s=args.control_period,
+        tire_model_error=args.tire_model_error,
+    )
+    return ServiceConfig(
+        algo=args.controller,
+        controller=controller_config(scenario, cfg, gains),
+        watchdog_cycles=args.watchdog_cycles,
+        dbc=args.dbc,
+    )
 
 
-def plant_config(args: argparse.Namespace, controller_label: str = "external",
-                 gains: tuple[float, float] | None = None) -> PlantNodeConfig:
+def plant_config(
+    args: argparse.Namespace, controller_label: str = "external", gains: tuple[float, float] | None = None
+) -> PlantNodeConfig:
     from plant_emulator.plant import DEFAULT_PLANT_STEP_S
 
-    return PlantNodeConfig(mode=args.mode, rate_hz=args.rate, actuator=args.actuator,
-                           plant_step_s=args.plant_step or DEFAULT_PLANT_STEP_S,
-                           command_timeout_s=args.command_timeout, wait_controller_s=args.wait_controller,
-                           dbc=args.dbc, controller_label=controller_label, gains_label=gains)
+    return PlantNodeConfig(
+        mode=args.mode,
+        rate_hz=args.rate,
+        actuator=args.actuator,
+        plant_step_s=args.plant_step or DEFAULT_PLANT_STEP_S,
+        command_timeout_s=args.command_timeout,
+        wait_controller_s=args.wait_controller,
+        dbc=args.dbc,
+        controller_label=controller_label,
+        gains_label=gains,
+    )
 
 
 def add_dbc_argument(parser: argparse.ArgumentParser) -> None:
@@ -80,16 +96,34 @@ def add_dbc_argument(parser: argparse.ArgumentParser) -> None:
 def add_plant_node_arguments(parser: argparse.ArgumentParser) -> None:
     from abs_hil.cli.common import positive_float
 
-    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
-                        help="lockstep: wait for each cycle's command; realtime: step against the wall clock")
+    parser.add_argument(
+        "--mode",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="lockstep: wait for each cycle's command; realtime: step against the wall clock",
+    )
     parser.add_argument("--rate", type=positive_float, default=1000.0, metavar="HZ", help="cycle rate (default 1000)")
-    parser.add_argument("--command-timeout", type=positive_float, default=0.01, metavar="S",
-                        help="realtime: fall back to base braking after this long without a valid command")
-    parser.add_argument("--wait-controller", type=float, default=5.0, metavar="S",
-                        help="wait this long for a controller's status frame before the stop starts")
+    parser.add_argument(
+        "--command-timeout",
+        type=positive_float,
+        default=0.01,
+        metavar="S",
+        help="realtime: fall back to base braking after this long without a valid command",
+    )
+    parser.add_argument(
+        "--wait-controller",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="wait this long for a controller's status frame before the stop starts",
+    )
 
 
 def add_controller_node_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--watchdog-cycles", type=int, default=3, metavar="N",
-                        help="go passive after N control periods without a valid sensor cycle (default 3)")
-
+    parser.add_argument(
+        "--watchdog-cycles",
+        type=int,
+        default=3,
+        metavar="N",
+        help="go passive after N control periods without a valid sensor cycle (default 3)",
+    )

@@ -22,9 +22,12 @@ from plant_emulator.process import LISTEN, PlantNode
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("plant", help="run the plant emulator on a CAN bus",
-                            description="Simulate the vehicle through one stop on the bus, publishing sensor "
-                                        "frames each cycle and applying the controller's commands.")
+    parser = sub.add_parser(
+        "plant",
+        help="run the plant emulator on a CAN bus",
+        description="Simulate the vehicle through one stop on the bus, publishing sensor "
+        "frames each cycle and applying the controller's commands.",
+    )
     add_bus_arguments(parser)
     add_plant_arguments(parser)
     add_plant_node_arguments(parser)
@@ -36,13 +39,17 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def plant_text(plant: dict) -> str:
     lost = plant["abs_lost_at_s"]
-    lines = [f"  plant             {plant['mode']} at {plant['rate_hz']:g} Hz, {plant['steps']} steps; "
-             f"missing commands {plant['missing_commands']}, late steps {plant['late_steps']}, "
-             f"rejected frames {plant['rejected_total']}"]
+    lines = [
+        f"  plant             {plant['mode']} at {plant['rate_hz']:g} Hz, {plant['steps']} steps; "
+        f"missing commands {plant['missing_commands']}, late steps {plant['late_steps']}, "
+        f"rejected frames {plant['rejected_total']}"
+    ]
     if lost is not None:
         regained = plant["abs_regained_at_s"]
-        lines.append(f"  ABS LOST          at t = {lost:.3f} s (base braking for {plant['base_braking_cycles']} cycles"
-                     + (f", regained at t = {regained:.3f} s)" if regained is not None else ")"))
+        lines.append(
+            f"  ABS LOST          at t = {lost:.3f} s (base braking for {plant['base_braking_cycles']} cycles"
+            + (f", regained at t = {regained:.3f} s)" if regained is not None else ")")
+        )
     return "\n".join(lines)
 
 

@@ -23,18 +23,26 @@ from abs_hil.runner import NodeFailed, run_in_processes, run_in_threads
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("run", help="run plant and controller on a bus through one stop",
-                            description="Start the plant emulator and the controller service on one bus "
-                                        "(as threads on the in-process virtual bus, the default; as separate "
-                                        "processes on any other), run one stop and print its KPIs.")
+    parser = sub.add_parser(
+        "run",
+        help="run plant and controller on a bus through one stop",
+        description="Start the plant emulator and the controller service on one bus "
+        "(as threads on the in-process virtual bus, the default; as separate "
+        "processes on any other), run one stop and print its KPIs.",
+    )
     add_bus_arguments(parser)
     add_plant_arguments(parser)
     add_controller_arguments(parser)
     add_plant_node_arguments(parser)
     add_controller_node_arguments(parser)
     add_dbc_argument(parser)
-    parser.add_argument("--timeout", type=float, default=300.0, metavar="S",
-                        help="give up (and kill the nodes) after this many seconds (default 300)")
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=300.0,
+        metavar="S",
+        help="give up (and kill the nodes) after this many seconds (default 300)",
+    )
     parser.add_argument("--format", choices=("text", "json"), default="text")
     parser.set_defaults(func=run)
 

@@ -18,6 +18,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     add_plant_arguments(parser)
     add_controller_arguments(parser)
+    parser.add_argument(
+        "--quantise",
+        action="store_true",
+        help="pass measurements and commands through the DBC's encoding, as the bus does",
+    )
     parser.add_argument("--out", metavar="CSV", help="write the time series (one row per control period)")
     parser.add_argument("--plot", metavar="PNG", help="write the paper-style figure of the run")
     parser.add_argument("--format", choices=("text", "json"), default="text")
@@ -32,6 +37,7 @@ def run_config(args: argparse.Namespace) -> RunConfig:
         control_period_s=args.control_period,
         plant_step_s=args.plant_step or DEFAULT_PLANT_STEP_S,
         tire_model_error=args.tire_model_error,
+        quantise=args.quantise,
     )
 
 

@@ -1,0 +1,70 @@
+"""Running commands in a private network namespace (udp_multicast on its own loopback)
+and in vcan-vm (real SocketCAN): helpers and skip conditions for the tests."""
+
+from __future__ import annotations
+
+import functools
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GROUP = "239.74.163.2"
+NETNS_SETUP = "ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo; "
+VCAN_VM = Path(os.environ.get("VCAN_VM", ROOT.parent / "shared" / "tools" / "vcan-vm" / "vcan-vm"))
+ABS_HIL = f"{sys.executable} -m abs_hil"
+
+
+@functools.cache
+def netns_reason() -> str | None:
+    """Why a private network namespace cannot be used here, or None."""
+    if not shutil.which("unshare") or not shutil.which("ip"):
+        return "unshare or ip (util-linux, iproute2) not installed"
+    p = subprocess.run(["unshare", "-n", "sh", "-c", NETNS_SETUP + "true"], capture_output=True, text=True)
+    return None if p.returncode == 0 else f"cannot make a private network namespace: {p.stderr.strip()}"
+
+
+needs_netns = pytest.mark.skipif(netns_reason() is not None, reason=str(netns_reason()))
+
+
+def in_netns(script: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    """Run a shell script inside a fresh private network namespace (never the host's)."""
+    return subprocess.run(
+        ["unshare", "-n", "sh", "-c", NETNS_SETUP + script],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=timeout,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+
+
+@functools.cache
+def vcan_reason() -> str | None:
+    """Why vcan-vm cannot run here, or None."""
+    if not VCAN_VM.is_file():
+        return f"vcan-vm not found at {VCAN_VM}"
+    missing = [tool for tool in ("linux", "insmod", "ip", "candump") if not shutil.which(tool)]
+    if missing:
+        return f"vcan-vm needs {', '.join(missing)} (apt-get install user-mode-linux kmod iproute2 can-utils)"
+    return None
+
+
+needs_vcan = pytest.mark.skipif(vcan_reason() is not None, reason=str(vcan_reason()))
+
+
+def in_vcan_vm(script: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    """Run a bash script inside vcan-vm, next to a real vcan0."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLCONFIGDIR": "/tmp"}
+    return subprocess.run(
+        [str(VCAN_VM), "--timeout", str(int(timeout)), "--", "bash", "-c", script],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=timeout + 60,
+        env=env,
+    )

@@ -1,0 +1,181 @@
+"""Plant and controller over a bus in one process (python-can's virtual interface):
+lockstep equivalence with the offline loop, rejections, watchdog, run after run."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+
+import can
+import pytest
+
+from abs_hil import codec as c
+from abs_hil.bus import BusSpec, open_bus
+from abs_hil.controllers.base import BrakeCommand
+from abs_hil.runner import run_in_threads
+from abs_hil.service import LISTEN, ControllerService, ServiceConfig
+from abs_hil.simulation import RunConfig, controller_config, default_gains, simulate
+from conftest import scenario
+from plant_emulator.process import PlantNode, PlantNodeConfig
+
+
+def service_cfg(name: str, algo: str = "smc-ndob") -> ServiceConfig:
+    sc = scenario(name)
+    gains = default_gains(sc, algo)
+    return ServiceConfig(algo=algo, controller=controller_config(sc, RunConfig(controller=algo), gains))
+
+
+@pytest.mark.parametrize(("name", "algo"), [("high_mu", "smc-ndob"), ("low_mu", "smc-ndob"), ("high_mu", "smc")])
+def test_lockstep_over_the_bus_equals_the_quantised_offline_loop(name: str, algo: str) -> None:
+    outcome = run_in_threads(scenario(name), service_cfg(name, algo), PlantNodeConfig(), threading.Event())
+    assert outcome.ok
+    bus = outcome.summary
+    offline = simulate(scenario(name), RunConfig(controller=algo, quantise=True)).summary()
+    for key in ("bd_m", "ise", "iaca_nm", "stop_time_s", "wheel_lock", "ise_per_wheel"):
+        assert bus[key] == offline[key], key
+    plain = simulate(scenario(name), RunConfig(controller=algo)).summary()
+    assert bus["bd_m"] == pytest.approx(plain["bd_m"], rel=1e-3)
+    node = bus["controller_node"]
+    assert node["rejected_total"] == 0 and node["cycles"] == bus["plant"]["steps"] + 1
+    assert bus["plant"]["missing_commands"] == 0 and bus["plant"]["abs_lost_at_s"] is None
+
+
+class Harness:
+    """A controller service on a private virtual channel, plus a handle to talk to it."""
+
+    def __init__(self, watchdog_cycles: int = 3) -> None:
+        self.spec = BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}")
+        self.codec = c.Codec()
+        cfg = service_cfg("high_mu")
+        cfg = ServiceConfig(algo=cfg.algo, controller=cfg.controller, watchdog_cycles=watchdog_cycles)
+        self.service = ControllerService(open_bus(self.spec, [self.codec.frame_id(n) for n in LISTEN]), cfg)
+        self.peer = open_bus(self.spec)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.service.serve, args=(self.stop,), daemon=True)
+
+    def __enter__(self) -> Harness:
+        self.thread.start()
+        self.peer.send(self.codec.encode("RunControl", {"Command": 1, "RunId": 7}))
+        self.peer.send(c.driver_demand_frame(self.codec, (2500.0, 2500.0, 1500.0, 1500.0)))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(2)
+        self.service.bus.shutdown()
+        self.peer.shutdown()
+
+    def cycle(self, step: int, corrupt: int | None = None) -> None:
+        frames = c.sensor_frames(self.codec, step, (100.0,) * 4, 36.0, -9.0, (3000.0, 3000.0, 2400.0, 2400.0))
+        if corrupt is not None:
+            data = bytearray(frames[corrupt].data)
+            data[4] ^= 0xFF
+            frames[corrupt].data = data
+        for f in frames:
+            self.peer.send(f)
+
+    def commands(self, timeout: float = 0.5) -> list[can.Message]:
+        out, deadline = [], time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = self.peer.recv(0.05)
+            if m is not None and m.arbitration_id == self.codec.frame_id("BrakeTorqueCommand"):
+                out.append(m)
+        return out
+
+
+def test_a_corrupt_sensor_frame_is_counted_and_no_command_follows() -> None:
+    with Harness() as h:
+        h.cycle(0)
+        assert len(h.commands()) == 1
+        h.cycle(1, corrupt=3)  # VehicleReference with a bad CRC
+        assert h.commands() == []
+        h.cycle(2, corrupt=0)  # WheelLoads corrupted: the cycle is incomplete
+        assert h.commands() == []
+    s = h.service.summary()
+    assert s["rejections"][c.CRC] == 2 and s["incomplete_cycles"] == 1 and s["commands_sent"] == 1
+
+
+def test_a_third_node_on_our_command_id_is_detected() -> None:
+    with Harness() as h:
+        h.peer.send(c.torque_command_frame(c.Codec(), 0, BrakeCommand((0.0,) * 4)))
+        h.cycle(0)
+        h.commands()
+    assert h.service.summary()["foreign_sender_on_command_ids"] == 1
+
+
+def test_watchdog_goes_passive_and_recovers() -> None:
+    with Harness(watchdog_cycles=200) as h:  # 200 control periods: 0.2 s
+        h.cycle(0)
+        assert len(h.commands(0.05)) == 1
+        assert h.service.state == "active"
+        time.sleep(0.4)
+        assert h.service.state == "passive"
+        h.cycle(1)
+        assert len(h.commands(0.05)) == 1
+        assert h.service.state == "active"
+    assert h.service.summary()["passive_episodes"] == 1
+
+
+def test_the_plant_never_applies_a_rejected_command() -> None:
+    """A third node floods spoofed commands with bad E2E; the stop is the same as without."""
+    spec = BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}")
+    stop_spoof = threading.Event()
+
+    def spoof() -> None:
+        bus, codec = open_bus(spec), c.Codec()
+        while not stop_spoof.is_set():
+            f = c.torque_command_frame(codec, 0, BrakeCommand((4000.0,) * 4))
+            f.data = bytes([f.data[0] ^ 0x55, *f.data[1:]])
+            bus.send(f)
+            time.sleep(0.0005)
+        bus.shutdown()
+
+    thread = threading.Thread(target=spoof, daemon=True)
+    thread.start()
+    try:
+        outcome = run_in_threads(
+            scenario("low_mu"), service_cfg("low_mu"), PlantNodeConfig(), threading.Event(), channel=spec.channel
+        )
+    finally:
+        stop_spoof.set()
+        thread.join(2)
+    plant = outcome.summary["plant"]
+    assert plant["rejections"][c.CRC] > 100
+    clean = simulate(scenario("low_mu"), RunConfig(quantise=True)).summary()
+    assert outcome.summary["bd_m"] == clean["bd_m"] and outcome.summary["iaca_nm"] == clean["iaca_nm"]
+
+
+def test_base_braking_when_no_controller_answers() -> None:
+    spec = BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}")
+    bus = open_bus(spec)
+    try:
+        cfg = PlantNodeConfig(lockstep_timeout_s=0.05, wait_controller_s=0.0)
+        result = PlantNode(bus, scenario("low_mu"), cfg).run()
+    finally:
+        bus.shutdown()
+    plant = result.summary()["plant"]
+    assert plant["abs_lost_at_s"] == 0.0 and plant["base_braking_cycles"] == plant["steps"] + 1
+    assert result.kpis.wheel_lock
+
+
+def test_one_service_serves_run_after_run() -> None:
+    spec = BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}")
+    codec = c.Codec()
+    service = ControllerService(open_bus(spec, [codec.frame_id(n) for n in LISTEN]), service_cfg("low_mu"), codec)
+    stop = threading.Event()
+    thread = threading.Thread(target=service.serve, args=(stop,), daemon=True)
+    thread.start()
+    results = []
+    try:
+        for _ in range(2):
+            bus = open_bus(spec)
+            results.append(PlantNode(bus, scenario("low_mu"), PlantNodeConfig()).run())
+            bus.shutdown()
+    finally:
+        stop.set()
+        thread.join(2)
+        service.bus.shutdown()
+    assert service.runs_started == 2
+    assert results[0].summary()["bd_m"] == results[1].summary()["bd_m"]
+    assert results[0].kpis.ise == results[1].kpis.ise

@@ -1,0 +1,195 @@
+"""The bus contract and its codec: parsing, round trips, E2E and counted rejections."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from abs_hil import codec as c
+from abs_hil.cli.busload import bus_load, frame_bits
+from abs_hil.controllers.base import BrakeCommand, Measurement
+
+ROOT = Path(__file__).resolve().parents[1]
+DBC = ROOT / "dbc" / "abs_hil.dbc"
+
+
+def test_cantools_dump_parses_the_dbc_cleanly() -> None:
+    p = subprocess.run([sys.executable, "-m", "cantools", "dump", str(DBC)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert "WheelSpeedsFront" in p.stdout and p.stderr == ""
+
+
+def test_every_message_is_e2e_protected_with_cycle_times() -> None:
+    db = c.load_database(DBC)
+    for msg in db.messages:
+        names = [s.name for s in msg.signals]
+        assert names[:2] == ["CRC", "Counter"]
+        assert msg.get_signal_by_name("CRC").start == 0 and msg.get_signal_by_name("Counter").start == 8
+        assert msg.length == 8
+        assert msg.cycle_time or msg.name == "RunControl"
+
+
+def test_bus_load_at_1khz_is_at_most_70_percent() -> None:
+    report = bus_load(c.load_database(DBC), 1000.0, 1e6)
+    assert report["total_worst_pct"] <= 70.0
+    assert frame_bits(8, worst_case=True) == 135 and frame_bits(8, worst_case=False) == 111
+
+
+wheel_speed = st.floats(0.0, 255.99)
+speed = st.floats(0.0, 127.99)
+accel = st.floats(-65.0, 65.0)
+load = st.floats(0.0, 8191.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.tuples(wheel_speed, wheel_speed, wheel_speed, wheel_speed),
+    speed,
+    accel,
+    st.tuples(load, load, load, load),
+    st.integers(0, 10**6),
+)
+def test_sensor_cycle_round_trip_within_half_a_bit(omega, v, a, fz, step) -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    assembler = c.SensorAssembler(0.001)
+    assembler.feed(rx.decode(c.driver_demand_frame(tx, (2500.0, 2500.0, 1500.0, 1500.0))))
+    out = None
+    for frame in c.sensor_frames(tx, step, omega, v, a, fz):
+        out = assembler.feed(rx.decode(frame))
+    assert out is not None and rx.rejected == 0
+    m, counter, _ = out
+    assert all(abs(x - y) <= 0.5 / 4096 + 1e-12 for x, y in zip(m.omega, omega, strict=True))
+    assert abs(m.v_ref - v) <= 0.5 / 8192 + 1e-12
+    assert abs(m.a_ref - a) <= 0.001 + 1e-12
+    assert all(abs(x - y) <= 0.5 for x, y in zip(m.fz, fz, strict=True))
+    assert m.t == pytest.approx((step % 65536) * 0.001)
+    assert m.driver_torque == (2500.0, 2500.0, 1500.0, 1500.0)
+    assert counter == tx.last_tx_counter("VehicleReference")
+
+
+@given(st.tuples(*[st.floats(-100.0, 5000.0)] * 4), st.integers(0, 15))
+def test_torque_command_round_trip_rounds_and_saturates(torques, sensor_counter) -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    d = rx.decode(c.torque_command_frame(tx, sensor_counter, BrakeCommand(torques)))
+    assert d is not None and d.signals["SensorCounter"] == sensor_counter
+    for got, want in zip(c.command_torques(d), torques, strict=True):
+        assert got == min(max(round(want), 0), 4095)
+
+
+def fresh_frame(tx: c.Codec) -> can.Message:
+    return c.sensor_frames(tx, 1, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)[1]
+
+
+@pytest.mark.parametrize("byte", range(8))
+def test_any_corrupted_byte_is_rejected_as_bad_crc(byte: int) -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frame = fresh_frame(tx)
+    data = bytearray(frame.data)
+    data[byte] ^= 0x10
+    frame.data = data
+    assert rx.decode(frame) is None
+    assert rx.rejections[c.CRC] == 1
+
+
+def test_repeated_and_skipped_counters_are_rejected_then_resync() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frames = [fresh_frame(tx) for _ in range(8)]
+    assert rx.decode(frames[0]) is not None
+    assert rx.decode(frames[0]) is None and rx.rejections[c.REPEATED] == 1
+    assert rx.decode(frames[2]) is not None and rx.lost == 1  # one lost frame: tolerated, counted
+    assert rx.decode(frames[5]) is None and rx.rejections[c.SKIPPED] == 1  # two lost: rejected
+    assert rx.decode(frames[6]) is not None  # back in sequence after the skip
+    assert rx.accepted == 3
+
+
+def test_counter_wraps_after_15() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    assert all(rx.decode(fresh_frame(tx)) is not None for _ in range(40))
+    assert rx.rejected == 0
+
+
+def test_wrong_dlc_is_rejected() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frame = fresh_frame(tx)
+    frame.data, frame.dlc = frame.data[:6], 6
+    assert rx.decode(frame) is None and rx.rejections[c.DLC] == 1
+
+
+def test_out_of_range_value_with_a_valid_crc_is_rejected() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frame = tx.encode(
+        "ValveModeCommand",
+        {"SensorCounter": 0, "ValveMode_FL": 0, "ValveMode_FR": 0, "ValveMode_RL": 0, "ValveMode_RR": 0},
+    )
+    data = bytearray(frame.data)
+    data[2] |= 0x03  # ValveMode_FL = 3: no such mode
+    frame.data = c.apply_profile2_crc(bytes(data), tx._data_ids["ValveModeCommand"][data[1] & 0x0F])
+    assert rx.decode(frame) is None and rx.rejections[c.RANGE] == 1
+
+
+def test_unknown_ids_are_counted_not_rejected() -> None:
+    rx = c.Codec(DBC)
+    assert rx.decode(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False)) is None
+    assert rx.decode(can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=True)) is None
+    assert rx.foreign == 2 and rx.rejected == 0
+
+
+def test_incomplete_cycle_is_never_filled_in() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    assembler = c.SensorAssembler(0.001)
+    assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
+    frames = c.sensor_frames(tx, 1, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)
+    for frame in frames[1:]:  # WheelLoads lost
+        assert assembler.feed(rx.decode(frame)) is None
+    assert assembler.incomplete == 1
+
+
+def test_quantiser_matches_the_codec_path() -> None:
+    q = c.Quantiser(DBC)
+    m = Measurement(
+        0.123,
+        (100.00001, 99.5, 80.3, 80.2),
+        35.123456,
+        -9.1234,
+        (3800.4, 3800.6, 1500.2, 1499.9),
+        (2500.0, 2500.0, 1500.0, 1500.0),
+    )
+    out = q.measurement(m)
+    assert out.t == m.t
+    assert out.fz == (3800.0, 3801.0, 1500.0, 1500.0)
+    assert q.command(BrakeCommand((1.4, 1.6, 4000.2, -3.0))).brake_torque == (1.0, 2.0, 4000.0, 0.0)
+
+
+def dbc_without(text: str, tmp_path: Path) -> Path:
+    lines = [line for line in DBC.read_text().splitlines() if text not in line]
+    out = tmp_path / "broken.dbc"
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
+def test_dbc_lacking_a_signal_is_named(tmp_path: Path) -> None:
+    with pytest.raises(c.DbcError, match="lacks signal 'WheelLoad_RR'"):
+        c.load_database(dbc_without("SG_ WheelLoad_RR", tmp_path))
+
+
+def test_dbc_lacking_a_message_is_named(tmp_path: Path) -> None:
+    text = DBC.read_text()
+    start = text.index("BO_ 259 WheelLoads")
+    end = text.index("\n\n", start)
+    broken = tmp_path / "no_loads.dbc"
+    broken.write_text(text[:start] + text[end + 2 :].replace("BO_ 259 ", "BO_ 999 "))
+    with pytest.raises(c.DbcError, match="message 'WheelLoads' is missing"):
+        c.load_database(broken)
+
+
+def test_not_a_dbc(tmp_path: Path) -> None:
+    bad = tmp_path / "junk.dbc"
+    bad.write_text("this is not a dbc\n")
+    with pytest.raises(c.DbcError, match=r"junk\.dbc"):
+        c.load_database(bad)

@@ -1,0 +1,93 @@
+"""Over real SocketCAN vcan0 inside vcan-vm: plant and controller as two processes,
+can-utils' candump sees the frames and cantools decodes them; a missing interface is
+a one-line error that says how to create it."""
+
+from __future__ import annotations
+
+import json
+import re
+import textwrap
+from pathlib import Path
+
+import pytest
+from netns import ABS_HIL, ROOT, in_vcan_vm, needs_vcan
+
+pytestmark = needs_vcan
+
+SHORT = """\
+name: short
+description: A short stop for slow buses, 60 -> 30 km/h
+initial_speed_kmh: 60
+exit_speed_kmh: 30
+road: {mu: 1.0}
+driver: {brake_torque_front_nm: 2500, brake_torque_rear_nm: 1500}
+gains: {smc: [54, 24], smc-ndob: [17, 12]}
+"""
+
+
+@pytest.fixture(scope="module")
+def vcan_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One vcan-vm boot: a recorded run over vcan0, its decode, and the missing-interface error."""
+    out = tmp_path_factory.mktemp("vcan")
+    (out / "short.yaml").write_text(SHORT)
+    script = textwrap.dedent(f"""\
+        set -u
+        cd {out}
+        candump -L vcan0 > candump.log & CD=$!
+        sleep 0.3
+        {ABS_HIL} run --iface vcan0 --scenario short.yaml --algo smc-ndob --format json > run.json 2> run.err
+        echo $? > run.rc
+        sleep 0.3; kill $CD
+        {ABS_HIL.split(" -m ")[0]} -m cantools decode {ROOT}/dbc/abs_hil.dbc < candump.log > decoded.txt 2> decode.err
+        echo $? > decode.rc
+        {ABS_HIL} controller --iface vcan7 > novcan.out 2> novcan.err
+        echo $? > novcan.rc
+    """)
+    p = in_vcan_vm(script)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return out
+
+
+def test_run_over_vcan0_equals_the_quantised_offline_loop(vcan_run: Path) -> None:
+    from abs_hil.simulation import RunConfig, simulate
+    from plant_emulator.scenario import load_scenario
+
+    assert (vcan_run / "run.rc").read_text().strip() == "0", (vcan_run / "run.err").read_text()
+    run = json.loads((vcan_run / "run.json").read_text())
+    offline = simulate(load_scenario(str(vcan_run / "short.yaml")), RunConfig(quantise=True)).summary()
+    for key in ("bd_m", "ise", "iaca_nm"):
+        assert run[key] == offline[key], key
+    assert run["nodes_ok"] and run["plant"]["missing_commands"] == 0
+
+
+def test_candump_sees_every_cycle(vcan_run: Path) -> None:
+    run = json.loads((vcan_run / "run.json").read_text())
+    lines = (vcan_run / "candump.log").read_text().splitlines()
+    ids = [re.match(r"\(\d+\.\d+\) vcan0 ([0-9A-F]{3})#", line).group(1) for line in lines]
+    cycles = run["plant"]["steps"] + 1
+    assert ids.count("102") == cycles  # VehicleReference, once per cycle
+    assert ids.count("080") == cycles  # one brake command per cycle
+    assert ids.count("050") == 2  # RunControl start and stop
+
+
+def test_cantools_decodes_the_candump_log(vcan_run: Path) -> None:
+    assert (vcan_run / "decode.rc").read_text().strip() == "0", (vcan_run / "decode.err").read_text()
+    decoded = (vcan_run / "decoded.txt").read_text()
+    for name in (
+        "WheelSpeedsFront(",
+        "VehicleReference(",
+        "WheelLoads(",
+        "BrakeTorqueCommand(",
+        "ControllerStatus(",
+        "PlantStatus(",
+        "RunControl(",
+    ):
+        assert name in decoded
+    assert "Command: start" in decoded and "ControllerState: active" in decoded
+
+
+def test_missing_interface_says_how_to_create_it(vcan_run: Path) -> None:
+    assert (vcan_run / "novcan.rc").read_text().strip() == "2"
+    err = (vcan_run / "novcan.err").read_text().strip()
+    assert len(err.splitlines()) == 1
+    assert "ip link add dev vcan7 type vcan" in err and "modprobe vcan" in err
