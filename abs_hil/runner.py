@@ -168,11 +168,11 @@ def run_in_processes(
             env=env,
             start_new_session=True,
         )
-        plant_out, plant_err = _wait(plant, stop, timeout_s)
+        plant_out, plant_err = _wait("plant", plant, stop, timeout_s)
         if controller.poll() is not None:
             failures.append(f"controller exited early with code {controller.returncode}")
         controller.send_signal(signal.SIGINT)
-        ctrl_out, ctrl_err = _wait(controller, threading.Event(), 10.0)
+        ctrl_out, ctrl_err = _wait("controller", controller, threading.Event(), 10.0)
     finally:
         for proc in (plant, controller):
             if proc is not None and proc.poll() is None:
@@ -190,7 +190,7 @@ def run_in_processes(
     return RunOutcome(summary, failures)
 
 
-def _wait(proc: subprocess.Popen, stop: threading.Event, timeout_s: float) -> tuple[str, str]:
+def _wait(name: str, proc: subprocess.Popen, stop: threading.Event, timeout_s: float) -> tuple[str, str]:
     """Wait for a child, forwarding a stop request as SIGINT; kill it past the timeout."""
     deadline_checks = max(1, int(timeout_s / 0.1))
     for _ in range(deadline_checks):
@@ -202,4 +202,4 @@ def _wait(proc: subprocess.Popen, stop: threading.Event, timeout_s: float) -> tu
                 stop.clear()
     proc.kill()
     proc.communicate()
-    raise NodeFailed(f"{proc.args[3]} did not finish within {timeout_s:g} s and was killed")
+    raise NodeFailed(f"{name} did not finish within {timeout_s:g} s and was killed")

@@ -12,6 +12,21 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The JSON keys the issue promises from simulate and run alike.
+SUMMARY_KEYS = (
+    "scenario",
+    "controller",
+    "actuator",
+    "bd_m",
+    "bd_min_m",
+    "ise",
+    "ise_per_wheel",
+    "iaca_nm",
+    "stop_time_s",
+    "sim_s",
+    "wall_s",
+    "wheel_lock",
+)
 
 
 def abs_hil(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -38,20 +53,7 @@ def test_simulate_json_has_the_promised_keys(tmp_path: Path) -> None:
     )
     assert p.returncode == 0, p.stderr
     summary = json.loads(p.stdout)
-    for key in (
-        "scenario",
-        "controller",
-        "actuator",
-        "bd_m",
-        "bd_min_m",
-        "ise",
-        "ise_per_wheel",
-        "iaca_nm",
-        "stop_time_s",
-        "sim_s",
-        "wall_s",
-        "wheel_lock",
-    ):
+    for key in SUMMARY_KEYS:
         assert key in summary
     assert summary["scenario"] == "high_mu" and summary["controller"] == "smc-ndob"
     assert len(summary["ise_per_wheel"]) == 4
@@ -167,20 +169,7 @@ def test_run_on_the_embedded_default_bus() -> None:
     p = abs_hil("run", "--scenario", "low_mu", "--format", "json")
     assert p.returncode == 0, p.stderr
     s = json.loads(p.stdout)
-    for key in (
-        "scenario",
-        "controller",
-        "actuator",
-        "bd_m",
-        "bd_min_m",
-        "ise",
-        "ise_per_wheel",
-        "iaca_nm",
-        "stop_time_s",
-        "sim_s",
-        "wall_s",
-        "wheel_lock",
-    ):
+    for key in SUMMARY_KEYS:
         assert key in s
     assert s["nodes_ok"] and s["plant"]["mode"] == "lockstep" and s["controller_node"]["cycles"] > 0
 
