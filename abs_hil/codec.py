@@ -178,6 +178,15 @@ class Codec:
         self.last_rejection: str | None = None
         self.lost = 0  # frames missing between two accepted ones (counter gaps within MaxDeltaCounter)
 
+    def warm_up(self) -> None:
+        """Encode, protect, check and decode one frame of every message once, so that the
+        first real frame pays no one-off set-up cost (a millisecond or more per message)."""
+        for msg in self.db.messages:
+            values = {sig.name: (sig.minimum or 0.0) for sig in msg.signals}
+            data = apply_profile2_crc(msg.encode(values, strict=False), self._data_ids[msg.name][0])
+            check_profile2_crc(data, self._data_ids[msg.name][0])
+            msg.decode(data, decode_choices=False)
+
     def frame_id(self, name: str) -> int:
         return self._by_name[name].frame_id
 

@@ -13,16 +13,57 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 import uuid
 from dataclasses import dataclass, field
 
 from abs_hil.bus import BusSpec, open_bus
 from abs_hil.codec import Codec
+from abs_hil.logs import RecordStats, open_writer, record
 from abs_hil.service import LISTEN as CONTROLLER_LISTEN
 from abs_hil.service import ControllerService, ServiceConfig
 from plant_emulator.process import LISTEN as PLANT_LISTEN
 from plant_emulator.process import PlantNode, PlantNodeConfig
 from plant_emulator.scenario import Scenario
+
+
+class Recording:
+    """A logger thread recording the run's bus to a file (python-can's writer for its suffix)."""
+
+    def __init__(self, spec: BusSpec, path: str | None, dbc: str | None) -> None:
+        self.path = path
+        self.stats: RecordStats | None = None
+        self.error: str | None = None
+        if path is None:
+            return
+        open_writer(path).stop()  # a path that cannot be written fails before any node starts
+        self._bus = open_bus(spec)
+        self._codec = Codec(dbc)
+        self._stop = threading.Event()
+        ready = threading.Event()
+        self._thread = threading.Thread(target=self._record, args=(ready,), name="abs-hil-log", daemon=True)
+        self._thread.start()
+        ready.wait(5.0)
+
+    def _record(self, ready: threading.Event) -> None:
+        try:
+            self.stats = record(self._bus, self.path, self._stop, self._codec, ready=ready)
+        except Exception as exc:  # the run goes on; the summary says the log failed
+            self.error = f"{type(exc).__name__}: {exc}"
+            ready.set()
+
+    def finish(self) -> dict | None:
+        """Stop recording (after the bus has gone quiet for a moment) and summarise."""
+        if self.path is None:
+            return None
+        time.sleep(0.1)
+        self._stop.set()
+        self._thread.join(10.0)
+        self._bus.shutdown()
+        out = {"path": self.path, **(self.stats.summary() if self.stats else {})}
+        if self.error:
+            out["error"] = self.error
+        return out
 
 
 class NodeFailed(Exception):
@@ -54,9 +95,11 @@ def run_in_threads(
     plant_cfg: PlantNodeConfig,
     stop: threading.Event,
     channel: str | None = None,
+    log_path: str | None = None,
 ) -> RunOutcome:
     """Both nodes as threads on a private python-can ``virtual`` channel."""
-    spec = BusSpec("virtual", channel or f"abs-hil-{uuid.uuid4().hex[:8]}")
+    spec = BusSpec("virtual", channel or f"abs-hil-{uuid.uuid4().hex[:8]}-run")
+    recording = Recording(spec, log_path, plant_cfg.dbc)
     codec_c, codec_p = Codec(service_cfg.dbc), Codec(plant_cfg.dbc)
     bus_c = open_bus(spec, [codec_c.frame_id(n) for n in CONTROLLER_LISTEN])
     bus_p = open_bus(spec, [codec_p.frame_id(n) for n in PLANT_LISTEN])
@@ -81,6 +124,7 @@ def run_in_threads(
         bus_p.shutdown()
     summary = _label(result.summary(), service_cfg)
     summary["controller_node"] = service.summary()
+    summary["log"] = recording.finish()
     return RunOutcome(summary, failures)
 
 
@@ -146,9 +190,11 @@ def run_in_processes(
     plant_cfg: PlantNodeConfig,
     stop: threading.Event,
     timeout_s: float,
+    log_path: str | None = None,
 ) -> RunOutcome:
-    """Controller and plant as two OS processes on the given bus."""
+    """Controller and plant as two OS processes on the given bus (the log recorded here)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    recording = Recording(spec, log_path, plant_cfg.dbc)
     failures: list[str] = []
     controller = subprocess.Popen(
         _child_command("controller", controller_args(spec, scenario_arg, service_cfg)),
@@ -178,9 +224,11 @@ def run_in_processes(
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.wait()
+        log_summary = recording.finish()
     if plant.returncode != 0:
         raise NodeFailed(f"plant failed (exit {plant.returncode}): {_last_line(plant_err)}")
     summary = _label(json.loads(plant_out), service_cfg)
+    summary["log"] = log_summary
     if controller.returncode == 0 and not failures:
         summary["controller_node"] = json.loads(ctrl_out)
     else:

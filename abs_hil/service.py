@@ -13,6 +13,7 @@ import gc
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import can
@@ -75,9 +76,13 @@ class ControllerService:
         self.plant_mode = "realtime"  # as the plant announces it in PlantStatus
 
     # --- the loop -------------------------------------------------------------------
-    def serve(self, stop: threading.Event) -> None:
-        """Serve until ``stop`` is set; the cyclic GC runs only between runs."""
+    def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
+        """Serve until ``stop`` is set; the cyclic GC runs only between runs. ``ready`` is
+        called once the service can answer at once (after the start-up collection)."""
+        self.codec.warm_up()
         with no_gc_pauses():
+            if ready is not None:
+                ready()
             self._serve(stop)
 
     def _serve(self, stop: threading.Event) -> None:
@@ -202,6 +207,7 @@ class ControllerService:
             "incomplete_cycles": self.assembler.incomplete,
             "rejections": {cause: self.codec.rejections.get(cause, 0) for cause in c.REJECTION_CAUSES},
             "rejected_total": self.codec.rejected,
+            "frames_lost_by_counter": self.codec.lost,
             "foreign_frames": self.codec.foreign,
             "foreign_sender_on_command_ids": self.faults_seen["foreign_sender"],
             "send_errors": self.send_errors,

@@ -118,10 +118,9 @@ class Recorder:
 
 
 def result_from(
-    scenario: Scenario, cfg: RunConfig, gains: tuple[float, float] | None, recorder: Recorder, wall_s: float
+    scenario: Scenario, cfg: RunConfig, gains: tuple[float, float] | None, series: dict[str, np.ndarray], wall_s: float
 ) -> RunResult:
-    """KPIs of a recorded stop, the same whether it ran offline or over a bus."""
-    series = recorder.series()
+    """KPIs of a recorded stop, the same whether it ran offline, over a bus, or from a log."""
     kpis = compute_kpis(
         series["t"], series["vx"], series["slip"], series["slip_ref"], series["brake_torque"], scenario.exit_speed_mps
     )
@@ -150,4 +149,4 @@ def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
             break
         plant.command(command.brake_torque)
         plant.advance(cfg.control_period_s)
-    return result_from(scenario, cfg, gains, recorder, time.perf_counter() - start)
+    return result_from(scenario, cfg, gains, recorder.series(), time.perf_counter() - start)

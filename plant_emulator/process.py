@@ -170,6 +170,7 @@ class PlantNode:
     def run(self, stop: threading.Event | None = None) -> RunResult:
         """Drive one stop to the exit speed (or the time limit, or ``stop``); return its KPIs."""
         stop = stop or threading.Event()
+        self.codec.warm_up()
         self._wait_for_controller(stop)
         start = time.perf_counter()
         self._run_control("start")
@@ -238,7 +239,7 @@ class PlantNode:
             control_period_s=self.period,
             plant_step_s=self.cfg.plant_step_s,
         )
-        result = result_from(self.scenario, cfg, self.cfg.gains_label, self.recorder, wall_s)
+        result = result_from(self.scenario, cfg, self.cfg.gains_label, self.recorder.series(), wall_s)
         result.extra = {"plant": self.summary()}
         return result
 

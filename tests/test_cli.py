@@ -30,6 +30,9 @@ SUMMARY_KEYS = (
 
 
 def abs_hil(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """The command as a user runs it (a run's log goes to a temporary folder unless cwd is given)."""
+    if args and args[0] == "run" and cwd is None and "--log" not in args:
+        args = (*args, "--no-log")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.run(
         [sys.executable, "-m", "abs_hil", *args], capture_output=True, text=True, cwd=cwd or ROOT, env=env, timeout=300

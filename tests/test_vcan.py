@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import re
+import sys
 import textwrap
 from pathlib import Path
 
@@ -13,6 +14,7 @@ import pytest
 from netns import ABS_HIL, ROOT, in_vcan_vm, needs_vcan
 
 pytestmark = needs_vcan
+PYTHON = sys.executable
 
 SHORT = """\
 name: short
@@ -38,12 +40,26 @@ def vcan_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
         {ABS_HIL} run --iface vcan0 --scenario short.yaml --algo smc-ndob --format json > run.json 2> run.err
         echo $? > run.rc
         sleep 0.3; kill $CD
-        {ABS_HIL.split(" -m ")[0]} -m cantools decode {ROOT}/dbc/abs_hil.dbc < candump.log > decoded.txt 2> decode.err
+        {PYTHON} -m cantools decode {ROOT}/dbc/abs_hil.dbc < candump.log > decoded.txt 2> decode.err
         echo $? > decode.rc
         {ABS_HIL} controller --iface vcan7 > novcan.out 2> novcan.err
         echo $? > novcan.rc
+        mkdir -p cl; (cd cl && exec candump -l vcan0) & CL=$!
+        sleep 0.3
+        {ABS_HIL} run --iface vcan0 --scenario short.yaml --algo smc --log abs.log --format json > run2.json 2> run2.err
+        sleep 0.3; kill $CL; wait $CL 2>/dev/null; cd {out}
+        mv cl/candump-*.log candump_l.log
+        {ABS_HIL} kpi candump_l.log --scenario short.yaml --format json > kpi_candump.json 2> kpi_candump.err
+        {ABS_HIL} decode candump_l.log -o candump_l.csv 2> decode_l.err; echo $? > decode_l.rc
+        candump -L vcan0 > replayed.log & CR=$!
+        sleep 0.3
+        canplayer -I abs.log; echo $? > canplayer.rc
+        sleep 0.3; kill $CR
+        {PYTHON} -m cantools decode {ROOT}/dbc/abs_hil.dbc < abs.log > abs_decoded.txt 2> abs_decode.err
     """)
     p = in_vcan_vm(script)
+    if (out / "abs.log").exists() is False:
+        pytest.fail("the second run did not write its log: " + (out / "run2.err").read_text())
     assert p.returncode == 0, p.stdout + p.stderr
     return out
 
@@ -91,3 +107,24 @@ def test_missing_interface_says_how_to_create_it(vcan_run: Path) -> None:
     err = (vcan_run / "novcan.err").read_text().strip()
     assert len(err.splitlines()) == 1
     assert "ip link add dev vcan7 type vcan" in err and "modprobe vcan" in err
+
+
+def test_a_candump_recording_of_a_run_gives_the_runs_kpis(vcan_run: Path) -> None:
+    run = json.loads((vcan_run / "run2.json").read_text())
+    from_candump = json.loads((vcan_run / "kpi_candump.json").read_text())
+    for key in ("bd_m", "ise", "iaca_nm"):
+        assert from_candump[key] == pytest.approx(run[key], rel=0.005), key
+    assert from_candump["controller"] == "smc"
+    assert (vcan_run / "decode_l.rc").read_text().strip() == "0"
+    assert "E2E rejections: none" in (vcan_run / "decode_l.err").read_text()
+
+
+def test_an_abs_hil_log_replays_with_canplayer_and_decodes_with_cantools(vcan_run: Path) -> None:
+    assert (vcan_run / "canplayer.rc").read_text().strip() == "0"
+    original = [line.split(" ")[2] for line in (vcan_run / "abs.log").read_text().splitlines()]
+    replayed = [line.split(" ")[2] for line in (vcan_run / "replayed.log").read_text().splitlines()]
+    assert replayed == original
+    decoded = (vcan_run / "abs_decoded.txt").read_text()
+    assert decoded.count("VehicleReference(") == original.count(
+        next(f for f in original if f.startswith("102#"))
+    ) or decoded.count("VehicleReference(") == sum(f.startswith("102#") for f in original)

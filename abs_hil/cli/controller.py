@@ -73,12 +73,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         service = ControllerService(bus, cfg, codec)
         with stop_on_signals() as stop:
-            print(
-                f"abs-hil controller: {cfg.algo} on {spec.describe()}, serving (Ctrl-C to stop)",
-                file=sys.stderr,
-                flush=True,
-            )
-            service.serve(stop)
+
+            def ready() -> None:
+                print(
+                    f"abs-hil controller: {cfg.algo} on {spec.describe()}, serving (Ctrl-C to stop)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+
+            service.serve(stop, ready)
     finally:
         bus.shutdown()
     summary = service.summary()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import time
 
 from abs_hil.bus import BusError, add_bus_arguments
 from abs_hil.cli.common import CliError, add_controller_arguments, add_plant_arguments, print_json, scenario_from
@@ -19,6 +20,7 @@ from abs_hil.cli.nodes import (
 )
 from abs_hil.cli.plant import plant_text
 from abs_hil.cli.simulate import format_text
+from abs_hil.logs import LogError
 from abs_hil.runner import NodeFailed, run_in_processes, run_in_threads
 
 
@@ -37,6 +39,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_controller_node_arguments(parser)
     add_dbc_argument(parser)
     parser.add_argument(
+        "--log",
+        metavar="PATH",
+        help="record the run's bus here (.blf .asc .log .csv, .gz; default runs/SCENARIO_ALGO_TIME.blf)",
+    )
+    parser.add_argument("--no-log", action="store_true", help="do not record the bus")
+    parser.add_argument(
         "--timeout",
         type=float,
         default=300.0,
@@ -47,6 +55,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def default_log_path(scenario: str, algo: str) -> str:
+    return f"runs/{scenario}_{algo}_{time.strftime('%Y%m%d-%H%M%S')}.blf"
+
+
 def run(args: argparse.Namespace) -> int:
     scenario = scenario_from(args)
     load_codec(args.dbc)  # a DBC that does not match fails here, before any node starts
@@ -55,13 +67,16 @@ def run(args: argparse.Namespace) -> int:
     if service_cfg.controller.control_period_s != 1.0 / args.rate:
         raise CliError("--control-period must equal 1/--rate on a bus: the plant sets the cycle")
     spec = bus_spec(args)
+    log_path = None if args.no_log else (args.log or default_log_path(scenario.name, args.controller))
     with stop_on_signals() as stop:
         try:
             if spec.interface in (None, "virtual"):
-                outcome = run_in_threads(scenario, service_cfg, plant_cfg, stop, spec.channel)
+                outcome = run_in_threads(scenario, service_cfg, plant_cfg, stop, spec.channel, log_path)
             else:
-                outcome = run_in_processes(scenario, args.scenario, spec, service_cfg, plant_cfg, stop, args.timeout)
-        except (BusError, NodeFailed) as exc:
+                outcome = run_in_processes(
+                    scenario, args.scenario, spec, service_cfg, plant_cfg, stop, args.timeout, log_path
+                )
+        except (BusError, NodeFailed, LogError) as exc:
             raise CliError(str(exc)) from None
     summary = outcome.summary
     summary["nodes_ok"] = outcome.ok
@@ -72,6 +87,13 @@ def run(args: argparse.Namespace) -> int:
         text = [format_text(summary), plant_text(summary["plant"])]
         if summary.get("controller_node"):
             text.append(controller_text(summary["controller_node"]))
+        if summary.get("log"):
+            log = summary["log"]
+            text.append(
+                f"  log               {log['path']}: {log.get('frames', 0)} frames, "
+                f"{log.get('lost_total', 0)} lost by alive counter"
+                + (f", ERROR {log['error']}" if log.get("error") else "")
+            )
         text += [f"  FAILED: {f}" for f in outcome.failures]
         print("\n".join(text))
     return 0 if outcome.ok else 1

@@ -1,0 +1,69 @@
+"""``abs-hil log``: record every frame on a bus to a log file, chosen by suffix."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from abs_hil.bus import BusError, add_bus_arguments, open_bus
+from abs_hil.cli.common import CliError, positive_float, print_json
+from abs_hil.cli.nodes import add_dbc_argument, bus_spec, load_codec, stop_on_signals
+from abs_hil.logs import LogError, RecordStats, open_writer, record
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "log",
+        help="record a bus to a log (.blf .asc .log .csv, .gz)",
+        description="Record every frame with its timestamp until SIGINT/SIGTERM or --duration. "
+        "The format follows the suffix: .blf, .asc, .log (candump), .csv, "
+        "and any of them .gz. At exit: frames/s, per-message counts and frames "
+        "lost by alive counter.",
+    )
+    add_bus_arguments(parser)
+    parser.add_argument("-o", "--output", required=True, metavar="PATH", help="log file to write")
+    parser.add_argument("--duration", type=positive_float, metavar="S", help="stop after this many seconds")
+    add_dbc_argument(parser)
+    parser.add_argument("--format", choices=("text", "json"), default="text")
+    parser.set_defaults(func=run)
+
+
+def format_text(path: str, stats: dict) -> str:
+    lines = [
+        f"{path}: {stats['frames']} frames in {stats['seconds']:.1f} s ({stats['frames_per_s']:.0f} frames/s), "
+        f"{stats['lost_total']} lost by alive counter"
+    ]
+    lines += [f"  {name:20} {count}" for name, count in stats["per_message"].items()]
+    lines += [f"  LOST {name}: {n}" for name, n in stats["lost_by_counter"].items()]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    codec = load_codec(args.dbc)
+    spec = bus_spec(args)
+    try:
+        open_writer(args.output).stop()  # a path or format that cannot be written fails before the bus opens
+    except LogError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        bus = open_bus(spec)
+    except BusError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        with stop_on_signals() as stop:
+            print(
+                f"abs-hil log: recording {spec.describe()} to {args.output} (Ctrl-C to stop)",
+                file=sys.stderr,
+                flush=True,
+            )
+            stats: RecordStats = record(bus, args.output, stop, codec, args.duration)
+    except LogError as exc:
+        raise CliError(str(exc)) from None
+    finally:
+        bus.shutdown()
+    summary = stats.summary()
+    if args.format == "json":
+        print_json({"path": args.output, **summary})
+    else:
+        print(format_text(args.output, summary))
+    return 0

@@ -1,0 +1,123 @@
+"""A stop rebuilt from a recorded log's decoded signals, for the same KPIs and figures as
+a live run. Cycles are assembled exactly as the controller assembles them (E2E-checked);
+time is the plant's step counter times the control period, so lockstep logs work too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from abs_hil import codec as c
+from abs_hil.logs import ReadStatus, read_frames
+from plant_emulator.tire import reference_slip_eq38
+
+ALGORITHM_NAMES = {v: k for k, v in c.ALGORITHMS.items()}
+
+
+@dataclass
+class LogRun:
+    """One stop found in a log."""
+
+    series: dict[str, np.ndarray]
+    controller: str | None
+    cycles: int
+    commands: int
+    status: ReadStatus
+    rejections: dict[str, int] = field(default_factory=dict)
+    foreign: int = 0
+    runs_in_log: int = 1
+
+
+class _Builder:
+    def __init__(self) -> None:
+        self.rows: list[tuple] = []  # (step, omega, vx, ax, fz)
+        self.commands: dict[int, tuple[float, ...]] = {}
+        self.last_counter: int | None = None
+        self.step_base = 0
+        self.last_raw_step: int | None = None
+
+    def add_cycle(self, raw_step: int, counter: int, omega: tuple, vx: float, ax: float, fz: tuple) -> None:
+        if self.last_raw_step is not None and raw_step < self.last_raw_step:
+            self.step_base += 65536  # PlantStep wrapped
+        self.last_raw_step = raw_step
+        self.rows.append((self.step_base + raw_step, omega, vx, ax, fz))
+        self.last_counter = counter
+
+
+def load_run(path: str | Path, codec: c.Codec, r_eff_m: float, rate_hz: float, mu: float, run: int = -1) -> LogRun:
+    """Rebuild run number ``run`` (default the last) of the log at ``path``."""
+    status = ReadStatus()
+    runs: list[_Builder] = [_Builder()]
+    controller: int | None = None
+    assembler = c.SensorAssembler(1.0 / rate_hz)
+    assembler.driver_torque = (0.0,) * 4  # the driver demand does not enter the KPIs
+    for frame in read_frames(path, status):
+        d = codec.decode(frame)
+        if d is None:
+            continue
+        if d.name == "RunControl" and int(d.signals["Command"]) == c.RUN_COMMANDS["start"]:
+            if runs[-1].rows:
+                runs.append(_Builder())
+            codec.resync()
+            assembler.reset()
+            continue
+        if d.name == "ControllerStatus":
+            controller = int(d.signals["Algorithm"])
+            continue
+        b = runs[-1]
+        if d.name == "BrakeTorqueCommand":
+            if int(d.signals["SensorCounter"]) == b.last_counter and b.rows:
+                b.commands[len(b.rows) - 1] = c.command_torques(d)
+            continue
+        out = assembler.feed(d)
+        if out is not None:
+            m, counter, _ = out
+            b.add_cycle(int(d.signals["PlantStep"]), counter, m.omega, m.v_ref, m.a_ref, m.fz)
+    chosen = [b for b in runs if b.rows]
+    builder = chosen[run] if chosen else _Builder()
+    series = _series(builder, r_eff_m, rate_hz, mu)
+    return LogRun(
+        series,
+        ALGORITHM_NAMES.get(controller) if controller is not None else None,
+        len(builder.rows),
+        len(builder.commands),
+        status,
+        dict(codec.rejections),
+        codec.foreign,
+        len(chosen),
+    )
+
+
+def _series(b: _Builder, r_eff_m: float, rate_hz: float, mu: float) -> dict[str, np.ndarray]:
+    n = len(b.rows)
+    step = np.array([r[0] for r in b.rows], dtype=float)
+    omega = np.array([r[1] for r in b.rows], dtype=float).reshape(n, 4)
+    vx = np.array([r[2] for r in b.rows], dtype=float)
+    fz = np.array([r[4] for r in b.rows], dtype=float).reshape(n, 4)
+    command = np.zeros((n, 4))
+    held = np.zeros(4)
+    for k in range(n):  # a cycle without a recorded command keeps the previous one, as the plant does
+        held = np.array(b.commands.get(k, held), dtype=float)
+        command[k] = held
+    applied = np.vstack([np.zeros((1, 4)), command[:-1]]) if n else command  # applied over the previous period
+    t = (step - (step[0] if n else 0.0)) / rate_hz
+    omega_v = vx / r_eff_m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slip = (omega - omega_v[:, None]) / omega_v[:, None]
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * np.diff(t))]) if n else vx
+    return {
+        "t": t,
+        "x": x,
+        "vx": vx,
+        "ax": np.array([r[3] for r in b.rows], dtype=float),
+        "omega": omega,
+        "slip": slip,
+        "slip_ref": -reference_slip_eq38(fz),
+        "brake_torque": applied,
+        "command": command,
+        "fz": fz,
+        "mu": np.full((n, 4), mu),
+    }

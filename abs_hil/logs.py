@@ -1,0 +1,175 @@
+"""Recording and reading CAN logs: python-can's writers and readers, chosen by suffix
+(.blf, .asc, .log in candump format, .csv, and any of them .gz).
+
+Recording counts frames per message and, for the contract's messages, the gaps in each
+message's E2E alive counter: frames the bus or the logger lost. Reading is streamed and
+tolerant: a truncated or corrupt log yields every frame before the damage and says where
+reading stopped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from abs_hil.codec import Codec
+
+#: Flush the writer this often so that a SIGKILL loses at most about this much.
+FLUSH_PERIOD_S = 0.5
+
+
+class LogError(ValueError):
+    """A log that cannot be opened or written; the message is one line."""
+
+
+def open_writer(path: str | Path) -> can.io.generic.MessageWriter:
+    """python-can's writer for the path's suffix."""
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        return can.Logger(str(path))
+    except ValueError as exc:
+        raise LogError(f"{path}: {exc}") from None
+    except OSError as exc:
+        raise LogError(f"{path}: cannot write: {exc.strerror or exc}") from None
+
+
+@dataclass
+class SequenceCheck:
+    """Per message of the contract: frames seen and alive-counter gaps (lost frames)."""
+
+    codec: Codec
+    counts: Counter[str] = field(default_factory=Counter)
+    lost: Counter[str] = field(default_factory=Counter)
+    _last: dict[int, int] = field(default_factory=dict)
+
+    def see(self, frame: can.Message) -> None:
+        name = self.codec.name_of(frame.arbitration_id) if not frame.is_extended_id else None
+        self.counts[name or f"0x{frame.arbitration_id:X}"] += 1
+        if name is None or len(frame.data) < 2 or name == "RunControl":
+            return
+        counter = frame.data[1] & 0x0F
+        last = self._last.get(frame.arbitration_id)
+        if last is not None:
+            self.lost[name] += (counter - last - 1) % 16
+        self._last[frame.arbitration_id] = counter
+
+
+@dataclass
+class RecordStats:
+    """What a recording saw."""
+
+    frames: int = 0
+    seconds: float = 0.0
+    sequence: SequenceCheck | None = None
+    write_errors: int = 0
+
+    def summary(self) -> dict:
+        seq = self.sequence
+        return {
+            "frames": self.frames,
+            "seconds": round(self.seconds, 3),
+            "frames_per_s": round(self.frames / self.seconds, 1) if self.seconds else 0.0,
+            "per_message": dict(sorted(seq.counts.items())) if seq else {},
+            "lost_by_counter": {k: v for k, v in sorted(seq.lost.items()) if v} if seq else {},
+            "lost_total": sum(seq.lost.values()) if seq else 0,
+            "write_errors": self.write_errors,
+        }
+
+
+def _loggable(frame: can.Message) -> can.Message:
+    """BLF stores the channel as a 16-bit number taken from the channel name's trailing
+    digits; a name like 'abs-hil-12345678' would not fit, so such a frame is written
+    with the writer's default channel."""
+    number = can.util.channel2int(frame.channel)
+    if number is not None and not 0 <= number < 0xFFFF:
+        frame.channel = None
+    return frame
+
+
+def record(
+    bus: can.BusABC,
+    path: str | Path,
+    stop: threading.Event,
+    codec: Codec,
+    duration_s: float | None = None,
+    ready: threading.Event | None = None,
+) -> RecordStats:
+    """Write every frame on the bus to ``path`` until ``stop`` (or ``duration_s``)."""
+    writer = open_writer(path)
+    stats = RecordStats(sequence=SequenceCheck(codec))
+    start = time.monotonic()
+    next_flush = start + FLUSH_PERIOD_S
+    if ready is not None:
+        ready.set()
+    try:
+        while not stop.is_set():
+            now = time.monotonic()
+            if duration_s is not None and now - start >= duration_s:
+                break
+            frame = bus.recv(timeout=0.05)
+            if frame is not None:
+                writer.on_message_received(_loggable(frame))
+                stats.frames += 1
+                stats.sequence.see(frame)
+            if now >= next_flush:
+                next_flush = now + FLUSH_PERIOD_S
+                _flush(writer)
+        # drain what is already queued, so that a stop loses nothing that arrived
+        while (frame := bus.recv(timeout=0.0)) is not None:
+            writer.on_message_received(_loggable(frame))
+            stats.frames += 1
+            stats.sequence.see(frame)
+    finally:
+        stats.seconds = time.monotonic() - start
+        writer.stop()
+    return stats
+
+
+def _flush(writer: can.io.generic.MessageWriter) -> None:
+    file = getattr(writer, "file", None)
+    if file is not None and hasattr(file, "flush"):
+        file.flush()
+
+
+@dataclass
+class ReadStatus:
+    """How far a log was read."""
+
+    frames: int = 0
+    error: str | None = None  # why reading stopped early, if it did
+
+
+def read_frames(path: str | Path, status: ReadStatus) -> Iterator[can.Message]:
+    """Frames of a log in order, streamed; damage ends the stream and is noted in ``status``."""
+    p = Path(path)
+    if not p.is_file():
+        raise LogError(f"{p}: no such log file")
+    try:
+        reader = can.LogReader(str(p))
+    except ValueError as exc:
+        raise LogError(f"{p}: {exc}") from None
+    except OSError as exc:
+        raise LogError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    try:
+        iterator = iter(reader)
+        while True:
+            try:
+                frame = next(iterator)
+            except StopIteration:
+                return
+            except Exception as exc:  # the readers raise many types on damaged input
+                reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                status.error = f"stopped after frame {status.frames}: {type(exc).__name__}: {reason}"
+                return
+            status.frames += 1
+            yield frame
+    finally:
+        with contextlib.suppress(Exception):  # closing a damaged file may fail again; the error is noted
+            reader.stop()
