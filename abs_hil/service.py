@@ -27,17 +27,7 @@ from abs_hil.stats import Histogram
 LOCKSTEP_WATCHDOG_PERIOD_S = 0.05
 
 #: IDs the controller listens to (its own command IDs too: to catch a third node using them).
-LISTEN = (
-    "RunControl",
-    "WheelLoads",
-    "WheelSpeedsFront",
-    "WheelSpeedsRear",
-    "VehicleReference",
-    "DriverBrakeDemand",
-    "PlantStatus",
-    "BrakeTorqueCommand",
-    "ValveModeCommand",
-)
+LISTEN = ("RunControl", *c.SENSOR_MESSAGES, "DriverBrakeDemand", "PlantStatus", *c.COMMAND_MESSAGES)
 
 
 @dataclass(frozen=True)

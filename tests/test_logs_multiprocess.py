@@ -91,17 +91,11 @@ def test_replay_feeds_a_recorded_plant_stream_to_a_new_controller(tmp_path: Path
     replay = json.loads((tmp_path / "replay.json").read_text())
     ctrl = json.loads((tmp_path / "ctrl.json").read_text())
     per = run["log"]["per_message"]
-    plant_frames = sum(
-        per[m]
-        for m in (
-            "WheelLoads",
-            "WheelSpeedsFront",
-            "WheelSpeedsRear",
-            "VehicleReference",
-            "DriverBrakeDemand",
-            "PlantStatus",
-        )
-    )
+    from abs_hil.codec import load_database
+
+    plant_messages = [m.name for m in load_database().messages if "PlantEmulator" in m.senders]
+    assert set(plant_messages) >= {"WheelLoads", "VehicleReference", "DriverBrakeDemand"}
+    plant_frames = sum(per.get(m, 0) for m in plant_messages)
     assert replay["frames_sent"] == plant_frames and replay["send_errors"] == 0
     assert replay["timing_error"]["count"] == plant_frames and "p99_us" in replay["timing_error"]
     assert ctrl["cycles"] == per["VehicleReference"] and ctrl["rejected_total"] == 0
