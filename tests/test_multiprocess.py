@@ -16,7 +16,7 @@ pytestmark = needs_netns
 
 
 def test_lockstep_between_processes_equals_the_quantised_offline_loop() -> None:
-    p = in_netns(f"{ABS_HIL} run {BUS} --scenario low_mu --algo smc-ndob --format json")
+    p = in_netns(f"{ABS_HIL} run {BUS} --scenario low_mu --algo smc-ndob --no-log --format json")
     assert p.returncode == 0, p.stderr
     run = json.loads(p.stdout)
     offline = simulate(scenario("low_mu"), RunConfig(controller="smc-ndob", quantise=True)).summary()
@@ -27,7 +27,7 @@ def test_lockstep_between_processes_equals_the_quantised_offline_loop() -> None:
 
 
 def test_realtime_between_processes_counts_its_timing() -> None:
-    p = in_netns(f"{ABS_HIL} run {BUS} --scenario low_mu --mode realtime --format json")
+    p = in_netns(f"{ABS_HIL} run {BUS} --scenario low_mu --mode realtime --no-log --format json")
     assert p.returncode == 0, p.stderr
     run = json.loads(p.stdout)
     plant = run["plant"]
@@ -51,3 +51,29 @@ def test_two_terminals_as_a_user_would_start_them() -> None:
     summary = json.loads(p.stdout.split("controller_rc=0", 1)[1])
     assert summary["runs_started"] == 2 and summary["algo"] == "smc"
     assert summary["rejected_total"] == 0
+
+
+def test_run_exits_non_zero_when_a_node_fails() -> None:
+    """The controller child refuses its arguments; the plant completes on base braking; run says so."""
+    p = in_netns(
+        f"{ABS_HIL} run {BUS} --scenario low_mu --watchdog-cycles 0 --wait-controller 1 --no-log --format json"
+    )
+    assert p.returncode == 1, p.stderr
+    run = json.loads(p.stdout)
+    assert not run["nodes_ok"] and any("controller" in f for f in run["failures"])
+    assert run["plant"]["abs_lost_at_s"] is not None and run["wheel_lock"]
+
+
+def test_python_can_environment_configuration_is_honoured(tmp_path) -> None:
+    """No bus flags: python-can's CAN_INTERFACE / CAN_CHANNEL select the bus."""
+    p = in_netns(
+        f"CAN_INTERFACE=udp_multicast CAN_CHANNEL={GROUP} {ABS_HIL} log -o {tmp_path}/env.log --duration 3 "
+        f"--format json > {tmp_path}/log.json & L=$!; "
+        f"CAN_INTERFACE=udp_multicast CAN_CHANNEL={GROUP} {ABS_HIL} plant --scenario low_mu --wait-controller 0.5 "
+        f"--format json > {tmp_path}/plant.json; wait $L"
+    )
+    assert p.returncode == 0, p.stderr
+    plant = json.loads((tmp_path / "plant.json").read_text())
+    logged = json.loads((tmp_path / "log.json").read_text())
+    assert plant["plant"]["steps"] > 100
+    assert logged["per_message"].get("VehicleReference", 0) > 100
