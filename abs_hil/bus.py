@@ -35,7 +35,7 @@ class BusSpec:
     def from_args(cls, args: argparse.Namespace) -> BusSpec:
         if args.iface and args.interface and args.interface != "socketcan":
             raise BusError("give either --iface (SocketCAN) or --interface, not both")
-        options = tuple(_parse_option(o) for o in (args.bus_option or ()))
+        options = tuple(parse_option(o) for o in (args.bus_option or ()))
         if args.iface:
             return cls("socketcan", args.iface, options)
         return cls(args.interface, args.channel, options)
@@ -58,7 +58,8 @@ class BusSpec:
         return f"{self.interface or 'python-can config'}:{self.channel or 'default'}"
 
 
-def _parse_option(text: str) -> tuple[str, Any]:
+def parse_option(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` as a python-can bus argument, numbers and booleans converted."""
     key, sep, value = text.partition("=")
     if not sep or not key:
         raise BusError(f"--bus-option expects KEY=VALUE, got {text!r}")

@@ -8,10 +8,24 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from abs_hil.cli import busload, controller, decode, kpi, log, monitor, plant, plot, replay, report, run, simulate
+from abs_hil.cli import (
+    busload,
+    controller,
+    decode,
+    inject,
+    kpi,
+    log,
+    monitor,
+    plant,
+    plot,
+    replay,
+    report,
+    run,
+    simulate,
+)
 from abs_hil.cli.common import CliError
 
-SUBCOMMANDS = (run, simulate, report, plant, controller, log, decode, replay, kpi, plot, monitor, busload)
+SUBCOMMANDS = (run, simulate, report, plant, controller, log, decode, replay, kpi, plot, monitor, inject, busload)
 
 
 class UsageError(Exception):

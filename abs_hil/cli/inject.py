@@ -1,0 +1,121 @@
+"""``abs-hil inject``: a fault-injecting gateway between two buses, for fault campaigns."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+
+from abs_hil.bus import BusError, BusSpec, open_bus, parse_option
+from abs_hil.cli.common import CliError, positive_float, print_json
+from abs_hil.cli.nodes import stop_on_signals
+from abs_hil.inject import FaultSpec, Gateway
+
+
+def bus_side(text: str) -> BusSpec:
+    """``vcan0`` (SocketCAN) or ``INTERFACE:CHANNEL[,KEY=VALUE...]``, e.g.
+    ``udp_multicast:239.74.163.3,port=43114``. Two udp_multicast sides need different
+    ports: python-can binds every group's socket to the same port on all addresses, so on
+    Linux two groups on one port are one bus."""
+    head, *options = text.split(",")
+    interface, sep, channel = head.partition(":")
+    try:
+        opts = tuple(parse_option(o) for o in options)
+    except BusError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return BusSpec(interface, channel, opts) if sep else BusSpec("socketcan", head, opts)
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "inject",
+        help="fault-injecting gateway between two buses",
+        description="Forward every frame between bus A and bus B, dropping, delaying, "
+        "duplicating, reordering or corrupting frames on the way (seeded, "
+        "repeatable). Put the plant on one side and the controller on the other.",
+    )
+    parser.add_argument(
+        "--a", required=True, type=bus_side, metavar="BUS", help="side A: vcan0, or INTERFACE:CHANNEL[,KEY=VALUE...]"
+    )
+    parser.add_argument(
+        "--b",
+        required=True,
+        type=bus_side,
+        metavar="BUS",
+        help="side B: vcan1, or e.g. udp_multicast:239.74.163.3,port=43114",
+    )
+    parser.add_argument(
+        "--direction",
+        choices=("both", "a2b", "b2a"),
+        default="both",
+        help="which direction the faults apply to (the other is forwarded clean)",
+    )
+    parser.add_argument("--drop", type=float, default=0.0, metavar="P", help="drop a frame with probability P")
+    parser.add_argument("--burst", type=float, default=0.0, metavar="MS", help="drop every frame for MS milliseconds")
+    parser.add_argument("--burst-at", type=float, default=1.0, metavar="S", help="when the burst starts (default 1 s)")
+    parser.add_argument("--delay", type=float, default=0.0, metavar="MS", help="delay every frame by MS milliseconds")
+    parser.add_argument("--jitter", type=float, default=0.0, metavar="MS", help="plus a uniform 0..MS ms delay")
+    parser.add_argument(
+        "--duplicate", type=float, default=0.0, metavar="P", help="send a frame twice with probability P"
+    )
+    parser.add_argument("--reorder", type=float, default=0.0, metavar="P", help="swap a frame with the next one")
+    parser.add_argument("--corrupt", type=float, default=0.0, metavar="P", help="flip one bit of a frame")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--duration", type=positive_float, metavar="S", help="stop after this many seconds")
+    parser.add_argument("--format", choices=("text", "json"), default="text")
+    parser.set_defaults(func=run)
+
+
+def fault_spec(args: argparse.Namespace, seed_offset: int) -> FaultSpec:
+    return FaultSpec(
+        drop=args.drop,
+        burst_s=args.burst / 1000.0,
+        burst_at_s=args.burst_at,
+        delay_s=args.delay / 1000.0,
+        jitter_s=args.jitter / 1000.0,
+        duplicate=args.duplicate,
+        reorder=args.reorder,
+        corrupt=args.corrupt,
+        seed=args.seed + seed_offset,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    faulty, clean = fault_spec(args, 0), FaultSpec()
+    try:
+        faulty.check()
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    a2b = faulty if args.direction in ("both", "a2b") else clean
+    b2a = fault_spec(args, 1) if args.direction in ("both", "b2a") else clean
+    try:
+        bus_a = open_bus(args.a)
+        try:
+            bus_b = open_bus(args.b)
+        except BusError:
+            bus_a.shutdown()
+            raise
+    except BusError as exc:
+        raise CliError(str(exc)) from None
+    gateway = Gateway(bus_a, bus_b, a2b, b2a)
+    try:
+        with stop_on_signals() as stop:
+            if args.duration:
+                threading.Timer(args.duration, stop.set).start()
+            print(
+                f"abs-hil inject: {args.a.describe()} <-> {args.b.describe()}, injecting (Ctrl-C to stop)",
+                file=sys.stderr,
+                flush=True,
+            )
+            gateway.run(stop)
+    finally:
+        bus_a.shutdown()
+        bus_b.shutdown()
+    summary = gateway.summary()
+    if args.format == "json":
+        print_json(summary)
+    else:
+        for name in ("a_to_b", "b_to_a"):
+            counts = ", ".join(f"{k} {v}" for k, v in sorted(summary[name].items()))
+            print(f"{name}: {counts}")
+    return 0
