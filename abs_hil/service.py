@@ -58,6 +58,7 @@ class ControllerService:
         self.passive_episodes = 0
         self.send_errors = 0
         self.latency = Histogram()
+        self.detection_delays = Histogram(limit_s=1.0)  # last sensor cycle -> passive
         self.faults_seen: Counter[str] = Counter()
         self._flags_since_status = 0
         self._last_sensor = -1.0
@@ -90,7 +91,9 @@ class ControllerService:
             frame = self.bus.recv(timeout=max(0.0, min(wait, 0.05)))
             if frame is not None:
                 self.handle(frame)
-            elif self.state == "active" and time.monotonic() - self._last_sensor > watchdog:
+            # checked after every frame, not only on silence: other traffic (a flood, our own
+            # looped-back frames) must not keep the watchdog from tripping
+            if self.state == "active" and time.monotonic() - self._last_sensor > watchdog:
                 self._go_passive()
 
     def handle(self, frame: can.Message) -> None:
@@ -155,6 +158,7 @@ class ControllerService:
             gc.collect()  # between runs: the only time a GC pause cannot cost a cycle
 
     def _go_passive(self) -> None:
+        self.detection_delays.add(time.monotonic() - self._last_sensor)
         self.state = "passive"
         self.passive_episodes += 1
         self.faults_seen["sensor_timeout"] += 1
@@ -194,6 +198,7 @@ class ControllerService:
             "state": self.state,
             "watchdog_s": self.watchdog_s,
             "passive_episodes": self.passive_episodes,
+            "watchdog_detection": self.detection_delays.summary_us((50.0,)),
             "incomplete_cycles": self.assembler.incomplete,
             "rejections": {cause: self.codec.rejections.get(cause, 0) for cause in c.REJECTION_CAUSES},
             "rejected_total": self.codec.rejected,

@@ -77,3 +77,54 @@ def test_python_can_environment_configuration_is_honoured(tmp_path) -> None:
     logged = json.loads((tmp_path / "log.json").read_text())
     assert plant["plant"]["steps"] > 100
     assert logged["per_message"].get("VehicleReference", 0) > 100
+
+
+WAIT = 'w() { for _ in $(seq 600); do grep -q "$1" "$2" 2>/dev/null && return; sleep 0.05; done; }; '
+
+
+def test_plant_killed_mid_stop_controller_goes_passive_then_serves_the_next_plant(tmp_path) -> None:
+    p = in_netns(
+        f"cd {tmp_path}; {WAIT}"
+        f"{ABS_HIL} controller {BUS} --scenario low_mu --format json > c.json 2> c.err & C=$!; w serving c.err; "
+        f"{ABS_HIL} plant {BUS} --scenario low_mu --mode realtime > /dev/null 2> p1.err & P=$!; "
+        "sleep 2; kill -KILL $P; wait $P; sleep 0.5; "
+        f"{ABS_HIL} plant {BUS} --scenario low_mu --mode realtime --format json > p2.json; "
+        "sleep 0.3; kill -INT $C; wait $C"
+    )
+    assert p.returncode == 0, p.stderr
+    ctrl = json.loads((tmp_path / "c.json").read_text())
+    second = json.loads((tmp_path / "p2.json").read_text())
+    assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 2  # the kill, and the end of the second run
+    detect = ctrl["watchdog_detection"]
+    assert detect["max_us"] < 3 * 1000 + 50_000  # within the watchdog plus one receive wait
+    assert second["reached_exit"] and second["plant"]["rejected_total"] == 0
+
+
+def test_controller_killed_mid_stop_plant_falls_back_to_base_braking(tmp_path) -> None:
+    p = in_netns(
+        f"cd {tmp_path}; {WAIT}"
+        f"{ABS_HIL} controller {BUS} --scenario low_mu > /dev/null 2> c.err & C=$!; w serving c.err; "
+        f"( sleep 2; kill -KILL $C ) & "
+        f"{ABS_HIL} plant {BUS} --scenario low_mu --mode realtime --format json > p.json"
+    )
+    assert p.returncode == 0, p.stderr
+    plant = json.loads((tmp_path / "p.json").read_text())["plant"]
+    assert plant["abs_lost_at_s"] is not None and plant["abs_lost_at_s"] > 0.5
+    assert plant["abs_regained_at_s"] is None and plant["base_braking_cycles"] > 100
+
+
+def test_run_leaves_no_orphan_when_a_child_dies(tmp_path) -> None:
+    from plant_emulator.scenario import scenario_path
+
+    # a scenario path unique to this test, so that pkill/pgrep match only this run's children
+    own = tmp_path / "orphan_test_low_mu.yaml"
+    own.write_text(scenario_path("low_mu").read_text())
+    pattern = f"abs_hi[l] (controller|plant) .*{own}"
+    p = in_netns(
+        f"cd {tmp_path}; ( sleep 3; pkill -KILL -f 'abs_hi[l] controller .*{own}' ) & "
+        f"{ABS_HIL} run {BUS} --scenario {own} --mode realtime --no-log --format json > run.json; echo rc=$?; "
+        f"sleep 0.5; pgrep -f '{pattern}' && echo ORPHANS || echo clean"
+    )
+    assert "rc=1" in p.stdout and "clean" in p.stdout and "ORPHANS" not in p.stdout, p.stdout + p.stderr
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert not run["nodes_ok"] and run["plant"]["abs_lost_at_s"] is not None
