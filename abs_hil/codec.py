@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import can
 import cantools
-from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
+from fastcrc import crc8
 
 from abs_hil.controllers.base import BrakeCommand, Measurement
 
@@ -55,15 +55,19 @@ SENSOR_MESSAGES = ("WheelLoads", "WheelSpeedsFront", "WheelSpeedsRear", "Vehicle
 COMMAND_MESSAGES = ("BrakeTorqueCommand", "ValveModeCommand")
 
 #: Rejection causes, as counted and reported.
-CRC, REPEATED, SKIPPED, DLC, RANGE, MALFORMED = (
+CRC, REPEATED, STALE, SKIPPED, DLC, RANGE, MALFORMED = (
     "bad_crc",
     "repeated_counter",
+    "stale_counter",
     "skipped_counter",
     "wrong_dlc",
     "out_of_range",
     "malformed",
 )
-REJECTION_CAUSES = (CRC, REPEATED, SKIPPED, DLC, RANGE, MALFORMED)
+REJECTION_CAUSES = (CRC, REPEATED, STALE, SKIPPED, DLC, RANGE, MALFORMED)
+
+#: A counter up to this far ahead of the last (mod 16) is ahead; farther, it is behind (stale).
+STALE_DELTA = 8
 
 RUN_COMMANDS = {"none": 0, "start": 1, "stop": 2, "reset": 3}
 ALGORITHMS = {"none": 0, "smc": 1, "smc-ndob": 2, "rule-based": 3}
@@ -74,11 +78,27 @@ FAULT_SENSOR_TIMEOUT, FAULT_CRC, FAULT_COUNTER, FAULT_DLC, FAULT_RANGE, FAULT_FO
 FAULT_BY_CAUSE = {
     CRC: FAULT_CRC,
     REPEATED: FAULT_COUNTER,
+    STALE: FAULT_COUNTER,
     SKIPPED: FAULT_COUNTER,
     DLC: FAULT_DLC,
     RANGE: FAULT_RANGE,
     MALFORMED: FAULT_DLC,
 }
+
+
+def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
+    """The AUTOSAR E2E profile 2 CRC of a payload: CRC-8/AUTOSAR (polynomial 0x2F) over
+    bytes 1.. and the data ID, exactly cantools' ``compute_profile2_crc`` (the tests check
+    it against cantools on random payloads), computed by fastcrc's compiled CRC: about
+    0.3 us against 9 us, and the nodes compute it about ten times a cycle."""
+    return crc8.autosar(bytes(payload[1:]) + bytes((data_id,)))
+
+
+def apply_profile2_crc(payload: bytes | bytearray, data_id: int) -> bytearray:
+    """The payload with its profile 2 CRC in byte 0 (cantools' ``apply_profile2_crc``)."""
+    out = bytearray(payload)
+    out[0] = profile2_crc(out, data_id)
+    return out
 
 
 class DbcError(ValueError):
@@ -155,7 +175,9 @@ class Codec:
     Each node owns one Codec: it keeps the node's transmit counters and, per received
     message, the last alive counter. E2E profile 2 with MaxDeltaCounter 2 by default: a
     frame after one lost frame is accepted (the loss is counted in ``lost``), a larger gap
-    is a "skipped counter" rejection, after which the receiver resynchronises.
+    ahead is a "skipped counter" rejection, after which the receiver resynchronises. A
+    counter behind the last one (up to 7 back) is "stale": a late, reordered or replayed
+    frame, rejected without resynchronising, so that it cannot cost the genuine next frame.
     """
 
     def __init__(self, path: str | Path | None = None, max_delta_counter: int = 2) -> None:
@@ -184,7 +206,7 @@ class Codec:
         for msg in self.db.messages:
             values = {sig.name: (sig.minimum or 0.0) for sig in msg.signals}
             data = apply_profile2_crc(msg.encode(values, strict=False), self._data_ids[msg.name][0])
-            check_profile2_crc(data, self._data_ids[msg.name][0])
+            profile2_crc(data, self._data_ids[msg.name][0])
             msg.decode(data, decode_choices=False)
 
     def frame_id(self, name: str) -> int:
@@ -239,7 +261,7 @@ class Codec:
             self.reject(msg.name, DLC)
             return None
         counter = data[1] & 0x0F
-        if verify and not check_profile2_crc(data, self._data_ids[msg.name][counter]):
+        if verify and data[0] != profile2_crc(data, self._data_ids[msg.name][counter]):
             self.reject(msg.name, CRC)
             return None
         try:
@@ -257,16 +279,20 @@ class Codec:
         if verify and msg.name in self._sequenced:
             state = self._rx.setdefault(msg.name, _RxState())
             last = state.last_counter
-            state.last_counter = counter
             if last is not None:
                 delta = (counter - last) % 16
                 if delta == 0:
                     self.reject(msg.name, REPEATED)
                     return None
-                if delta > self.max_delta_counter:
+                if delta > STALE_DELTA:  # behind the last one: a late, reordered or replayed frame
+                    self.reject(msg.name, STALE)
+                    return None
+                state.last_counter = counter
+                if delta > self.max_delta_counter:  # too far ahead: rejected, and resynchronised
                     self.reject(msg.name, SKIPPED)
                     return None
                 self.lost += delta - 1
+            state.last_counter = counter
         self.accepted += 1
         return Decoded(msg.name, signals, counter, frame.timestamp)
 
@@ -334,6 +360,15 @@ def torque_command_frame(codec: Codec, sensor_counter: int, command: BrakeComman
     )
 
 
+def valve_command_frame(codec: Codec, sensor_counter: int, modes: tuple[int, ...]) -> can.Message:
+    signals = {f"ValveMode_{w}": int(m) for w, m in zip(WHEEL_SUFFIX, modes, strict=True)}
+    return codec.encode("ValveModeCommand", {"SensorCounter": sensor_counter, **signals})
+
+
+def command_valves(decoded: Decoded) -> tuple[int, int, int, int]:
+    return tuple(int(decoded.signals[f"ValveMode_{w}"]) for w in WHEEL_SUFFIX)  # type: ignore[return-value]
+
+
 def command_torques(decoded: Decoded) -> tuple[float, float, float, float]:
     return tuple(decoded.signals[f"BrakeTorque_{w}"] for w in WHEEL_SUFFIX)  # type: ignore[return-value]
 
@@ -362,18 +397,34 @@ class SensorAssembler:
     """Collects the four frames of one sensor cycle into a controller Measurement.
 
     The cycle is complete when VehicleReference arrives and the other three frames with the
-    same alive counter have arrived since the previous cycle; a missing or rejected frame
-    makes the cycle incomplete (counted), never filled in with another cycle's data.
+    same alive counter have arrived since the previous cycle. A frame that is missing (lost
+    or rejected) may be substituted by that message's last accepted value if it is at most
+    ``hold_cycles`` cycles old (counted in ``held``), as an ECU substitutes a last valid
+    value; otherwise the cycle is incomplete (counted) and no command follows.
     """
 
-    def __init__(self, control_period_s: float) -> None:
+    def __init__(self, control_period_s: float, hold_cycles: int = 0) -> None:
         self.control_period_s = control_period_s
+        self.hold_cycles = hold_cycles
         self.driver_torque: tuple[float, float, float, float] | None = None
         self._parts: dict[str, Decoded] = {}
+        self._last: dict[str, Decoded] = {}
         self.incomplete = 0
+        self.held = 0
 
     def reset(self) -> None:
         self._parts.clear()
+        self._last.clear()
+
+    def _part(self, name: str, counter: int) -> Decoded | None:
+        """This cycle's frame of ``name``, or its held last value, or None."""
+        part = self._parts.get(name)
+        if part is not None and part.counter == counter:
+            return part
+        last = self._last.get(name)
+        if last is not None and 0 < (counter - last.counter) % 16 <= self.hold_cycles:
+            return last
+        return None
 
     def feed(self, d: Decoded) -> tuple[Measurement, int, float] | None:
         """Take a decoded frame; return (measurement, sensor counter, rx timestamp) once a cycle is complete."""
@@ -383,12 +434,15 @@ class SensorAssembler:
         if d.name not in SENSOR_MESSAGES:
             return None
         if d.name != "VehicleReference":
-            self._parts[d.name] = d
+            self._parts[d.name] = self._last[d.name] = d
             return None
-        parts, self._parts = self._parts, {}
-        if len(parts) != 3 or any(p.counter != d.counter for p in parts.values()) or self.driver_torque is None:
+        found = {name: self._part(name, d.counter) for name in SENSOR_MESSAGES if name != "VehicleReference"}
+        self._parts = {}
+        if any(p is None for p in found.values()) or self.driver_torque is None:
             self.incomplete += 1
             return None
+        parts: dict[str, Decoded] = found  # type: ignore[assignment]
+        self.held += sum(p.counter != d.counter for p in parts.values())
         s = d.signals
         omega = (
             parts["WheelSpeedsFront"].signals["WheelSpeed_FL"],
@@ -433,4 +487,4 @@ class Quantiser:
     def command(self, command: BrakeCommand) -> BrakeCommand:
         decoded = self.codec.decode(torque_command_frame(self.codec, 0, command, protect=False), verify=False)
         assert decoded is not None
-        return BrakeCommand(command_torques(decoded))
+        return BrakeCommand(command_torques(decoded), command.valve_modes)  # 2-bit modes are exact

@@ -29,7 +29,7 @@ class FaultSpec:
     burst_s: float = 0.0  # drop every frame for this long ...
     burst_at_s: float = 1.0  # ... starting this long after the gateway starts
     delay_s: float = 0.0
-    jitter_s: float = 0.0  # extra delay, uniform in [0, jitter_s]
+    jitter_s: float = 0.0  # extra delay, uniform in [0, jitter_s]; frames keep their order
     duplicate: float = 0.0
     reorder: float = 0.0  # swap the frame with the next one in the same direction
     corrupt: float = 0.0  # flip one random bit of the payload
@@ -54,6 +54,7 @@ class FaultModel:
         self.rng = random.Random(spec.seed)
         self.counts: Counter[str] = Counter()
         self._held: can.Message | None = None
+        self._last_due = 0.0
 
     def plan(self, frame: can.Message, t: float) -> list[tuple[float, can.Message]]:
         """The (delay, frame) pairs to send for a frame received ``t`` s after the start."""
@@ -84,6 +85,10 @@ class FaultModel:
         delay = s.delay_s + (rng.uniform(0.0, s.jitter_s) if s.jitter_s else 0.0)
         if s.delay_s or s.jitter_s:
             self.counts["delayed"] += len(out)
+            # a gateway's queue is first in, first out: jitter varies the latency, it does
+            # not reorder (reordering is its own fault)
+            delay = max(t + delay, self._last_due) - t
+            self._last_due = t + delay
         return [(delay, f) for f in out]
 
     def release_held(self) -> list[tuple[float, can.Message]]:

@@ -26,6 +26,9 @@ class Kpis:
     ise_per_wheel: tuple[float, ...]  # the same per wheel, FL, FR, RL, RR
     wheel_lock: bool  # any wheel below LOCK_SLIP while above the exit speed
     reached_exit: bool  # False if the series ended before the exit speed
+    max_lock_s: float = 0.0  # the longest time one wheel stayed locked above the exit speed
+    heading_deviation_deg: float = 0.0  # max |heading| until the exit speed
+    max_yaw_rate_dps: float = 0.0  # max |yaw rate| until the exit speed
 
 
 def exit_time(t: np.ndarray, vx: np.ndarray, v_exit: float) -> tuple[float, int, bool]:
@@ -72,8 +75,30 @@ def integral_squared_error(t: np.ndarray, slip: np.ndarray, slip_ref: np.ndarray
     return np.trapezoid(err**2, tt, axis=0)
 
 
+def longest_lock(t: np.ndarray, locked: np.ndarray) -> float:
+    """The longest stretch [s] one wheel stayed locked (``locked`` shaped [n, 4], one row
+    per sample; a locked sample counts until the next sample)."""
+    if len(t) < 2:
+        return 0.0
+    dt = np.diff(t, append=t[-1] + (t[-1] - t[-2]))
+    longest = 0.0
+    for wheel in locked.T:
+        run = 0.0
+        for is_locked, step in zip(wheel, dt, strict=True):
+            run = run + step if is_locked else 0.0
+            longest = max(longest, run)
+    return float(longest)
+
+
 def compute_kpis(
-    t: np.ndarray, vx: np.ndarray, slip: np.ndarray, slip_ref: np.ndarray, brake_torque: np.ndarray, v_exit: float
+    t: np.ndarray,
+    vx: np.ndarray,
+    slip: np.ndarray,
+    slip_ref: np.ndarray,
+    brake_torque: np.ndarray,
+    v_exit: float,
+    psi: np.ndarray | None = None,
+    yaw_rate: np.ndarray | None = None,
 ) -> Kpis:
     """All KPIs of one stop from its time series (wheel arrays shaped [n, 4])."""
     t_end, k, reached = exit_time(t, vx, v_exit)
@@ -87,4 +112,7 @@ def compute_kpis(
         ise_per_wheel=tuple(float(v) for v in per_wheel),
         wheel_lock=bool((slip[: k + 1][moving] < LOCK_SLIP).any()),
         reached_exit=reached,
+        max_lock_s=longest_lock(t[: k + 1], (slip[: k + 1] < LOCK_SLIP) & moving[:, None]),
+        heading_deviation_deg=float(np.degrees(np.abs(psi[: k + 1]).max())) if psi is not None else 0.0,
+        max_yaw_rate_dps=float(np.degrees(np.abs(yaw_rate[: k + 1]).max())) if yaw_rate is not None else 0.0,
     )

@@ -52,7 +52,10 @@ class SequenceCheck:
     def see(self, frame: can.Message) -> None:
         name = self.codec.name_of(frame.arbitration_id) if not frame.is_extended_id else None
         self.counts[name or f"0x{frame.arbitration_id:X}"] += 1
-        if name is None or len(frame.data) < 2 or name == "RunControl":
+        if name == "RunControl":
+            self._last.clear()  # a new run: the senders may have restarted their counters
+            return
+        if name is None or len(frame.data) < 2:
             return
         counter = frame.data[1] & 0x0F
         last = self._last.get(frame.arbitration_id)

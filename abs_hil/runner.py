@@ -148,9 +148,17 @@ def controller_args(spec: BusSpec, scenario_arg: str, cfg: ServiceConfig) -> lis
         repr(c.tire_model_scale - 1.0),
         "--watchdog-cycles",
         str(cfg.watchdog_cycles),
+        "--hold-cycles",
+        str(cfg.hold_cycles),
+        "--output",
+        cfg.output,
         "--format",
         "json",
     ]
+    if c.select_low_rear:
+        out.append("--select-low")
+    if c.rule_params:
+        out += ["--rule-params", c.rule_params]
     return out + (["--dbc", cfg.dbc] if cfg.dbc else [])
 
 
@@ -169,6 +177,8 @@ def plant_args(spec: BusSpec, scenario_arg: str, cfg: PlantNodeConfig) -> list[s
         repr(cfg.plant_step_s),
         "--command-timeout",
         repr(cfg.command_timeout_s),
+        "--max-command-age",
+        str(cfg.max_command_age).lower(),
         "--wait-controller",
         repr(cfg.wait_controller_s),
         "--format",

@@ -37,6 +37,8 @@ class ServiceConfig:
     algo: str = "smc-ndob"
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     watchdog_cycles: int = 3
+    hold_cycles: int = 1  # a sensor frame missing from a cycle may be replaced by one this many cycles old
+    output: str = "torque"  # or "valve": ValveModeCommand from the controller's pressure estimate
     status_period_s: float = 0.02
     dbc: str | None = None
 
@@ -48,15 +50,17 @@ class ControllerService:
         self.bus = bus
         self.cfg = cfg
         self.codec = codec or c.Codec(cfg.dbc)
-        self.controller: Controller = make_controller(cfg.algo, cfg.controller)
-        self.assembler = c.SensorAssembler(cfg.controller.control_period_s)
+        self.controller: Controller = make_controller(cfg.algo, cfg.controller, cfg.output)
+        self.assembler = c.SensorAssembler(cfg.controller.control_period_s, cfg.hold_cycles)
         self.state = "passive"
         self.run_id = 0
         self.cycles = 0
         self.commands_sent = 0
         self.runs_started = 0
+        self.in_run = False  # between a run's start (or its first sensor cycle) and its stop
         self.passive_episodes = 0
         self.send_errors = 0
+        self.frames_sent = 0
         self.latency = Histogram()
         self.detection_delays = Histogram(limit_s=1.0)  # last sensor cycle -> passive
         self.faults_seen: Counter[str] = Counter()
@@ -123,14 +127,19 @@ class ControllerService:
         self._last_sensor = time.monotonic()
         if self.state != "active":
             self.state = "active"
+            self.in_run = True
         command = self.controller.step(measurement)
-        out = c.torque_command_frame(self.codec, sensor_counter, command)
+        if self.cfg.output == "valve":
+            out = c.valve_command_frame(self.codec, sensor_counter, command.valve_modes)
+        else:
+            out = c.torque_command_frame(self.codec, sensor_counter, command)
         try:
             self.bus.send(out)
         except can.CanError:
             self.send_errors += 1
             return
         self._sent_payloads.append(bytes(out.data))
+        self.frames_sent += 1
         self.cycles += 1
         self.commands_sent += 1
         if rx_timestamp:
@@ -153,7 +162,10 @@ class ControllerService:
             self.run_id = run_id
             if command == c.RUN_COMMANDS["start"]:
                 self.runs_started += 1
+                self.in_run = True
         elif command == c.RUN_COMMANDS["stop"]:
+            self.in_run = False
+            self.state = "passive"  # the run is over: idle, not a fault
             self.assembler.reset()
             gc.collect()  # between runs: the only time a GC pause cannot cost a cycle
 
@@ -165,7 +177,7 @@ class ControllerService:
 
     def _send_status(self) -> None:
         flags = self._flags_since_status
-        if self.state == "passive" and self.runs_started:
+        if self.state == "passive" and self.in_run:
             flags |= c.FAULT_SENSOR_TIMEOUT
         self._flags_since_status = 0
         frame = self.codec.encode(
@@ -173,7 +185,7 @@ class ControllerService:
             {
                 "Algorithm": c.ALGORITHMS.get(self.cfg.algo, 0),
                 "ControllerState": c.CONTROLLER_STATES[self.state],
-                "OutputMode": 0,
+                "OutputMode": 1 if self.cfg.output == "valve" else 0,
                 "WarningLamp": 1 if flags else 0,
                 "FaultFlags": flags,
                 "RunId": self.run_id,
@@ -183,6 +195,7 @@ class ControllerService:
         )
         try:
             self.bus.send(frame)
+            self.frames_sent += 1
         except can.CanError:
             self.send_errors += 1
 
@@ -191,6 +204,7 @@ class ControllerService:
         return {
             "node": "controller",
             "algo": self.cfg.algo,
+            "output": self.cfg.output,
             "gains": list(self.cfg.controller.gains),
             "cycles": self.cycles,
             "commands_sent": self.commands_sent,
@@ -200,11 +214,13 @@ class ControllerService:
             "passive_episodes": self.passive_episodes,
             "watchdog_detection": self.detection_delays.summary_us((50.0,)),
             "incomplete_cycles": self.assembler.incomplete,
+            "held_frames": self.assembler.held,
             "rejections": {cause: self.codec.rejections.get(cause, 0) for cause in c.REJECTION_CAUSES},
             "rejected_total": self.codec.rejected,
             "frames_lost_by_counter": self.codec.lost,
             "foreign_frames": self.codec.foreign,
             "foreign_sender_on_command_ids": self.faults_seen["foreign_sender"],
             "send_errors": self.send_errors,
+            "frames_sent": self.frames_sent,
             "latency": self.latency.summary_us(),
         }

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from abs_hil.codec import Quantiser
-from abs_hil.controllers import ControllerConfig, Measurement, make_controller
+from abs_hil.controllers import VALVE_NATIVE, ControllerConfig, Measurement, make_controller
 from abs_hil.kpi import Kpis, compute_kpis
 from plant_emulator.bounds import bd_min
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
@@ -34,6 +34,13 @@ class RunConfig:
     plant_step_s: float = DEFAULT_PLANT_STEP_S
     tire_model_error: float = 0.0  # relative error of the controller's nominal tire, e.g. 0.15
     quantise: bool = False  # pass measurements and commands through the DBC's encoding, as the bus does
+    output: str | None = None  # "torque" or "valve"; None: valve for the hydraulic actuator
+    select_low_rear: bool = False
+    rule_params: str | None = None  # the rule-based controller's YAML
+
+    @property
+    def resolved_output(self) -> str:
+        return self.output or ("valve" if self.actuator == "hydraulic" else "torque")
 
 
 @dataclass
@@ -67,7 +74,11 @@ class RunResult:
             "sim_s": round(float(self.series["t"][-1]), 4),
             "wall_s": round(self.wall_s, 4),
             "wheel_lock": k.wheel_lock,
+            "max_lock_s": round(k.max_lock_s, 4),
+            "heading_deviation_deg": round(k.heading_deviation_deg, 3),
+            "max_yaw_rate_dps": round(k.max_yaw_rate_dps, 3),
             "reached_exit": k.reached_exit,
+            "output": self.config.resolved_output,
             "control_period_s": self.config.control_period_s,
             "plant_step_s": self.config.plant_step_s,
             "tire_model_error": self.config.tire_model_error,
@@ -96,6 +107,9 @@ def controller_config(scenario: Scenario, cfg: RunConfig, gains: tuple[float, fl
         r_eff_m=v.r_eff_m,
         max_torque_nm=scenario.actuator.max_torque_nm,
         tire_model_scale=1.0 + cfg.tire_model_error,
+        select_low_rear=cfg.select_low_rear,
+        hydraulics=scenario.actuator,  # the ECU is calibrated for this car's modulator
+        rule_params=cfg.rule_params,
     )
 
 
@@ -122,15 +136,35 @@ def result_from(
 ) -> RunResult:
     """KPIs of a recorded stop, the same whether it ran offline, over a bus, or from a log."""
     kpis = compute_kpis(
-        series["t"], series["vx"], series["slip"], series["slip_ref"], series["brake_torque"], scenario.exit_speed_mps
+        series["t"],
+        series["vx"],
+        series["slip"],
+        series["slip_ref"],
+        series["brake_torque"],
+        scenario.exit_speed_mps,
+        series.get("psi"),
+        series.get("yaw_rate"),
     )
     return RunResult(scenario, cfg, gains, series, kpis, bd_min(scenario), wall_s)
 
 
+def check_output(cfg: RunConfig) -> None:
+    """The hydraulic actuator takes valve modes: a torque output cannot drive it."""
+    if cfg.actuator == "hydraulic" and cfg.resolved_output == "torque" and cfg.controller not in VALVE_NATIVE:
+        raise ValueError("the hydraulic actuator is driven by valve modes: use --output valve (the default for it)")
+
+
+def valve_switch_rate(plant: Plant, stop_time_s: float) -> float | None:
+    """Valve switches per second per wheel over the stop (None without valves)."""
+    switches = getattr(plant.actuator, "switches", None)
+    return None if switches is None or stop_time_s <= 0.0 else round(switches / stop_time_s / 4.0, 2)
+
+
 def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
     """Run one stop offline until the exit speed (or the scenario's time limit)."""
+    check_output(cfg)
     gains = cfg.gains or default_gains(scenario, cfg.controller)
-    controller = make_controller(cfg.controller, controller_config(scenario, cfg, gains))
+    controller = make_controller(cfg.controller, controller_config(scenario, cfg, gains), cfg.resolved_output)
     plant = Plant(scenario, cfg.actuator, cfg.plant_step_s)
     quantiser = Quantiser(control_period_s=cfg.control_period_s) if cfg.quantise else None
     recorder = Recorder()
@@ -147,6 +181,11 @@ def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
         recorder.add(out, command.brake_torque)
         if plant.stopped:
             break
-        plant.command(command.brake_torque)
+        if plant.actuator.takes_valves:
+            plant.command_valves(command.valve_modes)
+        else:
+            plant.command(command.brake_torque)
         plant.advance(cfg.control_period_s)
-    return result_from(scenario, cfg, gains, recorder.series(), time.perf_counter() - start)
+    result = result_from(scenario, cfg, gains, recorder.series(), time.perf_counter() - start)
+    result.extra["valve_switches_per_s"] = valve_switch_rate(plant, result.kpis.stop_time_s)
+    return result

@@ -12,6 +12,8 @@ from abc import ABC, abstractmethod
 from collections import deque
 from dataclasses import dataclass
 
+from plant_emulator import hydraulics as hy
+
 
 @dataclass(frozen=True)
 class ActuatorParams:
@@ -21,6 +23,19 @@ class ActuatorParams:
     lag_tau_s: float = 0.005  # lag: first-order time constant
     slew_nm_per_s: float = 18000.0  # lag: slew-rate limit; the paper's IACA implies ~18 kN m/s (SPEC-NOTES)
     delay_s: float = 0.002  # lag: transport delay from command to caliper
+    # hydraulic: an ABS modulator of a mid-size car (sources in the README, "Brake hydraulics")
+    brake_gain_front_nm_per_bar: float = 20.0  # torque per caliper pressure, front
+    brake_gain_rear_nm_per_bar: float = 12.0  # rear
+    caliper_compliance_front_cm3_per_bar: float = 0.025  # dV/dp of caliper and hose, front
+    caliper_compliance_rear_cm3_per_bar: float = 0.015  # rear
+    inlet_flow_coeff: float = 2.7  # cm^3/(s sqrt(bar)): about 1200 bar/s into an empty front caliper
+    outlet_flow_coeff: float = 6.8  # cm^3/(s sqrt(bar)): about 3000 bar/s out of a full one
+    accumulator_capacity_cm3: float = 3.0  # low-pressure accumulator, per circuit
+    accumulator_preload_bar: float = 2.0
+    accumulator_stiffness_bar_per_cm3: float = 2.0
+    pump_flow_cm3_per_s: float = 10.0  # return pump, per circuit
+    valve_delay_s: float = 0.002  # solenoid switching delay
+    valve_min_on_s: float = 0.004  # a valve state lasts at least this long
 
 
 class Actuator(ABC):
@@ -39,6 +54,18 @@ class Actuator(ABC):
     @abstractmethod
     def command(self, t: float, brake_torque: tuple[float, ...]) -> None:
         """Take a new torque command [N m] issued at time t [s]."""
+
+    def command_valves(self, t: float, modes: tuple[int, ...]) -> None:
+        """Take new valve modes (apply / hold / dump) issued at time t [s]."""
+        raise ValueError(f"the {self.name} actuator takes brake torques, not valve modes (use hydraulic)")
+
+    def base_braking(self, t: float, driver_torque: tuple[float, ...]) -> None:
+        """ABS off: the driver's torque reaches the wheels."""
+        self.command(t, driver_torque)
+
+    @property
+    def takes_valves(self) -> bool:
+        return False
 
     @abstractmethod
     def advance(self, t: float, h: float) -> tuple[float, ...]:
@@ -85,13 +112,89 @@ class LagActuator(Actuator):
         return tuple(applied)
 
 
-ACTUATORS: dict[str, type[Actuator]] = {cls.name: cls for cls in (IdealActuator, LagActuator)}
+class HydraulicActuator(Actuator):
+    """Inlet and outlet valve per wheel, orifice flow, caliper compliance, a low-pressure
+    accumulator and return pump per circuit (diagonal split: FL+RR, FR+RL). Driven by valve
+    modes; each valve switches after ``valve_delay_s`` and holds a state at least
+    ``valve_min_on_s``. Brake torque = brake gain x caliper pressure."""
+
+    name = "hydraulic"
+    CIRCUIT = (0, 1, 1, 0)
+
+    def __init__(self, params: ActuatorParams, driver_torque: tuple[float, ...] = (0.0,) * 4) -> None:
+        super().__init__(params)
+        p = params
+        self.gain = (p.brake_gain_front_nm_per_bar,) * 2 + (p.brake_gain_rear_nm_per_bar,) * 2
+        self.compliance = (p.caliper_compliance_front_cm3_per_bar,) * 2 + (p.caliper_compliance_rear_cm3_per_bar,) * 2
+        self.master_bar = tuple(hy.master_pressure(d, g) for d, g in zip(driver_torque, self.gain, strict=True))
+        self.pressure = [0.0] * 4  # bar, caliper
+        self.accumulator_cm3 = [0.0, 0.0]
+        self.modes = [hy.APPLY] * 4  # the valves' state now
+        self._wanted = [hy.APPLY] * 4  # the latest request that has passed the switching delay
+        self._pending: deque[tuple[float, tuple[int, ...]]] = deque()
+        self._last_switch = [-math.inf] * 4
+        self.switches = 0
+
+    @property
+    def takes_valves(self) -> bool:
+        return True
+
+    def command(self, t: float, brake_torque: tuple[float, ...]) -> None:
+        raise ValueError("the hydraulic actuator is driven by valve modes: use a valve output (--output valve)")
+
+    def command_valves(self, t: float, modes: tuple[int, ...]) -> None:
+        self._pending.append((t + self.params.valve_delay_s, tuple(modes)))
+
+    def base_braking(self, t: float, driver_torque: tuple[float, ...]) -> None:
+        """ABS off: the valves fall back to their rest state, inlet open, outlet closed."""
+        self.command_valves(t, (hy.APPLY,) * 4)
+
+    def _switch_valves(self, t: float) -> None:
+        while self._pending and self._pending[0][0] <= t:
+            self._wanted = list(self._pending.popleft()[1])
+        for i, wanted in enumerate(self._wanted):
+            if wanted != self.modes[i] and t - self._last_switch[i] >= self.params.valve_min_on_s - 1e-12:
+                self.modes[i] = wanted
+                self._last_switch[i] = t
+                self.switches += 1
+
+    def advance(self, t: float, h: float) -> tuple[float, ...]:
+        self._switch_valves(t)
+        p = self.params
+        before = list(self.torque)
+        for i, mode in enumerate(self.modes):
+            c, pc = self.compliance[i], self.pressure[i]
+            if mode == hy.APPLY:
+                pc = hy.pressure_through_orifice(pc, self.master_bar[i], p.inlet_flow_coeff, c, h)
+            elif mode == hy.DUMP:
+                k = self.CIRCUIT[i]
+                room = p.accumulator_capacity_cm3 - self.accumulator_cm3[k]
+                p_acc = hy.accumulator_pressure(
+                    self.accumulator_cm3[k], p.accumulator_preload_bar, p.accumulator_stiffness_bar_per_cm3
+                )
+                if pc > p_acc and room > 0.0:
+                    new = hy.pressure_through_orifice(pc, p_acc, p.outlet_flow_coeff, c, h)
+                    new = max(new, pc - room / c)  # a full accumulator takes no more
+                    self.accumulator_cm3[k] += c * (pc - new)
+                    pc = new
+            self.pressure[i] = pc
+            self.torque[i] = self.clip(self.gain[i] * pc)
+        for k in range(2):
+            self.accumulator_cm3[k] = max(0.0, self.accumulator_cm3[k] - p.pump_flow_cm3_per_s * h)
+        return tuple(0.5 * (a + b) for a, b in zip(before, self.torque, strict=True))
 
 
-def make_actuator(name: str, params: ActuatorParams | None = None) -> Actuator:
-    """The actuator model called ``name`` (see ``ACTUATORS``)."""
+ACTUATORS: dict[str, type[Actuator]] = {cls.name: cls for cls in (IdealActuator, LagActuator, HydraulicActuator)}
+
+
+def make_actuator(
+    name: str, params: ActuatorParams | None = None, driver_torque: tuple[float, ...] = (0.0,) * 4
+) -> Actuator:
+    """The actuator model called ``name`` (see ``ACTUATORS``); the hydraulic one needs the
+    driver's torque, which sets its master cylinder pressure."""
     try:
         cls = ACTUATORS[name]
     except KeyError:
         raise ValueError(f"unknown actuator {name!r}; choose one of {', '.join(ACTUATORS)}") from None
-    return cls(params or ActuatorParams())
+    params = params or ActuatorParams()
+    return HydraulicActuator(params, driver_torque) if cls is HydraulicActuator else cls(params)

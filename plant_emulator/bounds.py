@@ -8,6 +8,7 @@ without drag.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from plant_emulator.scenario import Scenario
 from plant_emulator.tire import peak_force_x, tire_force_x
@@ -23,45 +24,69 @@ def constant_force_stop_distance(params: VehicleParams, force_n: float, v0_mps: 
     return m / (2.0 * k) * math.log((force_n + k * v0_mps**2) / (force_n + k * v_exit_mps**2))
 
 
-def peak_braking_force(scenario: Scenario) -> float:
-    """Sum of every tire's peak force mu_i * D_x(Fz_i) [N] in straight braking.
-
-    D_x is linear in Fz (eq. 2), and longitudinal load transfer moves load within each side,
-    so the sum does not depend on the deceleration: static loads give it exactly.
-    """
-    fz = wheel_loads(scenario.vehicle, 0.0, 0.0)
-    mu = scenario.road.mu(0.0)
-    return sum(peak_force_x(f, m) for f, m in zip(fz, mu, strict=True))
-
-
-def bd_min(scenario: Scenario) -> float:
-    """The scenario's physical bound [m]: the same plant with every tire held at its peak
-    force, aerodynamic drag included (rolling resistance acts through the tire, so a tire
-    at its peak already carries it)."""
-    return constant_force_stop_distance(
-        scenario.vehicle, peak_braking_force(scenario), scenario.initial_speed_mps, scenario.exit_speed_mps
-    )
+def speed_after(params: VehicleParams, force_n: float, v0_mps: float, distance_m: float) -> float:
+    """Speed [m/s] after ``distance_m`` under a constant tire force plus aero drag:
+    v^2 = (v0^2 + F/k) exp(-2 k d / m) - F/k, or v0^2 - 2 F d / m without drag."""
+    k = 0.5 * params.air_density_kgm3 * params.drag_area_m2
+    m = params.mass_kg
+    if k == 0.0:
+        v2 = v0_mps**2 - 2.0 * force_n * distance_m / m
+    else:
+        v2 = (v0_mps**2 + force_n / k) * math.exp(-2.0 * k * distance_m / m) - force_n / k
+    return math.sqrt(max(v2, 0.0))
 
 
-def locked_wheel_force(scenario: Scenario) -> float:
-    """Sum of the four locked tires' force |mu Fx(-1, Fz)| [N] at the loads the steady
-    deceleration itself produces (a fixed point of load transfer)."""
-    params, mu = scenario.vehicle, scenario.road.mu(0.0)
-    force = 0.0
-    for _ in range(50):
+def _at_own_loads(scenario: Scenario, mu: tuple[float, ...], force_of: Callable[[float, float], float]) -> float:
+    """Sum of force_of(Fz_i, mu_i) [N] at the loads that force's own deceleration produces
+    (a fixed point of longitudinal load transfer)."""
+    params, force = scenario.vehicle, 0.0
+    for _ in range(60):
         fz = wheel_loads(params, -force / params.mass_kg, 0.0)
-        new = sum(-tire_force_x(-1.0, f, m) for f, m in zip(fz, mu, strict=True))
+        new = sum(force_of(f, m) for f, m in zip(fz, mu, strict=True))
         if abs(new - force) < 1e-9:
             break
         force = new
     return force
 
 
+def peak_braking_force(scenario: Scenario, mu: tuple[float, ...] | None = None) -> float:
+    """Sum of every tire's peak force mu_i * D_x(Fz_i) [N] in straight braking. Where front
+    and rear of a side share one mu the sum does not depend on the load transfer (D_x is
+    linear in Fz); after a mu jump, between the axles, it does, so the loads are solved for."""
+    return _at_own_loads(scenario, mu or scenario.road.mu(0.0), peak_force_x)
+
+
+def locked_wheel_force(scenario: Scenario, mu: tuple[float, ...] | None = None) -> float:
+    """Sum of the four locked tires' force |mu Fx(-1, Fz)| [N] at the loads the steady
+    deceleration itself produces."""
+    return _at_own_loads(scenario, mu or scenario.road.mu(0.0), lambda f, m: -tire_force_x(-1.0, f, m))
+
+
+def piecewise_stop_distance(scenario: Scenario, force_at: Callable[[tuple[float, ...]], float]) -> float:
+    """Distance [m] to the exit speed when the tire force depends on the road's mu under
+    each wheel, piecewise constant along the path: the closed form on each piece."""
+    params, road = scenario.vehicle, scenario.road
+    x, v, v_exit = 0.0, scenario.initial_speed_mps, scenario.exit_speed_mps
+    for end in [*road.breakpoints(), math.inf]:
+        force = force_at(road.mu(x + 1e-9))
+        rest = constant_force_stop_distance(params, force, v, v_exit)
+        if x + rest <= end:
+            return x + rest
+        v, x = speed_after(params, force, v, end - x), end
+    raise AssertionError("unreachable: the last piece is unbounded")
+
+
+def bd_min(scenario: Scenario) -> float:
+    """The scenario's physical bound [m]: the same plant with every tire held at its peak
+    force on the mu under it, aerodynamic drag included (rolling resistance acts through
+    the tire, so a tire at its peak already carries it). After a mu jump this is the
+    jump's own bound."""
+    return piecewise_stop_distance(scenario, lambda mu: peak_braking_force(scenario, mu))
+
+
 def locked_wheel_distance(scenario: Scenario) -> float:
     """Closed-form distance [m] of a stop on four locked wheels."""
-    return constant_force_stop_distance(
-        scenario.vehicle, locked_wheel_force(scenario), scenario.initial_speed_mps, scenario.exit_speed_mps
-    )
+    return piecewise_stop_distance(scenario, lambda mu: locked_wheel_force(scenario, mu))
 
 
 def coast_speed(params: VehicleParams, v0_mps: float, t_s: float) -> float:

@@ -10,6 +10,7 @@ from typing import NamedTuple
 
 from plant_emulator import vehicle
 from plant_emulator.actuators import make_actuator
+from plant_emulator.driver import Driver
 from plant_emulator.scenario import Scenario
 from plant_emulator.tire import reference_slip_eq38
 
@@ -33,6 +34,7 @@ class PlantOutputs(NamedTuple):
     mu: tuple[float, ...]  # road friction under each wheel
     brake_torque: tuple[float, ...]  # N m, applied at the wheel
     driver_torque: tuple[float, ...]  # N m, the driver's demand
+    steer: float  # rad, front road-wheel angle
 
 
 class Plant:
@@ -44,7 +46,9 @@ class Plant:
         self.scenario = scenario
         self.params = scenario.vehicle
         self.plant_step_s = plant_step_s
-        self.actuator = make_actuator(actuator, scenario.actuator)
+        self.actuator = make_actuator(actuator, scenario.actuator, scenario.driver_torque_nm)
+        self.driver = Driver(scenario.driver)
+        self.steer_rad = self.driver.angle_rad
         self.state = vehicle.initial_state(self.params, scenario.initial_speed_mps)
         self._applied: tuple[float, ...] = (0.0,) * 4
 
@@ -52,14 +56,23 @@ class Plant:
         """Hand the actuator a new brake torque command [N m]."""
         self.actuator.command(self.state.t, brake_torque)
 
+    def command_valves(self, modes: tuple[int, ...]) -> None:
+        """Hand the (hydraulic) actuator new valve modes, apply / hold / dump per wheel."""
+        self.actuator.command_valves(self.state.t, modes)
+
+    def base_braking(self) -> None:
+        """ABS off: the driver's demand reaches the brakes (valves at rest for hydraulics)."""
+        self.actuator.base_braking(self.state.t, self.scenario.driver_torque_nm)
+
     def advance(self, duration_s: float) -> None:
         """Integrate the plant over ``duration_s`` in whole plant steps."""
         n = max(1, round(duration_s / self.plant_step_s))
         h = duration_s / n
         sc, params, state = self.scenario, self.params, self.state
+        steer = self.steer_rad = self.driver.steer(state.psi, state.r, duration_s)
         for _ in range(n):
             applied = self.actuator.advance(state.t, h)
-            state = vehicle.step(state, params, applied, sc.road.mu(state.path), sc.steer_rad, h)
+            state = vehicle.step(state, params, applied, sc.road.mu(state.path), steer, h)
         self.state = state
         self._applied = applied
 
@@ -74,12 +87,13 @@ class Plant:
             yaw_rate=s.r,
             psi=s.psi,
             omega=s.omega,
-            slip=vehicle.slips(s, self.params, sc.steer_rad),
+            slip=vehicle.slips(s, self.params, self.steer_rad),
             slip_ref=tuple(-reference_slip_eq38(f) for f in fz),
             fz=fz,
             mu=sc.road.mu(s.path),
             brake_torque=self._applied,
             driver_torque=sc.driver_torque_nm,
+            steer=self.steer_rad,
         )
 
     @property

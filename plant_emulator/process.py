@@ -6,7 +6,9 @@ cycle and applies the latest valid brake command.
 - *realtime*: steps against the wall clock at ``rate_hz`` with absolute deadlines (sleep,
   then a short spin), counting late steps and cycles that got no new command.
 
-With no valid command for ``command_timeout_s`` it falls back to base braking (the
+A realtime command answering a sensor cycle more than ``max_command_age`` cycles old is
+discarded (counted as stale): a loop delay the controller was not designed for is a fault,
+not a command. With no valid command for ``command_timeout_s`` it falls back to base braking (the
 driver's torque, no ABS), as a car with ABS off does, says so in PlantStatus and in its
 summary, and resumes ABS when valid commands return.
 """
@@ -21,7 +23,7 @@ import can
 
 from abs_hil import codec as c
 from abs_hil.realtime import no_gc_pauses
-from abs_hil.simulation import Recorder, RunConfig, RunResult, result_from
+from abs_hil.simulation import Recorder, RunConfig, RunResult, result_from, valve_switch_rate
 from abs_hil.stats import Histogram
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
 from plant_emulator.scenario import Scenario
@@ -29,6 +31,8 @@ from plant_emulator.scenario import Scenario
 LISTEN = ("RunControl", "BrakeTorqueCommand", "ValveModeCommand", "ControllerStatus")
 #: A step this much past its deadline counts as late.
 LATE_S = 0.0002
+#: Fallback episodes listed one by one in the summary (the rest are only counted).
+MAX_FALLBACK_LOG = 50
 #: Spin (rather than sleep) for the last stretch before a deadline.
 SPIN_S = 0.0002
 
@@ -42,6 +46,7 @@ class PlantNodeConfig:
     actuator: str = "ideal"
     plant_step_s: float = DEFAULT_PLANT_STEP_S
     command_timeout_s: float = 0.01  # realtime: no valid command this long -> base braking
+    max_command_age: int | None = 0  # realtime: discard a command answering a cycle older than this
     lockstep_timeout_s: float = 1.0  # lockstep: wait this long for a cycle's command
     wait_controller_s: float = 5.0  # before the run, wait this long for a ControllerStatus
     status_period_s: float = 0.05
@@ -69,14 +74,21 @@ class PlantNode:
         self.base_braking = False
         self.abs_lost_at_s: float | None = None
         self.abs_regained_at_s: float | None = None
+        self.fallback_detection_s: float | None = None  # last valid command -> base braking (wall s)
+        self.frames_sent = 0
+        self.fallback_episodes = 0
+        self.fallbacks: list[dict] = []  # the first MAX_FALLBACK_LOG episodes: when, after how long, regained
         self.base_braking_cycles = 0
         self.missing_commands = 0
         self.late_steps = 0
         self.lateness = Histogram()
-        self.stale_commands = 0
+        self.stale_commands = 0  # valid commands not applied: for another cycle (lockstep), too old (realtime)
+        self._counter = 0  # the VehicleReference counter of the cycle last published
         self.controller_seen = False
         self.controller_algo: int | None = None
         self._command: tuple[float, ...] = scenario.driver_torque_nm
+        self._valves: tuple[int, ...] | None = None  # the latest valve modes (hydraulic actuator)
+        self.wrong_output_commands = 0  # torque for the hydraulic actuator, or valves for a torque one
         self._fresh = False
         self._last_valid = 0.0
         self._next_status = 0.0
@@ -87,6 +99,7 @@ class PlantNode:
     def _send(self, frame: can.Message) -> None:
         try:
             self.bus.send(frame)
+            self.frames_sent += 1
         except can.CanError as exc:
             raise RuntimeError(f"cannot send on the bus: {exc}") from None
 
@@ -130,12 +143,23 @@ class PlantNode:
             self.controller_seen = True
             self.controller_algo = int(d.signals["Algorithm"])
             return False
-        if d.name != "BrakeTorqueCommand":
+        if d.name not in c.COMMAND_MESSAGES:
             return False
-        if expected_counter is not None and int(d.signals["SensorCounter"]) != expected_counter:
+        if (d.name == "ValveModeCommand") != self.plant.actuator.takes_valves:
+            self.wrong_output_commands += 1  # the controller's output does not suit this actuator
+            return False
+        answers = int(d.signals["SensorCounter"])
+        if expected_counter is not None and answers != expected_counter:
             self.stale_commands += 1
             return False
-        self._command = c.command_torques(d)
+        age = (self._counter - answers) % 16  # in cycles: 0 answers the cycle just published
+        if self.cfg.max_command_age is not None and age > self.cfg.max_command_age:
+            self.stale_commands += 1  # the loop is slower than the controller was designed for
+            return False
+        if d.name == "ValveModeCommand":
+            self._valves = c.command_valves(d)
+        else:
+            self._command = c.command_torques(d)
         self._fresh = True
         self._last_valid = time.monotonic()
         return True
@@ -153,16 +177,27 @@ class PlantNode:
         if self._fresh:
             if self.base_braking:
                 self.base_braking = False
-                self.abs_regained_at_s = sim_t
+                if self.abs_regained_at_s is None:
+                    self.abs_regained_at_s = round(sim_t, 4)  # the first recovery, after the first loss
+                if self.fallbacks and self.fallbacks[-1]["regained_at_s"] is None:
+                    self.fallbacks[-1]["regained_at_s"] = round(sim_t, 4)
             self._fresh = False
         else:
             self.missing_commands += 1
-            if not self.base_braking and time.monotonic() - self._last_valid > self._timeout():
+            silent = time.monotonic() - self._last_valid
+            if not self.base_braking and silent > self._timeout():
                 self.base_braking = True
-                self.abs_lost_at_s = sim_t
+                self.fallback_episodes += 1
+                if self.abs_lost_at_s is None:
+                    self.abs_lost_at_s, self.fallback_detection_s = round(sim_t, 4), silent
+                if len(self.fallbacks) < MAX_FALLBACK_LOG:
+                    self.fallbacks.append(
+                        {"lost_at_s": round(sim_t, 4), "after_s": round(silent, 5), "regained_at_s": None}
+                    )
         if self.base_braking:
             self.base_braking_cycles += 1
             self._command = self.scenario.driver_torque_nm
+            self._valves = None
 
     def _timeout(self) -> float:
         return self.cfg.command_timeout_s if self.cfg.mode == "realtime" else self.cfg.lockstep_timeout_s
@@ -178,8 +213,10 @@ class PlantNode:
         n_max = int(self.scenario.max_time_s * self.cfg.rate_hz)
         with no_gc_pauses():
             self._loop(stop, n_max)
-        self._status(time.monotonic(), final=True)
-        self._run_control("stop")
+            # before the collection that ends the block: a pause there must not delay the
+            # stop past the controller's watchdog
+            self._status(time.monotonic(), final=True)
+            self._run_control("stop")
         return self.result(time.perf_counter() - start)
 
     def _loop(self, stop: threading.Event, n_max: int) -> None:
@@ -190,16 +227,22 @@ class PlantNode:
             self._driver(now)
             self._status(now)
             out = self.plant.outputs()
-            counter = self._publish(out)
+            counter = self._counter = self._publish(out)
             if self.cfg.mode == "lockstep":
                 self._await_command(counter, stop)
             else:
                 self._until(t0 + (self.step + 1) * self.period, stop)
             self._apply(out.t)
-            self.recorder.add(out, tuple(self._command))
+            takes_valves = self.plant.actuator.takes_valves
+            self.recorder.add(out, tuple(out.brake_torque if takes_valves else self._command))
             if self.plant.stopped or self.step >= n_max:
                 break
-            self.plant.command(tuple(self._command))
+            if self.base_braking or (takes_valves and self._valves is None):
+                self.plant.base_braking()
+            elif takes_valves:
+                self.plant.command_valves(self._valves)
+            else:
+                self.plant.command(tuple(self._command))
             self.plant.advance(self.period)
             self.step += 1
 
@@ -240,7 +283,10 @@ class PlantNode:
             plant_step_s=self.cfg.plant_step_s,
         )
         result = result_from(self.scenario, cfg, self.cfg.gains_label, self.recorder.series(), wall_s)
-        result.extra = {"plant": self.summary()}
+        result.extra = {
+            "valve_switches_per_s": valve_switch_rate(self.plant, result.kpis.stop_time_s),
+            "plant": self.summary(),
+        }
         return result
 
     def summary(self) -> dict:
@@ -259,12 +305,17 @@ class PlantNode:
             "controller_algo": algo,
             "abs_lost_at_s": self.abs_lost_at_s,
             "abs_regained_at_s": self.abs_regained_at_s,
+            "fallback_detection_s": self.fallback_detection_s,
+            "fallback_episodes": self.fallback_episodes,
+            "fallbacks": self.fallbacks,
             "base_braking_cycles": self.base_braking_cycles,
             "missing_commands": self.missing_commands,
             "stale_commands": self.stale_commands,
+            "wrong_output_commands": self.wrong_output_commands,
             "late_steps": self.late_steps,
             "lateness": self.lateness.summary_us() if self.cfg.mode == "realtime" else None,
             "rejections": {cause: self.codec.rejections.get(cause, 0) for cause in c.REJECTION_CAUSES},
             "rejected_total": self.codec.rejected,
             "foreign_frames": self.codec.foreign,
+            "frames_sent": self.frames_sent,
         }

@@ -17,7 +17,8 @@ from typing import Any
 import yaml
 
 from plant_emulator.actuators import ActuatorParams
-from plant_emulator.road import Road
+from plant_emulator.driver import STEERING, DriverParams
+from plant_emulator.road import Profile, Road
 from plant_emulator.vehicle import VehicleParams
 
 KMH = 1.0 / 3.6
@@ -37,12 +38,17 @@ class Scenario:
     exit_speed_mps: float
     road: Road
     driver_torque_nm: tuple[float, float, float, float]
-    steer_rad: float
+    driver: DriverParams
     gains: dict[str, tuple[float, float]]
     max_time_s: float
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     actuator: ActuatorParams = field(default_factory=ActuatorParams)
     source: str = ""
+
+    @property
+    def steer_rad(self) -> float:
+        """The fixed road-wheel angle (the heading-holding driver starts from it)."""
+        return math.radians(self.driver.steer_deg)
 
 
 _SCHEMA: dict[str, Any] = {
@@ -50,8 +56,13 @@ _SCHEMA: dict[str, Any] = {
     "description": str,
     "initial_speed_kmh": float,
     "exit_speed_kmh": float,
-    "road": {"mu": float, "mu_left": float, "mu_right": float},
-    "driver": {"brake_torque_front_nm": float, "brake_torque_rear_nm": float, "steer_deg": float},
+    "road": {"mu": "profile", "mu_left": "profile", "mu_right": "profile"},
+    "driver": {
+        "brake_torque_front_nm": float,
+        "brake_torque_rear_nm": float,
+        "steering": str,
+        **{f.name: float for f in dataclasses.fields(DriverParams) if f.name != "steering"},
+    },
     "gains": {"smc": "pair", "smc-ndob": "pair"},
     "max_time_s": float,
     "vehicle": {f.name: float for f in dataclasses.fields(VehicleParams)},
@@ -78,6 +89,8 @@ def _check(value: Any, spec: Any, where: str, fail: Any) -> Any:
         if not isinstance(value, str):
             fail(where, "expected a string")
         return value
+    if spec == "profile":
+        return _profile(value, where, fail)
     if spec == "pair":
         if not (isinstance(value, list) and len(value) == 2):
             fail(where, "expected a pair [K_front, K_rear]")
@@ -87,6 +100,28 @@ def _check(value: Any, spec: Any, where: str, fail: Any) -> Any:
     if not math.isfinite(value):
         fail(where, "must be a finite number")
     return float(value)
+
+
+def _profile(value: Any, where: str, fail: Any) -> Profile:
+    """A mu, or a piecewise-constant profile [[from_m, mu], ...] starting at 0 m."""
+    if not isinstance(value, list):
+        mu = _check(value, float, where, fail)
+        if mu < 0.0:
+            fail(where, "must not be negative")
+        return ((0.0, mu),)
+    if not value:
+        fail(where, "expected a mu or a list of [from_m, mu] pairs")
+    out: list[tuple[float, float]] = []
+    for i, item in enumerate(value):
+        if not (isinstance(item, list) and len(item) == 2):
+            fail(f"{where}[{i}]", "expected a pair [from_m, mu]")
+        x, mu = (_check(v, float, f"{where}[{i}]", fail) for v in item)
+        if mu < 0.0:
+            fail(f"{where}[{i}]", "mu must not be negative")
+        if (i == 0 and x != 0.0) or (i > 0 and x <= out[-1][0]):
+            fail(f"{where}[{i}]", "distances must start at 0 and increase")
+        out.append((x, mu))
+    return tuple(out)
 
 
 def _non_negative(data: dict[str, Any], keys: tuple[str, ...], fail: Any, prefix: str = "") -> None:
@@ -141,12 +176,16 @@ def load_scenario(name_or_path: str) -> Scenario:
         fail("road", "give either mu or mu_left/mu_right, not both")
     if "mu" not in road and not ("mu_left" in road and "mu_right" in road):
         fail("road", "missing mu (or both mu_left and mu_right)")
-    _non_negative(road, ("mu", "mu_left", "mu_right"), fail, "road.")
     driver = data["driver"]
     for key in ("brake_torque_front_nm", "brake_torque_rear_nm"):
         if key not in driver:
             fail(f"driver.{key}", "missing required key")
     _non_negative(driver, ("brake_torque_front_nm", "brake_torque_rear_nm"), fail, "driver.")
+    if driver.get("steering", "fixed") not in STEERING:
+        fail("driver.steering", f"expected one of: {', '.join(STEERING)}")
+    for key in ("heading_gain", "yaw_rate_gain", "max_steer_deg", "steer_lag_s"):
+        if key in driver and (driver[key] < 0.0 or (key == "steer_lag_s" and driver[key] == 0.0)):
+            fail(f"driver.{key}", "must be positive" if key == "steer_lag_s" else "must not be negative")
     for section in ("vehicle", "actuator"):
         for key, value in data.get(section, {}).items():
             if value < 0.0 or (value == 0.0 and key not in _MAY_BE_ZERO):
@@ -155,18 +194,20 @@ def load_scenario(name_or_path: str) -> Scenario:
         for i, gain in enumerate(pair):
             if gain < 0.0:
                 fail(f"gains.{ctrl}[{i}]", "must not be negative")
-    front, rear = driver["brake_torque_front_nm"], driver["brake_torque_rear_nm"]
+    front, rear = driver.pop("brake_torque_front_nm"), driver.pop("brake_torque_rear_nm")
+    vehicle = VehicleParams(**data.get("vehicle", {}))
+    left, right = road.get("mu_left", road.get("mu")), road.get("mu_right", road.get("mu"))
     return Scenario(
         name=data["name"],
         description=data.get("description", ""),
         initial_speed_mps=data["initial_speed_kmh"] * KMH,
         exit_speed_mps=data["exit_speed_kmh"] * KMH,
-        road=Road(road.get("mu_left", road.get("mu")), road.get("mu_right", road.get("mu"))),
+        road=Road(left, right, vehicle.lf_m, vehicle.lr_m),
         driver_torque_nm=(front, front, rear, rear),
-        steer_rad=math.radians(driver.get("steer_deg", 0.0)),
+        driver=DriverParams(**driver),
         gains=data.get("gains", {}),
         max_time_s=data.get("max_time_s", 60.0),
-        vehicle=VehicleParams(**data.get("vehicle", {})),
+        vehicle=vehicle,
         actuator=ActuatorParams(**data.get("actuator", {})),
         source=str(path),
     )

@@ -44,11 +44,13 @@ def test_lockstep_over_the_bus_equals_the_quantised_offline_loop(name: str, algo
 class Harness:
     """A controller service on a private virtual channel, plus a handle to talk to it."""
 
-    def __init__(self, watchdog_cycles: int = 3) -> None:
+    def __init__(self, watchdog_cycles: int = 3, hold_cycles: int = 1) -> None:
         self.spec = BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}")
         self.codec = c.Codec()
         cfg = service_cfg("high_mu")
-        cfg = ServiceConfig(algo=cfg.algo, controller=cfg.controller, watchdog_cycles=watchdog_cycles)
+        cfg = ServiceConfig(
+            algo=cfg.algo, controller=cfg.controller, watchdog_cycles=watchdog_cycles, hold_cycles=hold_cycles
+        )
         self.service = ControllerService(open_bus(self.spec, [self.codec.frame_id(n) for n in LISTEN]), cfg)
         self.peer = open_bus(self.spec)
         self.stop = threading.Event()
@@ -75,6 +77,14 @@ class Harness:
         for f in frames:
             self.peer.send(f)
 
+    def commands_and_status(self, timeout: float) -> list[can.Message]:
+        out, deadline = [], time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = self.peer.recv(0.01)
+            if m is not None:
+                out.append(m)
+        return out
+
     def commands(self, timeout: float = 0.5) -> list[can.Message]:
         out, deadline = [], time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -85,7 +95,7 @@ class Harness:
 
 
 def test_a_corrupt_sensor_frame_is_counted_and_no_command_follows() -> None:
-    with Harness() as h:
+    with Harness(hold_cycles=0) as h:
         h.cycle(0)
         assert len(h.commands()) == 1
         h.cycle(1, corrupt=3)  # VehicleReference with a bad CRC
@@ -94,6 +104,16 @@ def test_a_corrupt_sensor_frame_is_counted_and_no_command_follows() -> None:
         assert h.commands() == []
     s = h.service.summary()
     assert s["rejections"][c.CRC] == 2 and s["incomplete_cycles"] == 1 and s["commands_sent"] == 1
+
+
+def test_a_wheel_frame_lost_for_one_cycle_is_held_and_the_command_follows() -> None:
+    with Harness() as h:
+        h.cycle(0)
+        h.cycle(1, corrupt=0)  # WheelLoads corrupted: cycle 0's loads stand in
+        h.cycle(2, corrupt=0)  # again: cycle 0's are two cycles old, so no command
+        assert len(h.commands()) == 2
+    s = h.service.summary()
+    assert s["held_frames"] == 1 and s["incomplete_cycles"] == 1 and s["commands_sent"] == 2
 
 
 def test_a_third_node_on_our_command_id_is_detected() -> None:
@@ -115,6 +135,17 @@ def test_watchdog_goes_passive_and_recovers() -> None:
         assert len(h.commands(0.05)) == 1
         assert h.service.state == "active"
     assert h.service.summary()["passive_episodes"] == 1
+
+
+def test_the_end_of_a_run_is_idle_not_a_fault() -> None:
+    with Harness(watchdog_cycles=200) as h:  # 0.2 s: the stop comes first
+        h.cycle(0)
+        assert len(h.commands(0.05)) == 1
+        h.peer.send(h.codec.encode("RunControl", {"Command": 2, "RunId": 7}))  # stop
+        statuses = [m for m in h.commands_and_status(0.3) if m.arbitration_id == h.codec.frame_id("ControllerStatus")]
+    assert h.service.state == "passive" and h.service.summary()["passive_episodes"] == 0
+    lamps = [h.codec.db.get_message_by_name("ControllerStatus").decode(m.data)["WarningLamp"] for m in statuses]
+    assert lamps and lamps[-1] == 0
 
 
 def test_the_plant_never_applies_a_rejected_command() -> None:

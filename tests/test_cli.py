@@ -146,7 +146,8 @@ def test_report_writes_table_and_figures(tmp_path: Path) -> None:
         (("plant", "--iface", "vcan0", "--interface", "virtual"), "either --iface"),
         (("run", "--dbc", "/nonexistent.dbc"), "no such DBC file"),
         (("run", "--rate", "500"), "--control-period must equal 1/--rate"),
-        (("controller", "--output", "valve"), "invalid choice"),
+        (("controller", "--output", "pwm"), "invalid choice"),
+        (("simulate", "--actuator", "hydraulic", "--output", "torque"), "driven by valve modes"),
     ],
 )
 def test_bad_bus_input_is_one_line(args: tuple[str, ...], needle: str) -> None:

@@ -41,10 +41,11 @@ def test_bus_load_at_1khz_is_at_most_70_percent() -> None:
     assert frame_bits(8, worst_case=True) == 135 and frame_bits(8, worst_case=False) == 111
 
 
-wheel_speed = st.floats(0.0, 255.99)
-speed = st.floats(0.0, 127.99)
+# the DBC's ranges (beyond them the sender saturates: test_sensor_values_saturate_at_the_dbc_range)
+wheel_speed = st.floats(0.0, 250.0)
+speed = st.floats(0.0, 100.0)
 accel = st.floats(-65.0, 65.0)
-load = st.floats(0.0, 8191.0)
+load = st.floats(0.0, 8000.0)
 
 
 @settings(max_examples=200, deadline=None)
@@ -73,13 +74,23 @@ def test_sensor_cycle_round_trip_within_half_a_bit(omega, v, a, fz, step) -> Non
     assert counter == tx.last_tx_counter("VehicleReference")
 
 
+def test_sensor_values_saturate_at_the_dbc_range() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    assembler = c.SensorAssembler(0.001)
+    assembler.feed(rx.decode(c.driver_demand_frame(tx, (2500.0,) * 4)))
+    for frame in c.sensor_frames(tx, 1, (300.0, 1.0, 1.0, 1.0), 120.0, 0.0, (9000.0,) * 4):
+        out = assembler.feed(rx.decode(frame))
+    m = out[0]
+    assert rx.rejected == 0 and m.omega[0] == 250.0 and m.v_ref == 100.0 and m.fz == (8000.0,) * 4
+
+
 @given(st.tuples(*[st.floats(-100.0, 5000.0)] * 4), st.integers(0, 15))
 def test_torque_command_round_trip_rounds_and_saturates(torques, sensor_counter) -> None:
     tx, rx = c.Codec(DBC), c.Codec(DBC)
     d = rx.decode(c.torque_command_frame(tx, sensor_counter, BrakeCommand(torques)))
     assert d is not None and d.signals["SensorCounter"] == sensor_counter
     for got, want in zip(c.command_torques(d), torques, strict=True):
-        assert got == min(max(round(want), 0), 4095)
+        assert got == min(max(round(want), 0), 4000)  # the DBC range: the caliper capacity
 
 
 def fresh_frame(tx: c.Codec) -> can.Message:
@@ -106,6 +117,26 @@ def test_repeated_and_skipped_counters_are_rejected_then_resync() -> None:
     assert rx.decode(frames[5]) is None and rx.rejections[c.SKIPPED] == 1  # two lost: rejected
     assert rx.decode(frames[6]) is not None  # back in sequence after the skip
     assert rx.accepted == 3
+
+
+def test_a_stale_frame_is_rejected_and_costs_the_next_genuine_one_nothing() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frames = [fresh_frame(tx) for _ in range(12)]
+    for k in range(8):
+        assert rx.decode(frames[k]) is not None
+    for old in (7 - 7, 7 - 4, 7 - 1):  # replayed or late: 7, 4 and 1 cycles behind
+        assert rx.decode(frames[old]) is None
+    assert rx.rejections[c.STALE] == 3 and rx.rejected == 3
+    assert rx.decode(frames[8]) is not None and rx.lost == 0
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.binary(min_size=8, max_size=8), st.integers(0, 255))
+def test_the_profile2_crc_is_cantools_own(payload: bytes, data_id: int) -> None:
+    from cantools.autosar.end_to_end import apply_profile2_crc, compute_profile2_crc
+
+    assert c.profile2_crc(payload, data_id) == compute_profile2_crc(payload, data_id)
+    assert c.apply_profile2_crc(payload, data_id) == apply_profile2_crc(payload, data_id)
 
 
 def test_counter_wraps_after_15() -> None:
@@ -148,6 +179,26 @@ def test_incomplete_cycle_is_never_filled_in() -> None:
     for frame in frames[1:]:  # WheelLoads lost
         assert assembler.feed(rx.decode(frame)) is None
     assert assembler.incomplete == 1
+
+
+def test_a_missing_frame_is_held_for_at_most_hold_cycles() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    assembler = c.SensorAssembler(0.001, hold_cycles=1)
+    assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
+    outs = []
+    for step, lose in ((1, False), (2, True), (3, True), (4, False), (5, False)):
+        frames = c.sensor_frames(tx, step, (50.0 + step,) * 4, 17.0, -9.0, (3000.0 + step,) * 4)
+        out = None
+        for frame in frames[1:] if lose else frames:  # WheelLoads lost in cycles 2 and 3
+            d = rx.decode(frame)
+            if d is not None:
+                out = assembler.feed(d)
+        outs.append(out)
+    assert outs[1][0].fz == outs[0][0].fz == (3001.0,) * 4 and outs[1][0].omega == (52.0,) * 4  # held one cycle
+    assert outs[2] is None  # two cycles old: not held
+    assert outs[3] is None and rx.rejections[c.SKIPPED] == 1  # three lost in a row: E2E resynchronises
+    assert outs[4][0].fz == (3005.0,) * 4
+    assert assembler.held == 1 and assembler.incomplete == 2
 
 
 def test_quantiser_matches_the_codec_path() -> None:

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import json
+import threading
+import time
 from pathlib import Path
 
 import can
 import pytest
 from netns import ABS_HIL, in_netns, needs_netns
 
+from abs_hil import codec as c
+from abs_hil.codec import Codec
 from abs_hil.inject import FaultModel, FaultSpec
+from abs_hil.intruder import Intruder
 
 
 def frames(n: int) -> list[can.Message]:
@@ -95,3 +100,59 @@ def test_gateway_between_plant_and_controller_corrupt_frames_are_all_rejected(tm
     assert plant["rejections"]["bad_crc"] <= inj["b_to_a"]["corrupted"]
     assert plant["rejections"]["bad_crc"] >= inj["b_to_a"]["corrupted"] - 3  # sent after the plant stopped
     assert inj["a_to_b"]["sent"] == inj["a_to_b"]["received"]
+
+
+@pytest.mark.parametrize(
+    ("kind", "messages", "cause"),
+    [
+        ("bad-crc", ("BrakeTorqueCommand", "WheelSpeedsFront"), "bad_crc"),
+        ("wrong-dlc", ("BrakeTorqueCommand",), "wrong_dlc"),
+        ("out-of-range", ("BrakeTorqueCommand", "WheelSpeedsFront", "ValveModeCommand"), "out_of_range"),
+    ],
+)
+def test_a_third_nodes_bad_frames_are_each_rejected_for_their_cause(kind: str, messages: tuple, cause: str) -> None:
+    channel = f"intruder-{kind}"
+    with can.Bus(interface="virtual", channel=channel) as tx, can.Bus(interface="virtual", channel=channel) as rx:
+        intruder = Intruder(tx, Codec(), kind, messages, rate_hz=2000.0, seed=1)
+        intruder.run(threading.Event(), duration_s=0.2)
+        codec, decoded = Codec(), 0
+        while (frame := rx.recv(timeout=0.05)) is not None:
+            decoded += codec.decode(frame) is not None
+    summary = intruder.summary()
+    assert summary["sent_total"] > 100 and set(summary["sent"]) == set(messages)
+    assert decoded == 0 and codec.rejections[cause] == summary["sent_total"] == codec.rejected
+
+
+def test_foreign_frames_and_replays() -> None:
+    with (
+        can.Bus(interface="virtual", channel="intruder-x") as tx,
+        can.Bus(interface="virtual", channel="intruder-x") as rx,
+    ):
+        flood = Intruder(tx, Codec(), "foreign", (), rate_hz=5000.0)
+        flood.run(threading.Event(), duration_s=0.2)
+        codec = Codec()
+        while (frame := rx.recv(timeout=0.05)) is not None:
+            assert codec.decode(frame) is None
+        assert codec.foreign == flood.summary()["sent_total"] > 500 and codec.rejected == 0
+    with (
+        can.Bus(interface="virtual", channel="replay") as node,
+        can.Bus(interface="virtual", channel="replay") as attacker,
+        can.Bus(interface="virtual", channel="replay") as rx,
+    ):
+        replay = Intruder(attacker, Codec(), "replay", ("WheelSpeedsFront",), rate_hz=1.0, replay_delay_s=0.005)
+        stop = threading.Event()
+        thread = threading.Thread(target=replay.run, args=(stop,))
+        thread.start()
+        time.sleep(0.1)
+        sender = Codec()
+        for step in range(20):  # the genuine sender, 1 ms apart
+            node.send(c.sensor_frames(sender, step, (50.0,) * 4, 15.0, -9.0, (3000.0,) * 4)[1])
+            time.sleep(0.001)
+        time.sleep(0.1)
+        stop.set()
+        thread.join()
+        codec, genuine = Codec(), 0
+        while (frame := rx.recv(timeout=0.05)) is not None:
+            genuine += codec.decode(frame) is not None
+    assert replay.summary()["sent_total"] == 20
+    assert codec.rejected >= 20 and genuine <= 20  # a stale frame is never accepted

@@ -9,9 +9,11 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from abs_hil.cli import (
+    bench,
     busload,
     controller,
     decode,
+    faults,
     inject,
     kpi,
     log,
@@ -25,7 +27,23 @@ from abs_hil.cli import (
 )
 from abs_hil.cli.common import CliError
 
-SUBCOMMANDS = (run, simulate, report, plant, controller, log, decode, replay, kpi, plot, monitor, inject, busload)
+SUBCOMMANDS = (
+    run,
+    simulate,
+    report,
+    plant,
+    controller,
+    log,
+    decode,
+    replay,
+    kpi,
+    plot,
+    monitor,
+    inject,
+    faults,
+    bench,
+    busload,
+)
 
 
 class UsageError(Exception):
@@ -52,7 +70,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     # python-can logs opening failures itself; we report them once, in one line.
     logging.getLogger("can").addHandler(logging.NullHandler())
     try:
+        argv = list(sys.argv[1:] if argv is None else argv)
         args = build_parser().parse_args(argv)
+        args.argv = argv  # a subcommand may run itself again elsewhere (faults in a namespace)
         return int(args.func(args) or 0)
     except UsageError as exc:
         print(exc, file=sys.stderr)

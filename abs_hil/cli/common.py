@@ -74,6 +74,17 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
         help="control period in seconds (default 0.001)",
     )
     parser.add_argument(
+        "--output",
+        choices=("torque", "valve"),
+        default=None,
+        help="what the controller commands: torque, or valve modes from its own pressure estimate "
+        "(default: valve for the hydraulic actuator, torque otherwise)",
+    )
+    parser.add_argument(
+        "--select-low", action="store_true", help="select-low on the rear axle: the low-mu side governs both"
+    )
+    parser.add_argument("--rule-params", metavar="YAML", help="rule-based: its parameters (default: the shipped ones)")
+    parser.add_argument(
         "--tire-model-error",
         type=float,
         default=0.0,

@@ -33,12 +33,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         default="high_mu",
         help="take the default gains and nominal vehicle from this scenario (default high_mu)",
     )
-    parser.add_argument(
-        "--output",
-        choices=("torque",),
-        default="torque",
-        help="command output: per-wheel brake torque (valve modes come with the hydraulic actuator)",
-    )
     add_controller_node_arguments(parser)
     add_dbc_argument(parser)
     parser.add_argument("--format", choices=("text", "json"), default="text")
@@ -51,7 +45,8 @@ def format_text(summary: dict) -> str:
     lines = [
         f"controller {summary['algo']} (K {summary['gains'][0]:g}/{summary['gains'][1]:g}): "
         f"{summary['cycles']} cycles over {summary['runs_started']} run(s), state {summary['state']}",
-        f"  rejected frames   {summary['rejected_total']} ({rej}); incomplete cycles {summary['incomplete_cycles']}; "
+        f"  rejected frames   {summary['rejected_total']} ({rej}); incomplete cycles "
+        f"{summary['incomplete_cycles']}, held frames {summary['held_frames']}; "
         f"foreign senders on our IDs {summary['foreign_sender_on_command_ids']}",
         f"  passive episodes  {summary['passive_episodes']}",
     ]
@@ -66,6 +61,8 @@ def format_text(summary: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.watchdog_cycles < 1:
         raise CliError("--watchdog-cycles must be at least 1")
+    if not 0 <= args.hold_cycles <= 7:
+        raise CliError("--hold-cycles must be in 0-7 (a held frame must not look like a new one)")
     cfg = service_config(args, scenario_from(args))
     spec = bus_spec(args)
     codec = load_codec(args.dbc)

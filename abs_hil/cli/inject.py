@@ -1,4 +1,5 @@
-"""``abs-hil inject``: a fault-injecting gateway between two buses, for fault campaigns."""
+"""``abs-hil inject``: a fault-injecting gateway between two buses, or a third node on one
+bus sending bad frames (``--on``), for fault campaigns."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ import threading
 
 from abs_hil.bus import BusError, BusSpec, open_bus, parse_option
 from abs_hil.cli.common import CliError, positive_float, print_json
-from abs_hil.cli.nodes import stop_on_signals
+from abs_hil.cli.nodes import load_codec, stop_on_signals
 from abs_hil.inject import FaultSpec, Gateway
+from abs_hil.intruder import KINDS, Intruder
 
 
 def bus_side(text: str) -> BusSpec:
@@ -29,17 +31,16 @@ def bus_side(text: str) -> BusSpec:
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "inject",
-        help="fault-injecting gateway between two buses",
-        description="Forward every frame between bus A and bus B, dropping, delaying, "
-        "duplicating, reordering or corrupting frames on the way (seeded, "
-        "repeatable). Put the plant on one side and the controller on the other.",
+        help="fault-injecting gateway between two buses, or a third node sending bad frames",
+        description="With --a and --b: forward every frame between bus A and bus B, dropping, "
+        "delaying, duplicating, reordering or corrupting frames on the way (seeded, "
+        "repeatable); put the plant on one side and the controller on the other. "
+        "With --on: be a third node on one bus that sends foreign, bad-CRC, wrong-DLC, "
+        "out-of-range or replayed frames.",
     )
-    parser.add_argument(
-        "--a", required=True, type=bus_side, metavar="BUS", help="side A: vcan0, or INTERFACE:CHANNEL[,KEY=VALUE...]"
-    )
+    parser.add_argument("--a", type=bus_side, metavar="BUS", help="side A: vcan0, or INTERFACE:CHANNEL[,KEY=VALUE...]")
     parser.add_argument(
         "--b",
-        required=True,
         type=bus_side,
         metavar="BUS",
         help="side B: vcan1, or e.g. udp_multicast:239.74.163.3,port=43114",
@@ -61,6 +62,21 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--reorder", type=float, default=0.0, metavar="P", help="swap a frame with the next one")
     parser.add_argument("--corrupt", type=float, default=0.0, metavar="P", help="flip one bit of a frame")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--on", type=bus_side, metavar="BUS", help="third-node mode: the bus to send bad frames on")
+    parser.add_argument("--send", choices=KINDS, help="third-node mode: what to send")
+    parser.add_argument(
+        "--messages",
+        default="",
+        metavar="NAMES",
+        help="third-node mode: the contract's messages to use, comma-separated (not for foreign)",
+    )
+    parser.add_argument(
+        "--rate", type=positive_float, default=1000.0, metavar="HZ", help="third-node mode: frames per second"
+    )
+    parser.add_argument(
+        "--replay-delay", type=float, default=20.0, metavar="MS", help="replay: resend each frame this much later"
+    )
+    parser.add_argument("--dbc", metavar="PATH", help="bus contract (default: the shipped dbc/abs_hil.dbc)")
     parser.add_argument("--duration", type=positive_float, metavar="S", help="stop after this many seconds")
     parser.add_argument("--format", choices=("text", "json"), default="text")
     parser.set_defaults(func=run)
@@ -81,6 +97,12 @@ def fault_spec(args: argparse.Namespace, seed_offset: int) -> FaultSpec:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.on is not None:
+        if args.a or args.b or not args.send:
+            raise CliError("--on (a third node) takes --send, not --a/--b")
+        return run_intruder(args)
+    if not (args.a and args.b):
+        raise CliError("give --a and --b (a gateway), or --on and --send (a third node)")
     faulty, clean = fault_spec(args, 0), FaultSpec()
     try:
         faulty.check()
@@ -118,4 +140,35 @@ def run(args: argparse.Namespace) -> int:
         for name in ("a_to_b", "b_to_a"):
             counts = ", ".join(f"{k} {v}" for k, v in sorted(summary[name].items()))
             print(f"{name}: {counts}")
+    return 0
+
+
+def run_intruder(args: argparse.Namespace) -> int:
+    codec = load_codec(args.dbc)
+    messages = tuple(n for n in args.messages.split(",") if n)
+    try:
+        bus = open_bus(args.on)
+    except BusError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        intruder = Intruder(bus, codec, args.send, messages, args.rate, args.seed, args.replay_delay / 1000.0)
+    except ValueError as exc:
+        bus.shutdown()
+        raise CliError(str(exc)) from None
+    try:
+        with stop_on_signals() as stop:
+            print(
+                f"abs-hil inject: {args.send} frames on {args.on.describe()} (Ctrl-C to stop)",
+                file=sys.stderr,
+                flush=True,
+            )
+            intruder.run(stop, args.duration)
+    finally:
+        bus.shutdown()
+    summary = intruder.summary()
+    if args.format == "json":
+        print_json(summary)
+    else:
+        sent = ", ".join(f"{k} {v}" for k, v in summary["sent"].items())
+        print(f"{summary['kind']}: {summary['sent_total']} frames ({summary['frames_per_s']:g}/s): {sent}")
     return 0

@@ -59,14 +59,20 @@ def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfi
     gains = args.gains or default_gains(scenario, args.controller)
     cfg = RunConfig(
         controller=args.controller,
+        actuator=getattr(args, "actuator", "ideal"),  # abs-hil run knows the plant's actuator
         gains=gains,
         control_period_s=args.control_period,
         tire_model_error=args.tire_model_error,
+        output=args.output,
+        select_low_rear=args.select_low,
+        rule_params=args.rule_params,
     )
     return ServiceConfig(
         algo=args.controller,
         controller=controller_config(scenario, cfg, gains),
         watchdog_cycles=args.watchdog_cycles,
+        hold_cycles=args.hold_cycles,
+        output=cfg.resolved_output,
         dbc=args.dbc,
     )
 
@@ -82,6 +88,7 @@ def plant_config(
         actuator=args.actuator,
         plant_step_s=args.plant_step or DEFAULT_PLANT_STEP_S,
         command_timeout_s=args.command_timeout,
+        max_command_age=args.max_command_age,
         wait_controller_s=args.wait_controller,
         dbc=args.dbc,
         controller_label=controller_label,
@@ -91,6 +98,19 @@ def plant_config(
 
 def add_dbc_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dbc", metavar="PATH", help="bus contract (default: the shipped dbc/abs_hil.dbc)")
+
+
+def command_age(text: str) -> int | None:
+    """--max-command-age: a number of cycles (0-15), or ``none``."""
+    if text.lower() == "none":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 15:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of cycles in 0-15 (the counter's range) or none")
+    return value
 
 
 def add_plant_node_arguments(parser: argparse.ArgumentParser) -> None:
@@ -111,6 +131,14 @@ def add_plant_node_arguments(parser: argparse.ArgumentParser) -> None:
         help="realtime: fall back to base braking after this long without a valid command",
     )
     parser.add_argument(
+        "--max-command-age",
+        type=command_age,
+        default=0,
+        metavar="N",
+        help="realtime: discard a command answering a sensor cycle more than N cycles old "
+        "(default 0: it must answer the cycle last published; none: off)",
+    )
+    parser.add_argument(
         "--wait-controller",
         type=float,
         default=5.0,
@@ -126,4 +154,11 @@ def add_controller_node_arguments(parser: argparse.ArgumentParser) -> None:
         default=3,
         metavar="N",
         help="go passive after N control periods without a valid sensor cycle (default 3)",
+    )
+    parser.add_argument(
+        "--hold-cycles",
+        type=int,
+        default=1,
+        metavar="N",
+        help="replace a sensor frame missing from a cycle by its last value if at most N cycles old (default 1)",
     )

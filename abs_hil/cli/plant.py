@@ -41,7 +41,8 @@ def plant_text(plant: dict) -> str:
     lost = plant["abs_lost_at_s"]
     lines = [
         f"  plant             {plant['mode']} at {plant['rate_hz']:g} Hz, {plant['steps']} steps; "
-        f"missing commands {plant['missing_commands']}, late steps {plant['late_steps']}, "
+        f"missing commands {plant['missing_commands']} (stale {plant['stale_commands']}), "
+        f"late steps {plant['late_steps']}, "
         f"rejected frames {plant['rejected_total']}"
     ]
     if lost is not None:

@@ -9,18 +9,26 @@ from pathlib import Path
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "report",
-        help="reproduce the paper's Table 3 and figures",
-        description="Run both scenarios with SMC, SMC+NDOB and SMC at the NDOB's gains, "
-        "write a Markdown table beside the paper's numbers, and PNG figures.",
+        help="reproduce the paper's Table 3 and figures, and the scenario matrix",
+        description="Run both paper scenarios with SMC, SMC+NDOB and SMC at the NDOB's gains, "
+        "write a Markdown table beside the paper's numbers, and PNG figures; then every "
+        "controller on every shipped scenario with every actuator (matrix.md, matrix.json).",
     )
     parser.add_argument("--out", default="report", metavar="DIR", help="output folder (default ./report)")
+    parser.add_argument("--only", choices=("paper", "matrix"), help="build only the paper's tables or only the matrix")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from abs_hil.matrix import build_matrix
     from abs_hil.report import build_report
 
-    result = build_report(args.out)
-    print(Path(result["markdown"]).read_text(encoding="utf-8"))
-    print(f"written: {args.out}/report.md, report.json and fig_*.png")
+    if args.only != "matrix":
+        result = build_report(args.out)
+        print(Path(result["markdown"]).read_text(encoding="utf-8"))
+        print(f"written: {args.out}/report.md, report.json and fig_*.png")
+    if args.only != "paper":
+        matrix = build_matrix(args.out)
+        print(Path(matrix["markdown"]).read_text(encoding="utf-8"))
+        print(f"written: {args.out}/matrix.md, matrix.json")
     return 0

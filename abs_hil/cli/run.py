@@ -62,6 +62,8 @@ def default_log_path(scenario: str, algo: str) -> str:
 def run(args: argparse.Namespace) -> int:
     scenario = scenario_from(args)
     load_codec(args.dbc)  # a DBC that does not match fails here, before any node starts
+    if args.actuator == "hydraulic" and args.output == "torque" and args.controller != "rule-based":
+        raise CliError("the hydraulic actuator is driven by valve modes: use --output valve (the default for it)")
     service_cfg = service_config(args, scenario)
     plant_cfg = plant_config(args, args.controller, service_cfg.controller.gains)
     if service_cfg.controller.control_period_s != 1.0 / args.rate:

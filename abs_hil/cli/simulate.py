@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from abs_hil.cli.common import add_controller_arguments, add_plant_arguments, print_json, scenario_from
+from abs_hil.cli.common import CliError, add_controller_arguments, add_plant_arguments, print_json, scenario_from
 from abs_hil.series import write_csv
 from abs_hil.simulation import RunConfig, RunResult, simulate
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S
@@ -38,6 +38,9 @@ def run_config(args: argparse.Namespace) -> RunConfig:
         plant_step_s=args.plant_step or DEFAULT_PLANT_STEP_S,
         tire_model_error=args.tire_model_error,
         quantise=args.quantise,
+        output=args.output,
+        select_low_rear=args.select_low,
+        rule_params=args.rule_params,
     )
 
 
@@ -53,10 +56,14 @@ def format_text(summary: dict) -> str:
         + " ".join(f"{v:.6f}" for v in summary["ise_per_wheel"])
         + ")",
         f"  IACA              {summary['iaca_nm']:.4g} N m",
-        f"  wheel lock        {'YES' if summary['wheel_lock'] else 'no'}",
+        f"  wheel lock        {'YES' if summary['wheel_lock'] else 'no'} (longest {summary['max_lock_s']:.3f} s)",
+        f"  heading           max deviation {summary['heading_deviation_deg']:.2f} deg, "
+        f"max yaw rate {summary['max_yaw_rate_dps']:.2f} deg/s",
         f"  simulated {summary['sim_s']:.3f} s in {summary['wall_s']:.3f} s wall "
         f"({summary['sim_s'] / max(summary['wall_s'], 1e-9):.1f}x real time)",
     ]
+    if summary.get("valve_switches_per_s") is not None:
+        lines.insert(-1, f"  valves            {summary['valve_switches_per_s']:.1f} switches/s per wheel")
     if not summary["reached_exit"]:
         lines.append("  WARNING: the exit speed was not reached within the scenario's max_time_s")
     return "\n".join(lines)
@@ -78,6 +85,9 @@ def report_result(result: RunResult, args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    result = simulate(scenario_from(args), run_config(args))
+    try:
+        result = simulate(scenario_from(args), run_config(args))
+    except ValueError as exc:  # e.g. a torque output on the hydraulic actuator, bad rule parameters
+        raise CliError(str(exc)) from None
     report_result(result, args)
     return 0

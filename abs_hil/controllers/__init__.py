@@ -2,19 +2,42 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
 from abs_hil.controllers.passthrough import NoAbs
+from abs_hil.controllers.rule_based import RuleBased
 from abs_hil.controllers.smc import SlidingMode, SlidingModeNdob
+from abs_hil.controllers.valves import ValveOutput
 
-CONTROLLERS: dict[str, type[Controller]] = {cls.name: cls for cls in (SlidingMode, SlidingModeNdob, NoAbs)}
+CONTROLLERS: dict[str, type[Controller]] = {cls.name: cls for cls in (SlidingMode, SlidingModeNdob, RuleBased, NoAbs)}
+#: Controllers that command valves themselves (the others through a ValveOutput).
+VALVE_NATIVE = frozenset({"rule-based"})
+OUTPUTS = ("torque", "valve")
 
 
-def make_controller(name: str, config: ControllerConfig) -> Controller:
-    """The controller called ``name`` (see ``CONTROLLERS``)."""
+def make_controller(name: str, config: ControllerConfig, output: str = "torque") -> Controller:
+    """The controller called ``name`` (see ``CONTROLLERS``); ``output="valve"`` makes a
+    torque controller command valves through its own pressure estimate."""
     try:
-        return CONTROLLERS[name](config)
+        cls = CONTROLLERS[name]
     except KeyError:
         raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}") from None
+    if output not in OUTPUTS:
+        raise ValueError(f"unknown output {output!r}; choose torque or valve")
+    if output == "valve" and name not in VALVE_NATIVE:
+        layer = config.boundary_layer or config.valve_boundary_layer
+        return ValveOutput(cls(dataclasses.replace(config, boundary_layer=layer)), config)
+    return cls(config)
 
 
-__all__ = ["CONTROLLERS", "BrakeCommand", "Controller", "ControllerConfig", "Measurement", "make_controller"]
+__all__ = [
+    "CONTROLLERS",
+    "OUTPUTS",
+    "VALVE_NATIVE",
+    "BrakeCommand",
+    "Controller",
+    "ControllerConfig",
+    "Measurement",
+    "make_controller",
+]

@@ -9,8 +9,10 @@ mu or the plant's internal state.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar, NamedTuple
+
+from plant_emulator.actuators import ActuatorParams
 
 
 class Measurement(NamedTuple):
@@ -25,9 +27,11 @@ class Measurement(NamedTuple):
 
 
 class BrakeCommand(NamedTuple):
-    """One control cycle's output: brake torque per wheel [N m], >= 0."""
+    """One control cycle's output: brake torque per wheel [N m], >= 0, and, from a valve
+    output, the valve modes (0 apply, 1 hold, 2 dump) that should produce it."""
 
     brake_torque: tuple[float, float, float, float]
+    valve_modes: tuple[int, int, int, int] | None = None
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,16 @@ class ControllerConfig:
     max_torque_nm: float = 4000.0  # T_max
     observer_bandwidth_hz: float = 100.0  # NDOB bandwidth (paper section 6.1)
     tire_model_scale: float = 1.0  # nominal tire = scale * eq. 2 at mu 1; 1.15 = 15 % off
+    boundary_layer: float = 0.0  # SMC: 0 is the paper's sign function; > 0 a sat(s/phi) layer [slip]
+    select_low_rear: bool = False  # both rear wheels get the lower (more releasing) demand
+    yaw_moment_limit: bool = True  # front axle: limit the torque difference (see controllers/axles.py)
+    yaw_diff_start_nm: float = 0.0  # the front difference allowed at brake onset
+    yaw_diff_rate_nm_per_s: float = 150.0  # and its growth [N m/s]
+    hydraulics: ActuatorParams = field(default_factory=ActuatorParams)  # the modulator's nominal data
+    valve_deadband_bar: float = 3.0  # valve output: hold while the pressure estimate is this close
+    valve_min_mode_s: float = 0.004  # valve output: keep a mode at least this long (the valve's own minimum)
+    valve_boundary_layer: float = 0.2  # valve output: the SMC's boundary layer [slip] (see smc_brake_torque)
+    rule_params: str | None = None  # rule-based: its YAML (default: the shipped rule_based.yaml)
 
 
 class Controller(ABC):
@@ -58,3 +72,7 @@ class Controller(ABC):
     @abstractmethod
     def step(self, m: Measurement) -> BrakeCommand:
         """Compute this cycle's brake command from this cycle's measurement."""
+
+    def applied(self, brake_torque: tuple[float, ...]) -> None:  # noqa: B027 - only observers use it
+        """The torque the actuator is estimated to deliver for the last command (a valve
+        output's pressure estimate), for controllers whose observer needs the true input."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+from abs_hil.controllers.axles import coordinate_axles
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
 from plant_emulator.tire import reference_slip_eq38, tire_force_x
 
@@ -32,9 +33,15 @@ def smc_brake_torque(
     gain: float,
     j: float,
     r_eff: float,
+    boundary_layer: float = 0.0,
 ) -> float:
-    """SMC brake torque T_bc (eq. 31-34, SPEC-NOTES signs; T_e = 0 while braking)."""
-    sgn = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+    """SMC brake torque T_bc (eq. 31-34, SPEC-NOTES signs; T_e = 0 while braking). With a
+    boundary layer phi > 0 the sign function becomes sat(s / phi), the standard remedy
+    when an actuator (a valve-driven caliper) cannot follow the switching."""
+    if boundary_layer > 0.0:
+        sgn = max(-1.0, min(1.0, s / boundary_layer))
+    else:
+        sgn = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
     return -j * (1.0 + slip) * domega_v - r_eff * force_x_nominal - j * omega_v * dslip_ref + gain * j * omega_v * sgn
 
 
@@ -68,6 +75,9 @@ class SlidingMode(Controller):
         self._d_hat = [0.0] * 4
         self._t_prev: float | None = None
 
+    def applied(self, brake_torque: tuple[float, ...]) -> None:
+        self._torque_prev = list(brake_torque)
+
     @property
     def d_hat(self) -> tuple[float, ...]:
         """The observer's current disturbance estimates [1/s] (zero without the observer)."""
@@ -92,7 +102,9 @@ class SlidingMode(Controller):
             dslip_ref = 0.0 if slip_ref_prev[i] is None else (slip_ref - slip_ref_prev[i]) / ts
             fx_nominal = scale * tire_force_x(slip, fz)
             s = sliding_surface(slip, slip_ref)
-            torque = smc_brake_torque(slip, s, omega_v, domega_v, dslip_ref, fx_nominal, self._gain[i], j, r_eff)
+            torque = smc_brake_torque(
+                slip, s, omega_v, domega_v, dslip_ref, fx_nominal, self._gain[i], j, r_eff, c.boundary_layer
+            )
             if self.uses_observer:
                 if slip_prev[i] is not None:
                     # f at the period's end (backward Euler): at low speed the slip settles
@@ -106,6 +118,9 @@ class SlidingMode(Controller):
             slip_prev[i] = slip
             torque_prev[i] = torque
             out.append(torque)
+        if c.select_low_rear or c.yaw_moment_limit:
+            out = coordinate_axles(out, m.t, c)
+            torque_prev[:] = out
         return BrakeCommand(tuple(out))
 
 

@@ -1,0 +1,341 @@
+"""The benchmarks behind ``abs-hil bench``: each section measures, prints its figures and,
+where there is something to compare with, a ratio measured in the same run. Nothing here
+asserts a time: the machines are shared and noisy.
+
+Sections: offline simulation speed, batch throughput on every core, the closed loop at
+1 kHz and 2 kHz between two processes (udp_multicast in a private network namespace, and
+vcan in vcan-vm), codec throughput, decoding a large log (wall time and peak memory), and
+with ``soak`` a long realtime run's memory.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from abs_hil import codec as c
+from abs_hil.controllers import CONTROLLERS
+from abs_hil.controllers.base import BrakeCommand
+from abs_hil.simulation import RunConfig, simulate
+from plant_emulator.actuators import ACTUATORS
+from plant_emulator.scenario import load_scenario
+
+#: Targets of the performance issue, printed beside the figures.
+OFFLINE_TARGET_X = 50.0
+LATENCY_P99_TARGET_US = 250.0
+MISSED_TARGET_PCT = 0.1
+NETNS_SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
+VCAN_VM = Path(os.environ.get("VCAN_VM", Path(__file__).resolve().parents[2] / "shared/tools/vcan-vm/vcan-vm"))
+
+#: A long, gentle stop for the closed-loop and soak runs: 130 km/h, a light brake, mu 1.
+LONG_STOP_YAML = """name: bench_long_stop
+description: A light brake from 130 km/h that lasts about {seconds} s, for timing runs
+initial_speed_kmh: 130
+exit_speed_kmh: 5
+road: {{mu: 1.0}}
+driver: {{brake_torque_front_nm: {front}, brake_torque_rear_nm: {rear}}}
+max_time_s: {seconds}
+"""
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    quick: bool = False
+    soak: bool = False
+    loop_seconds: float = 60.0
+    soak_seconds: float = 600.0
+    decode_frames: int = 1_000_000
+
+    @classmethod
+    def make(cls, quick: bool, soak: bool) -> BenchConfig:
+        if quick:
+            return cls(quick=True, soak=soak, loop_seconds=4.0, decode_frames=100_000)
+        return cls(soak=soak)
+
+
+# --- offline and batch -------------------------------------------------------------------
+
+
+def offline_speed(cfg: BenchConfig) -> list[dict]:
+    """Simulated seconds per wall second, per scenario, controller and actuator (best of 2)."""
+    controllers = ("smc-ndob",) if cfg.quick else tuple(CONTROLLERS)
+    rows = []
+    for scenario in ("high_mu", "low_mu"):
+        sc = load_scenario(scenario)
+        for controller in controllers:
+            for actuator in ACTUATORS:
+                runs = [simulate(sc, RunConfig(controller=controller, actuator=actuator)) for _ in range(2)]
+                wall = min(r.wall_s for r in runs)
+                sim = float(runs[0].series["t"][-1])
+                rows.append(
+                    {
+                        "scenario": scenario,
+                        "controller": controller,
+                        "actuator": actuator,
+                        "sim_s": round(sim, 3),
+                        "wall_s": round(wall, 4),
+                        "x_real_time": round(sim / wall, 1),
+                        "ratio_to_target": round(sim / wall / OFFLINE_TARGET_X, 2),
+                    }
+                )
+    return rows
+
+
+def _batch_job(job: tuple[float, float, float]) -> float:
+    """One variation of high_mu: road mu, mass factor, gain factor; returns simulated seconds."""
+    import dataclasses
+
+    from plant_emulator.road import Road
+
+    mu, mass, gain = job
+    base = load_scenario("high_mu")
+    sc = dataclasses.replace(
+        base,
+        road=Road.sides(mu, mu).with_axles(base.vehicle.lf_m, base.vehicle.lr_m),
+        vehicle=dataclasses.replace(base.vehicle, mass_kg=base.vehicle.mass_kg * mass),
+    )
+    gains = tuple(g * gain for g in base.gains["smc-ndob"])
+    return float(simulate(sc, RunConfig(controller="smc-ndob", gains=gains)).series["t"][-1])
+
+
+def batch_throughput(cfg: BenchConfig) -> dict:
+    """Scenario-seconds per wall second over a grid of variations: one process, then a pool
+    with one worker per core (the ratio is the parallel speed-up)."""
+    mus = (0.4, 1.0) if cfg.quick else (0.3, 0.5, 0.7, 1.0)
+    jobs = [(mu, mass, gain) for mu in mus for mass in (0.9, 1.1) for gain in (0.8, 1.2)]
+    start = time.perf_counter()
+    serial = sum(_batch_job(j) for j in jobs[: len(jobs) // 2])
+    serial_rate = serial / (time.perf_counter() - start)
+    workers = os.cpu_count() or 1
+    start = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        total = sum(pool.map(_batch_job, jobs))
+    pool_rate = total / (time.perf_counter() - start)
+    return {
+        "variations": len(jobs),
+        "workers": workers,
+        "scenario_s_per_wall_s_1_process": round(serial_rate, 1),
+        "scenario_s_per_wall_s_pool": round(pool_rate, 1),
+        "speedup": round(pool_rate / serial_rate, 2),
+    }
+
+
+# --- codec and logs ----------------------------------------------------------------------
+
+
+def _rate(fn: Callable[[], object], n: int) -> float:
+    start = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return n / (time.perf_counter() - start)
+
+
+def codec_throughput(cfg: BenchConfig) -> dict:
+    """Frames per second: the four sensor frames encoded with E2E, decoded and checked."""
+    n = 2000 if cfg.quick else 20000
+    tx, rx = c.Codec(), c.Codec(max_delta_counter=15)
+    tx.warm_up()
+    rx.warm_up()
+    frames: list[can.Message] = []
+
+    def encode() -> None:
+        frames.extend(c.sensor_frames(tx, len(frames), (90.0,) * 4, 33.0, -9.0, (3500.0, 3500.0, 2000.0, 2000.0)))
+
+    encode_rate = 4 * _rate(encode, n // 4)
+    it = iter(frames)
+    decode_rate = _rate(lambda: rx.decode(next(it)), len(frames))
+    command = BrakeCommand((1200.0, 1200.0, 500.0, 500.0))
+    command_rate = _rate(lambda: c.torque_command_frame(tx, 3, command), n)
+    return {
+        "encode_e2e_frames_per_s": round(encode_rate),
+        "decode_check_frames_per_s": round(decode_rate),
+        "command_encode_per_s": round(command_rate),
+        "rejected": rx.rejected,
+        "us_per_cycle_both_nodes": round(1e6 * (5 / encode_rate + 5 / decode_rate), 1),
+    }
+
+
+def _write_log(path: Path, frames: int) -> None:
+    """A candump-format log of ``frames`` valid frames (sensor cycles and commands)."""
+    tx = c.Codec()
+    t = time.time()
+    with can.Logger(str(path)) as writer:
+        k = 0
+        while k < frames:
+            for frame in c.sensor_frames(tx, k, (90.0,) * 4, 33.0, -9.0, (3500.0, 3500.0, 2000.0, 2000.0)):
+                frame.timestamp = t + k * 1e-4
+                writer.on_message_received(frame)
+                k += 1
+
+
+def _decode_child(log: Path, out: Path) -> tuple[float, int]:
+    """Wall time [s] and peak RSS [kB] of ``abs-hil decode`` as its own process (measured by
+    a small parent that waits for it and reads its children's resource usage)."""
+    script = (
+        "import resource,subprocess,sys,time;t=time.perf_counter();"
+        "r=subprocess.run(sys.argv[1:],stdout=subprocess.DEVNULL,stderr=subprocess.PIPE,text=True);"
+        "print(r.returncode,time.perf_counter()-t,resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss);"
+        "print(r.stderr.strip().splitlines()[-1:] if r.returncode else '')"
+    )
+    p = subprocess.run(
+        [sys.executable, "-c", script, sys.executable, "-m", "abs_hil", "decode", str(log), "-o", str(out)],
+        capture_output=True,
+        text=True,
+    )
+    code, wall, rss = p.stdout.split("\n")[0].split()
+    if code != "0":
+        raise RuntimeError(f"abs-hil decode failed: {p.stdout.splitlines()[-1]}")
+    return float(wall), int(rss)
+
+
+def decode_log(cfg: BenchConfig) -> dict:
+    """``abs-hil decode`` of a large log and of one a tenth its size: wall time, frames/s and
+    peak memory (the ratio shows whether memory grows with the log)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        big, small = Path(tmp) / "big.log", Path(tmp) / "small.log"
+        _write_log(big, cfg.decode_frames)
+        _write_log(small, cfg.decode_frames // 10)
+        wall_big, rss_big = _decode_child(big, Path(tmp) / "big.csv")
+        wall_small, rss_small = _decode_child(small, Path(tmp) / "small.csv")
+    return {
+        "frames": cfg.decode_frames,
+        "wall_s": round(wall_big, 2),
+        "frames_per_s": round(cfg.decode_frames / wall_big),
+        "peak_rss_mb": round(rss_big / 1024, 1),
+        "peak_rss_mb_tenth_log": round(rss_small / 1024, 1),
+        "rss_ratio_10x_log": round(rss_big / max(rss_small, 1), 3),
+        "wall_ratio_10x_log": round(wall_big / wall_small, 2),
+    }
+
+
+# --- the closed loop over a real transport ------------------------------------------------
+
+
+def _long_stop(folder: Path, seconds: float) -> Path:
+    """A scenario whose stop lasts about ``seconds`` (a light, constant brake)."""
+    # 130 -> 5 km/h is 34.7 m/s; with drag and rolling resistance helping, a torque of
+    # about 1100 kg * 34.7 / seconds * r / 4 per wheel, split 60/40, stops in time.
+    total = 1100.0 * 34.7 / seconds * 0.353
+    path = folder / "long_stop.yaml"
+    path.write_text(LONG_STOP_YAML.format(seconds=seconds + 30.0, front=0.3 * total, rear=0.2 * total))
+    return path
+
+
+def _loop_figures(run: dict, rate_hz: float, transport: str) -> dict:
+    plant, ctrl = run["plant"], run.get("controller_node") or {}
+    latency = ctrl.get("latency", {})
+    lateness = plant.get("lateness") or {}
+    cycles = plant["steps"] + 1
+    missed = 100.0 * plant["missing_commands"] / cycles
+    return {
+        "transport": transport,
+        "rate_hz": rate_hz,
+        "seconds": round(run["sim_s"], 1),
+        "cycles": cycles,
+        "latency_p50_us": latency.get("p50_us"),
+        "latency_p99_us": latency.get("p99_us"),
+        "latency_p99.9_us": latency.get("p99.9_us"),
+        "latency_max_us": latency.get("max_us"),
+        "lateness_p99_us": lateness.get("p99_us"),
+        "lateness_max_us": lateness.get("max_us"),
+        "missed_pct": round(missed, 3),
+        "latency_p99_ratio_to_target": round((latency.get("p99_us") or 0) / LATENCY_P99_TARGET_US, 2),
+        "missed_ratio_to_target": round(missed / MISSED_TARGET_PCT, 1),
+        "base_braking_cycles": plant["base_braking_cycles"],
+    }
+
+
+def _run_loop(command: list[str], timeout: float) -> dict:
+    p = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+    lines = [x for x in p.stdout.splitlines() if x.startswith("{")]
+    if p.returncode not in (0, 1) or not lines:
+        reason = (p.stderr.strip().splitlines() or [f"exit {p.returncode}"])[-1]
+        raise RuntimeError(reason)
+    return json.loads(lines[-1])
+
+
+def closed_loop(cfg: BenchConfig, folder: Path, rate_hz: float) -> dict:
+    """Plant and controller as two processes in realtime over udp_multicast, in a private
+    network namespace of their own."""
+    scenario = _long_stop(folder, cfg.loop_seconds)
+    inner = (
+        f"{sys.executable} -m abs_hil run --interface udp_multicast --channel 239.74.163.9 --mode realtime "
+        f"--rate {rate_hz:g} --control-period {1.0 / rate_hz!r} --scenario {scenario} --no-log --format json "
+        f"--timeout {cfg.loop_seconds + 60:g} | tr -d '\\n'; echo"
+    )
+    unshare = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
+    run = _run_loop([*unshare, "sh", "-c", f"{NETNS_SETUP} && {inner}"], cfg.loop_seconds + 120)
+    return _loop_figures(run, rate_hz, "udp_multicast (namespace)")
+
+
+def closed_loop_vcan(cfg: BenchConfig, folder: Path) -> dict:
+    """The same over real vcan0 inside vcan-vm (a User-Mode-Linux guest with one CPU)."""
+    if not VCAN_VM.is_file() or not shutil.which("linux"):
+        raise RuntimeError(f"vcan-vm not available ({VCAN_VM}; needs user-mode-linux)")
+    scenario = _long_stop(folder, cfg.loop_seconds)
+    inner = (
+        f"{sys.executable} -m abs_hil run --iface vcan0 --mode realtime --scenario {scenario} --no-log "
+        f"--format json --timeout {cfg.loop_seconds + 60:g} | tr -d '\\n'; echo"
+    )
+    command = [str(VCAN_VM), "--timeout", str(int(cfg.loop_seconds + 120)), "--", "bash", "-c", inner]
+    run = _run_loop(command, cfg.loop_seconds + 200)
+    return _loop_figures(run, 1000.0, "vcan0 (vcan-vm, one CPU)")
+
+
+def soak(cfg: BenchConfig, folder: Path) -> dict:
+    """A long realtime run at 1 kHz (namespace): peak RSS of both nodes, sampled at the
+    start and the end of the run, from /proc."""
+    scenario = _long_stop(folder, cfg.soak_seconds)
+    sampler = (
+        "rss() { for p in $(pgrep -f 'abs_hi[l] (plant|controller) .*long_stop'); do "
+        "echo \"$1 $(tr '\\0' ' ' < /proc/$p/cmdline | cut -c1-200 | grep -o 'plant\\|controller' | head -1) "
+        "$(grep VmHWM /proc/$p/status | tr -s ' ' | cut -d' ' -f2) $(grep VmRSS /proc/$p/status | tr -s ' ' "
+        "| cut -d' ' -f2)\"; done; }; "
+    )
+    inner = (
+        f"{sampler}{sys.executable} -m abs_hil run --interface udp_multicast --channel 239.74.163.9 --mode realtime "
+        f"--scenario {scenario} --no-log --format json --timeout {cfg.soak_seconds + 120:g} "
+        f"> {folder}/soak.json & R=$!; "
+        f"sleep 20; rss start >&2; sleep {cfg.soak_seconds - 30:g}; rss end >&2; wait $R"
+    )
+    unshare = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
+    p = subprocess.run(
+        [*unshare, "sh", "-c", f"{NETNS_SETUP} && {inner}"],
+        capture_output=True,
+        text=True,
+        timeout=cfg.soak_seconds + 300,
+    )
+    samples: dict[str, dict[str, int]] = {}
+    for line in p.stderr.splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[0] in ("start", "end"):
+            samples.setdefault(parts[1], {})[parts[0]] = int(parts[3])
+            samples[parts[1]]["peak_kb"] = max(samples[parts[1]].get("peak_kb", 0), int(parts[2]))
+    return {
+        "seconds": cfg.soak_seconds,
+        **{
+            f"{node}_rss_mb": {
+                "after_20_s": round(s.get("start", 0) / 1024, 1),
+                "at_end": round(s.get("end", 0) / 1024, 1),
+                "peak": round(s.get("peak_kb", 0) / 1024, 1),
+                "growth_mb": round((s.get("end", 0) - s.get("start", 0)) / 1024, 2),
+            }
+            for node, s in samples.items()
+        },
+    }
+
+
+def self_peak_rss_mb() -> float:
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)

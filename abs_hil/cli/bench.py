@@ -1,0 +1,110 @@
+"""``abs-hil bench``: the performance figures, each with its ratio to the target."""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from abs_hil.cli.common import print_json
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "bench",
+        help="measure offline speed, batch throughput, the closed loop's timing, codec and log throughput",
+        description="Print the performance figures, each with its ratio to the target where "
+        "there is one. --quick stays under a minute (short loops, a 100k-frame log, no "
+        "vcan); the full run takes about 7 min; --soak adds a 10-minute realtime run.",
+    )
+    parser.add_argument("--quick", action="store_true", help="a fast subset (under 60 s)")
+    parser.add_argument("--soak", action="store_true", help="also a 10-minute realtime soak: memory of both nodes")
+    parser.add_argument("--format", choices=("text", "json"), default="text")
+    parser.set_defaults(func=run)
+
+
+def machine() -> dict:
+    import os
+
+    return {
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "kernel": platform.release(),
+        "processor": _cpu_model(),
+    }
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def run(args: argparse.Namespace) -> int:
+    from abs_hil import bench as b
+
+    cfg = b.BenchConfig.make(args.quick, args.soak)
+    results: dict = {"machine": machine(), "quick": cfg.quick}
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="abs-hil-bench-") as tmp:
+        folder = Path(tmp)
+        sections: list[tuple[str, Callable[[], object]]] = [
+            ("offline", lambda: b.offline_speed(cfg)),
+            ("batch", lambda: b.batch_throughput(cfg)),
+            ("codec", lambda: b.codec_throughput(cfg)),
+            ("decode_log", lambda: b.decode_log(cfg)),
+            ("loop_1khz", lambda: b.closed_loop(cfg, folder, 1000.0)),
+            ("loop_2khz", lambda: b.closed_loop(cfg, folder, 2000.0)),
+        ]
+        if not cfg.quick:
+            sections.append(("loop_vcan", lambda: b.closed_loop_vcan(cfg, folder)))
+        if cfg.soak:
+            sections.append(("soak", lambda: b.soak(cfg, folder)))
+        for name, section in sections:
+            print(f"abs-hil bench: {name} ...", file=sys.stderr, flush=True)
+            t0 = time.perf_counter()
+            try:
+                results[name] = section()
+            except Exception as exc:  # a section that cannot run here is reported, the rest go on
+                results[name] = {"error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"}
+            results.setdefault("section_wall_s", {})[name] = round(time.perf_counter() - t0, 1)
+    results["wall_s"] = round(time.perf_counter() - start, 1)
+    if args.format == "json":
+        print_json(results)
+    else:
+        print(format_text(results))
+    return 0
+
+
+def _kv(d: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in d.items())
+
+
+def format_text(r: dict) -> str:
+    from abs_hil.bench import OFFLINE_TARGET_X
+
+    m = r["machine"]
+    lines = [f"abs-hil bench on {m['processor']}, {m['cpus']} CPUs, Python {m['python']} ({r['wall_s']} s)"]
+    offline = r.get("offline")
+    if isinstance(offline, list):
+        lines.append(f"offline speed (x real time; target {OFFLINE_TARGET_X:g}x):")
+        for row in offline:
+            lines.append(
+                f"  {row['scenario']:8} {row['controller']:10} {row['actuator']:9} {row['x_real_time']:6.1f}x "
+                f"({row['ratio_to_target']:.2f} of target)"
+            )
+    elif offline:
+        lines.append(f"offline: {_kv(offline)}")
+    for name in ("batch", "codec", "decode_log", "loop_1khz", "loop_2khz", "loop_vcan", "soak"):
+        if name in r:
+            lines.append(f"{name}: {_kv(r[name])}")
+    return "\n".join(lines)

@@ -1,0 +1,164 @@
+"""``abs-hil faults``: run the fault campaign and print the fault matrix."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from abs_hil.cli.common import CliError, positive_float, print_json
+from abs_hil.cli.inject import bus_side
+from abs_hil.cli.nodes import command_age, load_codec
+from abs_hil.faults import CASE_NAMES, CASES, CampaignConfig, CampaignError, run_case
+from plant_emulator.scenario import ScenarioError, load_scenario
+
+#: The buses of a campaign in its own network namespace (udp_multicast on a private loopback).
+NETNS_A = "udp_multicast:239.74.163.2"
+NETNS_B = "udp_multicast:239.74.163.3,port=43114"
+NETNS_SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
+#: The fields of a row that the JSON and the table carry (the nodes' summaries go to the files).
+ROW_FIELDS = (
+    "fault",
+    "description",
+    "detected",
+    "detection",
+    "detection_ms",
+    "reaction",
+    "recovery",
+    "bd_ratio",
+    "bd_ratio_base_braking",
+    "wheel_lock",
+    "frames_rejected",
+    "rejections",
+    "logger_frames_lost",
+    "logger_frames",
+    "warning_lamp_frames",
+    "controller_latency_us",
+    "missed_commands_pct",
+    "abs_lost_at_s",
+    "abs_regained_at_s",
+    "holds",
+    "violations",
+)
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "faults",
+        help="run the fault-injection campaign and print the fault matrix",
+        description="Run one realtime stop per fault (frame loss, delay, jitter, duplication, "
+        "reordering, corruption, spoofing, replay, floods, a killed plant or controller) "
+        "with every node as its own process, and print what detected each fault and how "
+        "fast, the reaction and recovery, BD/BD_min, frames rejected and frames lost by "
+        "the logger. Without --a, it runs over udp_multicast in a private network "
+        "namespace of its own (needs unshare). Exit 1 if any case breaks what must hold.",
+    )
+    parser.add_argument("--a", type=bus_side, metavar="BUS", help="the plant's bus, e.g. vcan0")
+    parser.add_argument("--b", type=bus_side, metavar="BUS", help="the controller's bus behind the gateway, e.g. vcan1")
+    parser.add_argument("--scenario", default="high_mu", help="scenario name or YAML path (default high_mu)")
+    parser.add_argument("--algo", default="smc-ndob", help="controller algorithm (default smc-ndob)")
+    parser.add_argument(
+        "--rate", type=positive_float, default=200.0, metavar="HZ", help="cycle rate (default 200: see README)"
+    )
+    parser.add_argument("--only", metavar="NAMES", help=f"comma-separated cases (of: {', '.join(CASE_NAMES)})")
+    parser.add_argument("--out", metavar="DIR", help="where the logs and node summaries go (default runs/faults-TIME)")
+    parser.add_argument(
+        "--max-command-age",
+        type=command_age,
+        default=0,
+        metavar="N",
+        help="the plant discards commands answering a cycle more than N cycles old (default 0; none: off)",
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--dbc", metavar="PATH", help="bus contract (default: the shipped dbc/abs_hil.dbc)")
+    parser.add_argument("--format", choices=("text", "json"), default="text")
+    parser.set_defaults(func=run)
+
+
+def _in_own_netns(argv: list[str]) -> int:
+    """Run this same command again inside a private network namespace, with its buses."""
+    unshare = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
+    inner = " ".join(shlex.quote(a) for a in [sys.executable, "-m", "abs_hil", *argv, "--a", NETNS_A, "--b", NETNS_B])
+    try:
+        probe = subprocess.run([*unshare, "sh", "-c", NETNS_SETUP], capture_output=True, text=True)
+    except FileNotFoundError:
+        raise CliError("unshare (util-linux) is not installed; give the buses with --a and --b") from None
+    if probe.returncode != 0:
+        reason = (probe.stderr.strip().splitlines() or ["unknown error"])[-1]
+        raise CliError(f"cannot make a private network namespace ({reason}); run as root, or give --a and --b")
+    return subprocess.run([*unshare, "sh", "-c", f"{NETNS_SETUP} && exec {inner}"]).returncode
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.a is None:
+        if args.b is not None:
+            raise CliError("--b needs --a")
+        return _in_own_netns(args.argv)
+    try:
+        load_scenario(args.scenario)
+    except ScenarioError as exc:
+        raise CliError(str(exc)) from None
+    load_codec(args.dbc)
+    names = tuple(n for n in (args.only or "").split(",") if n) or CASE_NAMES
+    unknown = [n for n in names if n not in CASE_NAMES]
+    if unknown:
+        raise CliError(f"no fault case {unknown[0]!r}; the cases are {', '.join(CASE_NAMES)}")
+    out_dir = Path(args.out or f"runs/faults-{time.strftime('%Y%m%d-%H%M%S')}")
+    cfg = CampaignConfig(
+        bus_a=args.a,
+        bus_b=args.b,
+        out_dir=out_dir,
+        scenario=args.scenario,
+        algo=args.algo,
+        rate_hz=args.rate,
+        max_command_age=args.max_command_age,
+        seed=args.seed,
+        dbc=args.dbc,
+    )
+    rows = []
+    for case in (c for c in CASES if c.name in names):
+        if case.gateway and args.b is None:
+            print(f"abs-hil faults: {case.name} skipped: the gateway cases need --b", file=sys.stderr)
+            continue
+        print(f"abs-hil faults: {case.name}: {case.fault}", file=sys.stderr, flush=True)
+        try:
+            rows.append(run_case(cfg, case))
+        except CampaignError as exc:
+            raise CliError(str(exc)) from None
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "faults.json").write_text(json.dumps(rows, indent=2) + "\n")
+    table = [{k: row[k] for k in ROW_FIELDS} for row in rows]
+    if args.format == "json":
+        print_json(table)
+    else:
+        print(format_text(table, cfg))
+    return 0 if all(row["holds"] for row in rows) else 1
+
+
+def format_text(rows: list[dict], cfg: CampaignConfig) -> str:
+    lines = [
+        f"fault matrix: {cfg.scenario}, {cfg.algo}, realtime at {cfg.rate_hz:g} Hz; logs in {cfg.out_dir}",
+        f"  {'fault':18} {'detected':>10} {'BD/BDmin':>9} {'rejected':>9} {'log lost':>9} {'p99 us':>7} "
+        f"{'missed':>7}  holds",
+    ]
+    for row in rows:
+        detected = "no" if not row["detected"] else (f"{row['detection_ms']:.1f} ms" if row["detection_ms"] else "yes")
+        lines.append(
+            f"  {row['fault']:18} {detected:>10} {row['bd_ratio']:>9.4f} {row['frames_rejected']:>9} "
+            f"{row['logger_frames_lost']:>9} {row['controller_latency_us']['p99_us'] or 0:>7.0f} "
+            f"{row['missed_commands_pct']:>6.1f}%  {'yes' if row['holds'] else 'NO'}"
+        )
+    for row in rows:
+        lines += [
+            f"{row['fault']}: {row['description']}",
+            f"  detection  {row['detection']}",
+            f"  reaction   {row['reaction']}",
+            f"  recovery   {row['recovery']}",
+        ]
+        lines += [f"  VIOLATED   {v}" for v in row["violations"]]
+    return "\n".join(lines)

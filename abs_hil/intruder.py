@@ -1,0 +1,167 @@
+"""A third node on one bus that sends frames no healthy node would: the faults and attacks a
+campaign needs besides a gateway's (:mod:`abs_hil.inject`).
+
+Kinds, each sent at a steady rate over the chosen messages in turn:
+
+- ``foreign``: IDs outside the contract, random payloads (a bus flood);
+- ``bad-crc``: the contract's messages, well formed and numbered, with a wrong E2E CRC
+  (a spoofer that does not know the Data IDs);
+- ``wrong-dlc``: well-formed frames cut to 6 bytes;
+- ``out-of-range``: a valid E2E frame with one signal above its DBC maximum;
+- ``replay``: every frame of the messages heard on the bus, sent again ``replay_delay_s``
+  later with its valid CRC and its now stale alive counter.
+"""
+
+from __future__ import annotations
+
+import random
+import threading
+import time
+from collections import Counter, deque
+
+import can
+
+from abs_hil.codec import Codec
+
+KINDS = ("foreign", "bad-crc", "wrong-dlc", "out-of-range", "replay")
+#: Foreign IDs are taken from this range, skipping the contract's own.
+FOREIGN_IDS = range(0x300, 0x400)
+
+
+def _raw_maximum(signal) -> float:  # cantools' Signal
+    """The largest physical value the signal's bits can carry."""
+    raw = (1 << (signal.length - 1)) - 1 if signal.is_signed else (1 << signal.length) - 1
+    return raw * signal.scale + signal.offset
+
+
+def out_of_range_signal(codec: Codec, name: str) -> str:
+    """A signal of ``name`` whose bits can carry a value above its DBC maximum."""
+    msg = codec.db.get_message_by_name(name)
+    for sig in msg.signals:
+        if sig.name not in ("CRC", "Counter") and sig.maximum is not None and _raw_maximum(sig) > sig.maximum:
+            return sig.name
+    raise ValueError(f"{name}: no signal can be sent out of range (every one spans its bits)")
+
+
+class Intruder:
+    """Sends one kind of bad frame on ``bus`` until stopped; counts what it sent per message."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: Codec,
+        kind: str,
+        messages: tuple[str, ...],
+        rate_hz: float,
+        seed: int = 0,
+        replay_delay_s: float = 0.02,
+    ) -> None:
+        if kind not in KINDS:
+            raise ValueError(f"unknown kind {kind!r}; choose one of {', '.join(KINDS)}")
+        unknown = [n for n in messages if n not in {m.name for m in codec.db.messages}]
+        if unknown:
+            raise ValueError(f"no message {unknown[0]!r} in the DBC")
+        if kind != "foreign" and not messages:
+            raise ValueError(f"{kind} needs the messages to send (--messages)")
+        self.bus, self.codec, self.kind = bus, codec, kind
+        self.messages = messages
+        self.rate_hz = rate_hz
+        self.replay_delay_s = replay_delay_s
+        self.rng = random.Random(seed)
+        self._ranged = {n: out_of_range_signal(codec, n) for n in messages} if kind == "out-of-range" else {}
+        contract = {m.frame_id for m in codec.db.messages}
+        self._foreign_ids = [i for i in FOREIGN_IDS if i not in contract]
+        self._k = 0
+        self.sent: Counter[str] = Counter()
+        self.send_errors = 0
+        self.seconds = 0.0
+        self._heard: deque[tuple[float, can.Message]] = deque()
+        self._own: dict[bytes, float] = {}  # payload -> when we sent it (to skip our own looped-back frames)
+
+    # --- frames ---------------------------------------------------------------------
+    def _valid(self, name: str, **override: float) -> can.Message:
+        msg = self.codec.db.get_message_by_name(name)
+        values = {s.name: (s.minimum or 0.0) for s in msg.signals if s.name not in ("CRC", "Counter")}
+        return self.codec.encode(name, {**values, **override}, checked=not override)
+
+    def next_frame(self) -> tuple[str, can.Message]:
+        """The next frame to send (not for ``replay``, which sends what it heard)."""
+        self._k += 1
+        if self.kind == "foreign":
+            frame_id = self._foreign_ids[self._k % len(self._foreign_ids)]
+            data = bytes(self.rng.getrandbits(8) for _ in range(8))
+            return "foreign", can.Message(arbitration_id=frame_id, data=data, is_extended_id=False)
+        name = self.messages[self._k % len(self.messages)]
+        if self.kind == "out-of-range":
+            sig = self.codec.db.get_message_by_name(name).get_signal_by_name(self._ranged[name])
+            return name, self._valid(name, **{sig.name: _raw_maximum(sig)})
+        frame = self._valid(name)
+        data = bytearray(frame.data)
+        if self.kind == "bad-crc":
+            data[0] ^= 1 + self.rng.randrange(255)  # any change of the CRC byte is a wrong CRC
+        else:  # wrong-dlc
+            del data[6:]
+        return name, can.Message(arbitration_id=frame.arbitration_id, data=bytes(data), is_extended_id=False)
+
+    # --- the loop -------------------------------------------------------------------
+    def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
+        start = time.perf_counter()
+        listener = None
+        if self.kind == "replay":
+            listener = threading.Thread(target=self._listen, args=(stop,), daemon=True)
+            listener.start()
+        while not stop.is_set():
+            now = time.perf_counter()
+            if duration_s is not None and now - start >= duration_s:
+                break
+            if self.kind == "replay":
+                self._replay_due(now)
+            else:
+                due = int((now - start) * self.rate_hz) - sum(self.sent.values()) - self.send_errors
+                for _ in range(max(0, due)):
+                    self._send(*self.next_frame())
+            time.sleep(0.001)
+        self.seconds = time.perf_counter() - start
+        if listener is not None:
+            listener.join(1.0)
+
+    def _listen(self, stop: threading.Event) -> None:
+        ids = {self.codec.frame_id(n): n for n in self.messages}
+        while not stop.is_set():
+            frame = self.bus.recv(timeout=0.05)
+            if frame is None or frame.arbitration_id not in ids:
+                continue
+            now = time.perf_counter()
+            # the same bytes sent by us within one replay delay: our own frame, looped back
+            if now - self._own.get(bytes(frame.data), -1e9) > self.replay_delay_s:
+                self._heard.append((now, frame))
+
+    def _replay_due(self, now: float) -> None:
+        while self._heard and self._heard[0][0] + self.replay_delay_s <= now:
+            _, frame = self._heard.popleft()
+            name = self.codec.name_of(frame.arbitration_id) or "foreign"
+            self._send(name, can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False))
+
+    def _send(self, name: str, frame: can.Message) -> None:
+        if self.kind == "replay":  # noted before sending: the echo may be heard before send returns
+            now = time.perf_counter()
+            if len(self._own) > 1024:  # keep only the recent ones: memory must not grow
+                self._own = {k: t for k, t in self._own.items() if now - t <= self.replay_delay_s}
+            self._own[bytes(frame.data)] = now
+        try:
+            self.bus.send(frame)
+        except can.CanError:
+            self.send_errors += 1
+            return
+        self.sent[name] += 1
+
+    def summary(self) -> dict:
+        total = sum(self.sent.values())
+        return {
+            "kind": self.kind,
+            "sent": dict(sorted(self.sent.items())),
+            "sent_total": total,
+            "send_errors": self.send_errors,
+            "seconds": round(self.seconds, 3),
+            "frames_per_s": round(total / self.seconds, 1) if self.seconds else 0.0,
+        }

@@ -1,0 +1,164 @@
+"""The fault campaign, ``abs-hil faults``, as a user runs it: every line of the README's fault
+table, with the plant, the controller, the gateway and any third node as separate processes
+(udp_multicast in a private network namespace; the kill cases also over vcan in vcan-vm)."""
+
+from __future__ import annotations
+
+import functools
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from netns import ROOT, in_vcan_vm, needs_netns, needs_vcan
+
+from abs_hil.faults import CASE_NAMES
+
+FIELDS = {"fault", "detected", "detection_ms", "reaction", "bd_ratio", "frames_rejected", "logger_frames_lost"}
+
+
+def abs_hil(*args: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "abs_hil", *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout
+    )
+
+
+@functools.cache
+def campaign(out: str) -> tuple[subprocess.CompletedProcess, dict[str, dict]]:
+    p = abs_hil("faults", "--format", "json", "--out", out)
+    full = {row["fault"]: row for row in json.loads((Path(out) / "faults.json").read_text())} if p.stdout else {}
+    return p, full
+
+
+@pytest.fixture(scope="module")
+def matrix(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[dict], dict[str, dict], int]:
+    p, full = campaign(str(tmp_path_factory.mktemp("faults")))
+    assert p.stdout, p.stderr[-3000:]
+    return json.loads(p.stdout), full, p.returncode
+
+
+@needs_netns
+def test_the_matrix_is_a_list_of_rows_every_case_holds_and_the_logger_lost_nothing(matrix) -> None:
+    rows, _, returncode = matrix
+    assert [row["fault"] for row in rows] == list(CASE_NAMES)
+    assert returncode == (0 if all(row["holds"] for row in rows) else 1)
+    for row in rows:
+        assert set(row) >= FIELDS, row["fault"]
+        assert row["holds"], (row["fault"], row["violations"])
+        assert row["logger_frames_lost"] == 0 and row["logger_frames"] > 3000, row["fault"]
+
+
+@needs_netns
+def test_a_clean_run_through_the_campaign_is_clean(matrix) -> None:
+    row = matrix[1]["baseline"]
+    assert row["frames_rejected"] == 0 and row["abs_lost_at_s"] is None and not row["detected"]
+    assert row["warning_lamp_frames"] == 0  # the end of a stop is not a fault
+    assert row["bd_ratio"] < 1.02 and not row["wheel_lock"]
+
+
+@needs_netns
+@pytest.mark.parametrize(
+    "name", ["drop_1pct", "drop_10pct", "burst_50ms", "delay_1ms", "delay_5ms", "jitter_0_5ms", "reorder_5pct"]
+)
+def test_loss_delay_and_reordering_degrade_no_worse_than_base_braking(matrix, name: str) -> None:
+    row = matrix[1][name]
+    assert row["bd_ratio"] <= row["bd_ratio_base_braking"]
+    assert row["detected"] or name == "delay_1ms"
+
+
+@needs_netns
+def test_a_burst_trips_both_watchdogs_and_both_recover(matrix) -> None:
+    row = matrix[1]["burst_50ms"]
+    ctrl, plant = row["nodes"]["controller"], row["nodes"]["plant"]
+    assert ctrl["passive_episodes"] >= 1
+    assert plant["fallback_episodes"] >= 1 and plant["abs_regained_at_s"] > plant["abs_lost_at_s"]
+    assert 15.0 <= row["detection_ms"] <= 25.0  # 3 cycles of 5 ms, checked per step
+
+
+@needs_netns
+def test_a_loop_slower_than_one_cycle_is_a_fault_not_a_command(matrix) -> None:
+    for name in ("delay_5ms", "jitter_0_5ms"):
+        plant = matrix[1][name]["nodes"]["plant"]
+        assert plant["stale_commands"] > 100 and plant["abs_lost_at_s"] is not None
+
+
+@needs_netns
+def test_duplicates_and_corrupt_frames_are_rejected_and_counted(matrix) -> None:
+    dup = matrix[1]["duplicate_5pct"]
+    assert 0 < dup["rejections"]["controller"]["repeated_counter"] <= dup["nodes"]["gateway"]["a_to_b"]["duplicated"]
+    bad = matrix[1]["corrupt_2pct"]
+    gateway = bad["nodes"]["gateway"]
+    assert bad["rejections"]["controller"]["bad_crc"] == gateway["a_to_b"]["corrupted"] > 20
+    assert 0 < bad["rejections"]["plant"]["bad_crc"] <= gateway["b_to_a"]["corrupted"]
+
+
+@needs_netns
+@pytest.mark.parametrize(
+    ("name", "cause"),
+    [
+        ("spoof_commands", "bad_crc"),
+        ("stale_replay", "stale_counter"),
+        ("wrong_dlc", "wrong_dlc"),
+        ("out_of_range", "out_of_range"),
+        ("flood_bad_crc", "bad_crc"),
+    ],
+)
+def test_every_frame_of_a_third_node_is_rejected_none_applied(matrix, name: str, cause: str) -> None:
+    row = matrix[1][name]
+    sent = row["nodes"]["third_node"]["sent"]
+    commands = sent.get("BrakeTorqueCommand", 0)
+    sensors = sum(n for msg, n in sent.items() if msg != "BrakeTorqueCommand")
+    assert row["rejections"]["plant"].get(cause, 0) == commands
+    assert row["rejections"]["controller"].get(cause, 0) == sensors
+    assert commands + sensors > 500
+    assert row["abs_lost_at_s"] is None and row["bd_ratio"] < 1.02
+    assert row["warning_lamp_frames"] > 0
+
+
+@needs_netns
+def test_a_flood_leaves_the_controller_meeting_its_cycle(matrix) -> None:
+    base = matrix[1]["baseline"]
+    for name in ("flood_foreign", "flood_bad_crc"):
+        row = matrix[1][name]
+        assert row["nodes"]["third_node"]["frames_per_s"] > 4500
+        assert row["abs_lost_at_s"] is None and row["missed_commands_pct"] < 1.0
+        assert row["controller_latency_us"]["p99_us"] < 5000  # one 200 Hz cycle
+        assert row["controller_latency_us"]["count"] >= 0.99 * row["nodes"]["plant"]["steps"]  # answered every cycle
+    assert base["controller_latency_us"]["p99_us"] < 5000
+
+
+@needs_netns
+def test_killed_nodes_are_detected_in_time_and_the_loop_recovers(matrix) -> None:
+    killed = matrix[1]["plant_killed"]
+    ctrl = killed["nodes"]["controller"]
+    assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] == 1 and killed["warning_lamp_frames"] > 0
+    assert 15.0 <= killed["detection_ms"] <= 25.0  # the watchdog: 3 cycles of 5 ms
+    lost = matrix[1]["controller_killed"]
+    assert 0.6 < lost["abs_lost_at_s"] < 1.2  # killed 1 s after the plant started
+    assert 15.0 <= lost["detection_ms"] <= 25.0
+    assert lost["abs_regained_at_s"] > lost["abs_lost_at_s"] + 0.5  # the new controller
+
+
+def test_a_wrong_case_name_is_one_line_and_exit_2() -> None:
+    p = abs_hil("faults", "--a", "vcan0", "--only", "baseline,nosuch", timeout=60)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "nosuch" in p.stderr
+
+
+@needs_vcan
+def test_kill_cases_over_real_vcan(tmp_path: Path) -> None:
+    """In vcan-vm (one CPU for all the processes, so realtime is rougher than on the host)."""
+    out = tmp_path / "vcan"
+    p = in_vcan_vm(
+        f"{sys.executable} -m abs_hil faults --a vcan0 --only plant_killed,controller_killed --format json --out {out}"
+    )
+    assert p.stdout, p.stderr[-3000:]
+    rows = {row["fault"]: row for row in json.loads((out / "faults.json").read_text())}
+    killed = rows["plant_killed"]
+    ctrl = killed["nodes"]["controller"]
+    assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] == 1 and killed["warning_lamp_frames"] > 0
+    assert ctrl["watchdog_detection"]["max_us"] / 1000.0 <= 25.0 and killed["failures"] == []
+    fallbacks = rows["controller_killed"]["nodes"]["plant"]["fallbacks"]
+    at_kill = [f for f in fallbacks if 0.6 < f["lost_at_s"] < 1.2]  # killed 1 s after the plant started
+    assert at_kill and at_kill[0]["after_s"] <= 0.025
+    assert rows["controller_killed"]["failures"] == []
