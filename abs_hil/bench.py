@@ -46,6 +46,7 @@ initial_speed_kmh: 130
 exit_speed_kmh: 5
 road: {{mu: 1.0}}
 driver: {{brake_torque_front_nm: {front}, brake_torque_rear_nm: {rear}}}
+vehicle: {{rolling_resistance: 0, drag_area_m2: 0}}   # the brake alone sets the duration
 max_time_s: {seconds}
 """
 
@@ -224,11 +225,10 @@ def decode_log(cfg: BenchConfig) -> dict:
 
 
 def _long_stop(folder: Path, seconds: float) -> Path:
-    """A scenario whose stop lasts about ``seconds`` (a light, constant brake)."""
-    # 130 -> 5 km/h is 34.7 m/s; with drag and rolling resistance helping, a torque of
-    # about 1100 kg * 34.7 / seconds * r / 4 per wheel, split 60/40, stops in time.
-    total = 1100.0 * 34.7 / seconds * 0.353
-    path = folder / "long_stop.yaml"
+    """A scenario whose stop lasts about ``seconds``: without rolling resistance and drag,
+    a constant light brake, m dv = F dt, split 60/40 front/rear."""
+    total = 1100.0 * (130.0 - 5.0) / 3.6 / seconds * 0.353  # N m over the four wheels
+    path = folder / f"long_stop_{seconds:g}.yaml"
     path.write_text(LONG_STOP_YAML.format(seconds=seconds + 30.0, front=0.3 * total, rear=0.2 * total))
     return path
 
@@ -266,18 +266,20 @@ def _run_loop(command: list[str], timeout: float) -> dict:
     return json.loads(lines[-1])
 
 
-def closed_loop(cfg: BenchConfig, folder: Path, rate_hz: float) -> dict:
+def closed_loop(cfg: BenchConfig, folder: Path, rate_hz: float, realtime: bool = False) -> dict:
     """Plant and controller as two processes in realtime over udp_multicast, in a private
-    network namespace of their own."""
+    network namespace of their own; ``realtime``: under SCHED_FIFO, each pinned to a CPU."""
     scenario = _long_stop(folder, cfg.loop_seconds)
+    rt = " --rt-priority 50 --pin-cpus" if realtime else ""
     inner = (
         f"{sys.executable} -m abs_hil run --interface udp_multicast --channel 239.74.163.9 --mode realtime "
         f"--rate {rate_hz:g} --control-period {1.0 / rate_hz!r} --scenario {scenario} --no-log --format json "
-        f"--timeout {cfg.loop_seconds + 60:g} | tr -d '\\n'; echo"
+        f"--timeout {cfg.loop_seconds + 60:g}{rt} | tr -d '\\n'; echo"
     )
     unshare = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
     run = _run_loop([*unshare, "sh", "-c", f"{NETNS_SETUP} && {inner}"], cfg.loop_seconds + 120)
-    return _loop_figures(run, rate_hz, "udp_multicast (namespace)")
+    figures = _loop_figures(run, rate_hz, "udp_multicast (namespace)")
+    return {**figures, "sched_fifo_and_pinned": realtime}
 
 
 def closed_loop_vcan(cfg: BenchConfig, folder: Path) -> dict:
@@ -295,20 +297,19 @@ def closed_loop_vcan(cfg: BenchConfig, folder: Path) -> dict:
 
 
 def soak(cfg: BenchConfig, folder: Path) -> dict:
-    """A long realtime run at 1 kHz (namespace): peak RSS of both nodes, sampled at the
-    start and the end of the run, from /proc."""
+    """A long realtime run at 1 kHz (namespace): the resident memory of both nodes, sampled
+    from /proc every 30 s; growth is the last sample minus the one after the first 30 s."""
     scenario = _long_stop(folder, cfg.soak_seconds)
     sampler = (
         "rss() { for p in $(pgrep -f 'abs_hi[l] (plant|controller) .*long_stop'); do "
-        "echo \"$1 $(tr '\\0' ' ' < /proc/$p/cmdline | cut -c1-200 | grep -o 'plant\\|controller' | head -1) "
-        "$(grep VmHWM /proc/$p/status | tr -s ' ' | cut -d' ' -f2) $(grep VmRSS /proc/$p/status | tr -s ' ' "
-        "| cut -d' ' -f2)\"; done; }; "
+        "n=$(tr '\\0' ' ' < /proc/$p/cmdline | grep -o 'abs_hil [a-z]*' | cut -d' ' -f2); "
+        "echo \"rss $n $(grep VmRSS /proc/$p/status | tr -s ' ' | cut -d' ' -f2)\"; done; }; "
     )
     inner = (
         f"{sampler}{sys.executable} -m abs_hil run --interface udp_multicast --channel 239.74.163.9 --mode realtime "
         f"--scenario {scenario} --no-log --format json --timeout {cfg.soak_seconds + 120:g} "
         f"> {folder}/soak.json & R=$!; "
-        f"sleep 20; rss start >&2; sleep {cfg.soak_seconds - 30:g}; rss end >&2; wait $R"
+        "while kill -0 $R 2>/dev/null; do sleep 30; rss >&2; done; wait $R"
     )
     unshare = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
     p = subprocess.run(
@@ -317,24 +318,22 @@ def soak(cfg: BenchConfig, folder: Path) -> dict:
         text=True,
         timeout=cfg.soak_seconds + 300,
     )
-    samples: dict[str, dict[str, int]] = {}
+    samples: dict[str, list[int]] = {}
     for line in p.stderr.splitlines():
         parts = line.split()
-        if len(parts) == 4 and parts[0] in ("start", "end"):
-            samples.setdefault(parts[1], {})[parts[0]] = int(parts[3])
-            samples[parts[1]]["peak_kb"] = max(samples[parts[1]].get("peak_kb", 0), int(parts[2]))
-    return {
-        "seconds": cfg.soak_seconds,
-        **{
-            f"{node}_rss_mb": {
-                "after_20_s": round(s.get("start", 0) / 1024, 1),
-                "at_end": round(s.get("end", 0) / 1024, 1),
-                "peak": round(s.get("peak_kb", 0) / 1024, 1),
-                "growth_mb": round((s.get("end", 0) - s.get("start", 0)) / 1024, 2),
-            }
-            for node, s in samples.items()
-        },
-    }
+        if len(parts) == 3 and parts[0] == "rss" and parts[2].isdigit():
+            samples.setdefault(parts[1], []).append(int(parts[2]))
+    run = json.loads((folder / "soak.json").read_text() or "{}")
+    out: dict = {"seconds": round(run.get("sim_s", 0.0), 1)}
+    for node, kb in samples.items():
+        out[f"{node}_rss_mb"] = {
+            "samples": len(kb),
+            "at_30_s": round(kb[0] / 1024, 1),
+            "last": round(kb[-1] / 1024, 1),
+            "max": round(max(kb) / 1024, 1),
+            "growth_mb": round((kb[-1] - kb[0]) / 1024, 2),
+        }
+    return out
 
 
 def self_peak_rss_mb() -> float:

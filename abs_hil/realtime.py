@@ -1,8 +1,10 @@
-"""What a real-time Python loop needs: no cyclic GC pauses inside the loop."""
+"""What a real-time Python loop needs: no cyclic GC pauses inside the loop, and, where
+permitted, a real-time scheduling class and a CPU of its own."""
 
 from __future__ import annotations
 
 import gc
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -20,3 +22,21 @@ def no_gc_pauses() -> Iterator[None]:
         if was_enabled:
             gc.enable()
         gc.collect()
+
+
+def realtime_setup(priority: int | None, cpu: int | None) -> list[str]:
+    """Run this process under SCHED_FIFO at ``priority`` and pinned to ``cpu``, where the
+    system permits it; return one line per setting that could not be applied (harmless:
+    the node runs on at normal priority)."""
+    notes = []
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+        except (OSError, ValueError, AttributeError) as exc:
+            notes.append(f"cannot pin to CPU {cpu}: {getattr(exc, 'strerror', None) or exc}")
+    if priority is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, ValueError, AttributeError) as exc:
+            notes.append(f"cannot use SCHED_FIFO {priority}: {getattr(exc, 'strerror', None) or exc}")
+    return notes

@@ -201,13 +201,15 @@ def run_in_processes(
     stop: threading.Event,
     timeout_s: float,
     log_path: str | None = None,
+    realtime: tuple[list[str], list[str]] = ([], []),
 ) -> RunOutcome:
-    """Controller and plant as two OS processes on the given bus (the log recorded here)."""
+    """Controller and plant as two OS processes on the given bus (the log recorded here);
+    ``realtime`` holds extra arguments for the plant and the controller (--rt-priority, --cpu)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     recording = Recording(spec, log_path, plant_cfg.dbc)
     failures: list[str] = []
     controller = subprocess.Popen(
-        _child_command("controller", controller_args(spec, scenario_arg, service_cfg)),
+        _child_command("controller", [*controller_args(spec, scenario_arg, service_cfg), *realtime[1]]),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -217,7 +219,7 @@ def run_in_processes(
     plant: subprocess.Popen | None = None
     try:
         plant = subprocess.Popen(
-            _child_command("plant", plant_args(spec, scenario_arg, plant_cfg)),
+            _child_command("plant", [*plant_args(spec, scenario_arg, plant_cfg), *realtime[0]]),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,

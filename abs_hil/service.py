@@ -12,7 +12,7 @@ from __future__ import annotations
 import gc
 import threading
 import time
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -26,6 +26,8 @@ from abs_hil.stats import Histogram
 #: In lockstep a cycle has no fixed wall-clock length: the watchdog counts cycles of this length.
 LOCKSTEP_WATCHDOG_PERIOD_S = 0.05
 
+#: How many of its own recent command payloads the controller remembers.
+OWN_PAYLOADS = 512
 #: IDs the controller listens to (its own command IDs too: to catch a third node using them).
 LISTEN = ("RunControl", *c.SENSOR_MESSAGES, "DriverBrakeDemand", "PlantStatus", *c.COMMAND_MESSAGES)
 
@@ -66,7 +68,9 @@ class ControllerService:
         self.faults_seen: Counter[str] = Counter()
         self._flags_since_status = 0
         self._last_sensor = -1.0
-        self._sent_payloads: deque[bytes] = deque(maxlen=32)
+        # our recent command payloads, oldest first: a backlog of looped-back frames (a node
+        # descheduled for a while) must not read as a foreign sender
+        self._sent_payloads: dict[bytes, None] = {}
         self._own_command_ids = {self.codec.frame_id(n) for n in c.COMMAND_MESSAGES}
         self.plant_mode = "realtime"  # as the plant announces it in PlantStatus
 
@@ -138,7 +142,11 @@ class ControllerService:
         except can.CanError:
             self.send_errors += 1
             return
-        self._sent_payloads.append(bytes(out.data))
+        payload = bytes(out.data)
+        self._sent_payloads.pop(payload, None)  # re-sent bytes move to the newest end
+        self._sent_payloads[payload] = None
+        if len(self._sent_payloads) > OWN_PAYLOADS:
+            del self._sent_payloads[next(iter(self._sent_payloads))]
         self.frames_sent += 1
         self.cycles += 1
         self.commands_sent += 1

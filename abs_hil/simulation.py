@@ -8,6 +8,7 @@ recorded: the state at the period's start with the torque applied just before it
 from __future__ import annotations
 
 import time
+from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -114,20 +115,26 @@ def controller_config(scenario: Scenario, cfg: RunConfig, gains: tuple[float, fl
 
 
 class Recorder:
-    """One row per control period: the plant's outputs and the command issued then."""
+    """One row per control period: the plant's outputs and the command issued then, kept as
+    flat float arrays (8 bytes a value, 272 bytes a row) rather than Python objects, since a
+    long realtime run records every cycle."""
 
     def __init__(self) -> None:
-        self.rows: list[tuple[PlantOutputs, tuple[float, ...]]] = []
+        self._scalars = {name: array("d") for name in SCALAR_SERIES}
+        self._wheels = {name: array("d") for name in WHEEL_SERIES}
+        self.rows = 0
 
     def add(self, out: PlantOutputs, command: tuple[float, ...]) -> None:
-        self.rows.append((out, command))
+        for name, column in self._scalars.items():
+            column.append(getattr(out, name))
+        for name, column in self._wheels.items():
+            column.extend(command if name == "command" else getattr(out, name))
+        self.rows += 1
 
     def series(self) -> dict[str, np.ndarray]:
-        rows = self.rows
-        series = {name: np.array([getattr(o, name) for o, _ in rows], dtype=float) for name in SCALAR_SERIES}
-        for name in WHEEL_SERIES:
-            values = [c for _, c in rows] if name == "command" else [getattr(o, name) for o, _ in rows]
-            series[name] = np.array(values, dtype=float).reshape(len(rows), 4)
+        series = {name: np.array(column, dtype=float) for name, column in self._scalars.items()}
+        for name, column in self._wheels.items():
+            series[name] = np.array(column, dtype=float).reshape(self.rows, 4)
         return series
 
 

@@ -130,6 +130,15 @@ def test_a_stale_frame_is_rejected_and_costs_the_next_genuine_one_nothing() -> N
     assert rx.decode(frames[8]) is not None and rx.lost == 0
 
 
+def test_after_a_long_loss_the_receiver_follows_the_sender_within_three_frames() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frames = [fresh_frame(tx) for _ in range(30)]
+    assert rx.decode(frames[0]) is not None
+    # frames 1-12 lost: 13 is 13 ahead, which reads as 3 behind
+    assert [rx.decode(f) is not None for f in frames[13:18]] == [False, False, True, True, True]
+    assert rx.rejections[c.STALE] == 2
+
+
 @settings(max_examples=500, deadline=None)
 @given(st.binary(min_size=8, max_size=8), st.integers(0, 255))
 def test_the_profile2_crc_is_cantools_own(payload: bytes, data_id: int) -> None:

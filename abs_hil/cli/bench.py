@@ -63,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
             ("codec", lambda: b.codec_throughput(cfg)),
             ("decode_log", lambda: b.decode_log(cfg)),
             ("loop_1khz", lambda: b.closed_loop(cfg, folder, 1000.0)),
-            ("loop_2khz", lambda: b.closed_loop(cfg, folder, 2000.0)),
+            ("loop_1khz_fifo", lambda: b.closed_loop(cfg, folder, 1000.0, realtime=True)),
+            ("loop_2khz_fifo", lambda: b.closed_loop(cfg, folder, 2000.0, realtime=True)),
         ]
         if not cfg.quick:
             sections.append(("loop_vcan", lambda: b.closed_loop_vcan(cfg, folder)))
@@ -104,7 +105,7 @@ def format_text(r: dict) -> str:
             )
     elif offline:
         lines.append(f"offline: {_kv(offline)}")
-    for name in ("batch", "codec", "decode_log", "loop_1khz", "loop_2khz", "loop_vcan", "soak"):
+    for name in ("batch", "codec", "decode_log", "loop_1khz", "loop_1khz_fifo", "loop_2khz_fifo", "loop_vcan", "soak"):
         if name in r:
             lines.append(f"{name}: {_kv(r[name])}")
     return "\n".join(lines)

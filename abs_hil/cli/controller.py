@@ -10,6 +10,8 @@ from abs_hil.cli.common import CliError, add_controller_arguments, print_json, s
 from abs_hil.cli.nodes import (
     add_controller_node_arguments,
     add_dbc_argument,
+    add_realtime_arguments,
+    apply_realtime,
     bus_spec,
     load_codec,
     open_node_bus,
@@ -34,6 +36,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         help="take the default gains and nominal vehicle from this scenario (default high_mu)",
     )
     add_controller_node_arguments(parser)
+    add_realtime_arguments(parser)
     add_dbc_argument(parser)
     parser.add_argument("--format", choices=("text", "json"), default="text")
     parser.set_defaults(func=run)
@@ -66,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = service_config(args, scenario_from(args))
     spec = bus_spec(args)
     codec = load_codec(args.dbc)
+    apply_realtime(args, "controller")
     bus = open_node_bus(spec, codec, LISTEN)
     try:
         service = ControllerService(bus, cfg, codec)

@@ -162,3 +162,25 @@ def add_controller_node_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="replace a sensor frame missing from a cycle by its last value if at most N cycles old (default 1)",
     )
+
+
+def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        metavar="N",
+        help="run under SCHED_FIFO at priority N (1-99) where permitted (root or CAP_SYS_NICE)",
+    )
+    parser.add_argument("--cpu", type=int, metavar="K", help="pin the node to CPU K where permitted")
+
+
+def apply_realtime(args: argparse.Namespace, name: str) -> None:
+    """Apply --rt-priority and --cpu; say on stderr what could not be applied, and go on."""
+    import sys
+
+    from abs_hil.realtime import realtime_setup
+
+    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
+        raise CliError("--rt-priority must be in 1-99")
+    for note in realtime_setup(args.rt_priority, args.cpu):
+        print(f"abs-hil {name}: {note}; running on at normal priority", file=sys.stderr, flush=True)

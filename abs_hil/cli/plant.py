@@ -10,6 +10,8 @@ from abs_hil.cli.common import add_plant_arguments, print_json, scenario_from
 from abs_hil.cli.nodes import (
     add_dbc_argument,
     add_plant_node_arguments,
+    add_realtime_arguments,
+    apply_realtime,
     bus_spec,
     load_codec,
     open_node_bus,
@@ -31,6 +33,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_bus_arguments(parser)
     add_plant_arguments(parser)
     add_plant_node_arguments(parser)
+    add_realtime_arguments(parser)
     add_dbc_argument(parser)
     parser.add_argument("--out", metavar="CSV", help="write the time series (one row per cycle)")
     parser.add_argument("--format", choices=("text", "json"), default="text")
@@ -59,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
     spec = bus_spec(args)
     cfg = plant_config(args)
     codec = load_codec(args.dbc)
+    apply_realtime(args, "plant")
     bus = open_node_bus(spec, codec, LISTEN)
     try:
         node = PlantNode(bus, scenario, cfg, codec)

@@ -45,6 +45,15 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--no-log", action="store_true", help="do not record the bus")
     parser.add_argument(
+        "--rt-priority",
+        type=int,
+        metavar="N",
+        help="both nodes under SCHED_FIFO at priority N where permitted (processes only)",
+    )
+    parser.add_argument(
+        "--pin-cpus", action="store_true", help="plant on the first CPU, controller on the last (processes only)"
+    )
+    parser.add_argument(
         "--timeout",
         type=float,
         default=300.0,
@@ -57,6 +66,17 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def default_log_path(scenario: str, algo: str) -> str:
     return f"runs/{scenario}_{algo}_{time.strftime('%Y%m%d-%H%M%S')}.blf"
+
+
+def realtime_args(args: argparse.Namespace) -> tuple[list[str], list[str]]:
+    """The children's --rt-priority and --cpu arguments (plant, controller)."""
+    import os
+
+    common = ["--rt-priority", str(args.rt_priority)] if args.rt_priority is not None else []
+    if not args.pin_cpus:
+        return common, common
+    last = (os.cpu_count() or 1) - 1
+    return [*common, "--cpu", "0"], [*common, "--cpu", str(last)]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -76,7 +96,15 @@ def run(args: argparse.Namespace) -> int:
                 outcome = run_in_threads(scenario, service_cfg, plant_cfg, stop, spec.channel, log_path)
             else:
                 outcome = run_in_processes(
-                    scenario, args.scenario, spec, service_cfg, plant_cfg, stop, args.timeout, log_path
+                    scenario,
+                    args.scenario,
+                    spec,
+                    service_cfg,
+                    plant_cfg,
+                    stop,
+                    args.timeout,
+                    log_path,
+                    realtime_args(args),
                 )
         except (BusError, NodeFailed, LogError) as exc:
             raise CliError(str(exc)) from None
