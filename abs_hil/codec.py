@@ -68,9 +68,6 @@ REJECTION_CAUSES = (CRC, REPEATED, STALE, SKIPPED, DLC, RANGE, MALFORMED)
 
 #: A counter up to this far ahead of the last (mod 16) is ahead; farther, it is behind (stale).
 STALE_DELTA = 8
-#: This many stale frames in a row, each counting on from the one before, are a sender that
-#: moved on after losing 9-15 frames (or a restart), not a replay: the receiver follows.
-STALE_RESYNC = 3
 
 RUN_COMMANDS = {"none": 0, "start": 1, "stop": 2, "reset": 3}
 ALGORITHMS = {"none": 0, "smc": 1, "smc-ndob": 2, "rule-based": 3}
@@ -170,8 +167,6 @@ def _send_type(msg: cantools.database.can.Message) -> str:
 @dataclass
 class _RxState:
     last_counter: int | None = None
-    stale_counter: int | None = None  # the last frame rejected as stale
-    stale_run: int = 0  # how many stale frames in a row, each one on from the one before
 
 
 class Codec:
@@ -182,8 +177,9 @@ class Codec:
     frame after one lost frame is accepted (the loss is counted in ``lost``), a larger gap
     ahead is a "skipped counter" rejection, after which the receiver resynchronises. A
     counter behind the last one (up to 7 back) is "stale": a late, reordered or replayed
-    frame, rejected without resynchronising, so that it cannot cost the genuine next frame;
-    only ``STALE_RESYNC`` stale frames in sequence make the receiver follow them.
+    frame, rejected without resynchronising, so that it cannot cost the genuine next frame.
+    The price, chosen for safety: after a loss of 9-15 frames the genuine stream reads as
+    stale until its counter comes round, up to 8 more frames; a replay is never followed.
     """
 
     def __init__(self, path: str | Path | None = None, max_delta_counter: int = 2) -> None:
@@ -291,14 +287,8 @@ class Codec:
                     self.reject(msg.name, REPEATED)
                     return None
                 if delta > STALE_DELTA:  # behind the last one: a late, reordered or replayed frame
-                    in_sequence = state.stale_counter is not None and (counter - state.stale_counter) % 16 == 1
-                    state.stale_run = state.stale_run + 1 if in_sequence else 1
-                    state.stale_counter = counter
-                    if state.stale_run < STALE_RESYNC:
-                        self.reject(msg.name, STALE)
-                        return None
-                    delta = 1  # so many in sequence: the sender moved on after a long loss; follow it
-                state.stale_counter, state.stale_run = None, 0
+                    self.reject(msg.name, STALE)
+                    return None
                 state.last_counter = counter
                 if delta > self.max_delta_counter:  # too far ahead: rejected, and resynchronised
                     self.reject(msg.name, SKIPPED)

@@ -130,13 +130,13 @@ def test_a_stale_frame_is_rejected_and_costs_the_next_genuine_one_nothing() -> N
     assert rx.decode(frames[8]) is not None and rx.lost == 0
 
 
-def test_after_a_long_loss_the_receiver_follows_the_sender_within_three_frames() -> None:
+def test_after_a_long_loss_the_stream_is_stale_until_its_counter_comes_round() -> None:
     tx, rx = c.Codec(DBC), c.Codec(DBC)
     frames = [fresh_frame(tx) for _ in range(30)]
     assert rx.decode(frames[0]) is not None
-    # frames 1-12 lost: 13 is 13 ahead, which reads as 3 behind
-    assert [rx.decode(f) is not None for f in frames[13:18]] == [False, False, True, True, True]
-    assert rx.rejections[c.STALE] == 2
+    # frames 1-12 lost: 13-15 read as 3-1 behind, 16 as a repeat of 0; 17 is 1 ahead
+    assert [rx.decode(f) is not None for f in frames[13:19]] == [False, False, False, False, True, True]
+    assert rx.rejections[c.STALE] == 3 and rx.rejections[c.REPEATED] == 1
 
 
 @settings(max_examples=500, deadline=None)

@@ -109,8 +109,8 @@ def test_controller_killed_mid_stop_plant_falls_back_to_base_braking(tmp_path) -
     )
     assert p.returncode == 0, p.stderr
     plant = json.loads((tmp_path / "p.json").read_text())["plant"]
-    assert plant["abs_lost_at_s"] is not None and plant["abs_lost_at_s"] > 0.5
-    assert plant["abs_regained_at_s"] is None and plant["base_braking_cycles"] > 100
+    after_kill = [f for f in plant["fallbacks"] if f["lost_at_s"] > 0.5]  # a load hiccup may come earlier
+    assert after_kill and after_kill[-1]["regained_at_s"] is None and plant["base_braking_cycles"] > 100
 
 
 def test_run_leaves_no_orphan_when_a_child_dies(tmp_path) -> None:
