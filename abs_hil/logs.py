@@ -10,6 +10,8 @@ reading stopped.
 from __future__ import annotations
 
 import contextlib
+import os
+import socket
 import threading
 import time
 from collections import Counter
@@ -23,6 +25,9 @@ from abs_hil.codec import Codec
 
 #: Flush the writer this often so that a SIGKILL loses at most about this much.
 FLUSH_PERIOD_S = 0.5
+#: The logger's socket receive buffer: seconds of traffic, not milliseconds, so that a
+#: logger descheduled on a loaded host loses nothing (the kernel's default is ~200 KiB).
+RECEIVE_BUFFER_BYTES = 32 * 1024 * 1024
 
 
 class LogError(ValueError):
@@ -96,6 +101,28 @@ def _loggable(frame: can.Message) -> can.Message:
     return frame
 
 
+def enlarge_receive_buffer(bus: can.BusABC, size: int = RECEIVE_BUFFER_BYTES) -> int | None:
+    """Ask for a large socket receive buffer on the bus (SO_RCVBUFFORCE where permitted,
+    else up to the system's limit); return the size granted, or None for a bus without a
+    socket (virtual)."""
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError):
+        return None
+    if not isinstance(fd, int) or fd < 0:
+        return None
+    with socket.socket(fileno=os.dup(fd)) as sock:
+        for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+            if option is None:
+                continue
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, option, size)
+                break
+            except OSError:
+                continue
+        return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+
 def record(
     bus: can.BusABC,
     path: str | Path,
@@ -106,6 +133,7 @@ def record(
 ) -> RecordStats:
     """Write every frame on the bus to ``path`` until ``stop`` (or ``duration_s``)."""
     writer = open_writer(path)
+    enlarge_receive_buffer(bus)
     stats = RecordStats(sequence=SequenceCheck(codec))
     start = time.monotonic()
     next_flush = start + FLUSH_PERIOD_S
