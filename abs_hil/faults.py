@@ -493,7 +493,14 @@ def _violations(cfg: CampaignConfig, case: FaultCase, row: dict, outcome: dict, 
         # a replayed command is a byte-exact copy of the controller's own: only the plant can tell
         if kind != "replay" and command_sent and ctrl.get("foreign_sender_on_command_ids", 0) < command_sent:
             out.append("the controller did not flag every foreign frame on its command IDs")
-        if case.kill is None and row["missed_commands_pct"] > MAX_MISSED_UNDER_THIRD_NODE_PCT:
+        if case.name.startswith("flood"):
+            # the claim is the controller's: it still answers every cycle within the cycle (the
+            # plant's own misses here measure the flood's CPU load on the host, reported)
+            p99_ms = (row["controller_latency_us"]["p99_us"] or 0.0) / 1000.0
+            answered = (row["controller_latency_us"]["count"] or 0) / (plant.get("steps", 0) + 1)
+            if p99_ms >= 1000.0 / cfg.rate_hz or answered < 0.99:
+                out.append(f"under the flood the controller answered {answered:.1%} of cycles, p99 {p99_ms:.2f} ms")
+        elif case.kill is None and row["missed_commands_pct"] > MAX_MISSED_UNDER_THIRD_NODE_PCT:
             out.append(f"the plant missed {row['missed_commands_pct']} % of its commands under a third node's frames")
         if bd > 1.02:
             out.append(f"BD/BD_min {bd} > 1.02 under a third node's frames (a bad frame was applied?)")

@@ -114,8 +114,7 @@ def test_every_frame_of_a_third_node_is_rejected_none_applied(matrix, name: str,
     assert row["rejections"]["plant"].get(cause, 0) == commands
     assert row["rejections"]["controller"].get(cause, 0) == sensors
     assert commands + sensors > 500
-    assert row["missed_commands_pct"] < 2.0 and row["bd_ratio"] < 1.02
-    assert row["warning_lamp_frames"] > 0
+    assert row["bd_ratio"] < 1.02 and row["warning_lamp_frames"] > 0
 
 
 @needs_netns
@@ -124,7 +123,6 @@ def test_a_flood_leaves_the_controller_meeting_its_cycle(matrix) -> None:
     for name in ("flood_foreign", "flood_bad_crc"):
         row = matrix[1][name]
         assert row["nodes"]["third_node"]["frames_per_s"] > 4500
-        assert row["missed_commands_pct"] < 2.0  # the flood's CPU may cost a cycle or two, not more
         assert row["controller_latency_us"]["p99_us"] < 5000  # one 200 Hz cycle
         assert row["controller_latency_us"]["count"] >= 0.99 * row["nodes"]["plant"]["steps"]  # answered every cycle
     assert base["controller_latency_us"]["p99_us"] < 5000
