@@ -67,7 +67,8 @@ class ControllerService:
         self.detection_delays = Histogram(limit_s=1.0)  # last sensor cycle -> passive
         self.faults_seen: Counter[str] = Counter()
         self._flags_since_status = 0
-        self._last_sensor = -1.0
+        self._last_sensor = -1.0  # monotonic s when the last sensor cycle was processed
+        self._last_sensor_rx = 0.0  # its arrival on the bus (the frame's timestamp; 0: none)
         # our recent command payloads, oldest first: a backlog of looped-back frames (a node
         # descheduled for a while) must not read as a foreign sender
         self._sent_payloads: dict[bytes, None] = {}
@@ -101,8 +102,16 @@ class ControllerService:
                 self.handle(frame)
             # checked after every frame, not only on silence: other traffic (a flood, our own
             # looped-back frames) must not keep the watchdog from tripping
-            if self.state == "active" and time.monotonic() - self._last_sensor > watchdog:
-                self._go_passive()
+            if self.state == "active" and (silence := self._sensor_silence(frame)) > watchdog:
+                self._go_passive(silence)
+
+    def _sensor_silence(self, frame: can.Message | None) -> float:
+        """Seconds without a sensor cycle, as the bus saw it: up to this frame's arrival, so that
+        a backlog the controller catches up on after being descheduled is not a silent plant;
+        with nothing received, up to now."""
+        if frame is not None and frame.timestamp and self._last_sensor_rx:
+            return frame.timestamp - self._last_sensor_rx
+        return time.monotonic() - self._last_sensor
 
     def handle(self, frame: can.Message) -> None:
         """Process one received frame."""
@@ -129,6 +138,7 @@ class ControllerService:
             return
         measurement, sensor_counter, rx_timestamp = complete
         self._last_sensor = time.monotonic()
+        self._last_sensor_rx = frame.timestamp
         if self.state != "active":
             self.state = "active"
             self.in_run = True
@@ -177,8 +187,8 @@ class ControllerService:
             self.assembler.reset()
             gc.collect()  # between runs: the only time a GC pause cannot cost a cycle
 
-    def _go_passive(self) -> None:
-        self.detection_delays.add(time.monotonic() - self._last_sensor)
+    def _go_passive(self, silence_s: float) -> None:
+        self.detection_delays.add(silence_s)
         self.state = "passive"
         self.passive_episodes += 1
         self.faults_seen["sensor_timeout"] += 1

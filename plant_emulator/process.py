@@ -10,7 +10,9 @@ A realtime command answering a sensor cycle more than ``max_command_age`` cycles
 discarded (counted as stale): a loop delay the controller was not designed for is a fault,
 not a command. With no valid command for ``command_timeout_s`` it falls back to base braking (the
 driver's torque, no ABS), as a car with ABS off does, says so in PlantStatus and in its
-summary, and resumes ABS when valid commands return.
+summary, and resumes ABS once valid commands have come ``resume_cycles`` cycles in a row: a loop
+that only now and then answers in time (jitter at the cycle boundary) is not handed the brakes
+for one cycle at a time.
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ class PlantNodeConfig:
     plant_step_s: float = DEFAULT_PLANT_STEP_S
     command_timeout_s: float = 0.01  # realtime: no valid command this long -> base braking
     max_command_age: int | None = 0  # realtime: discard a command answering a cycle older than this
+    resume_cycles: int = 3  # after a fallback: consecutive cycles with a valid command before ABS resumes
     lockstep_timeout_s: float = 1.0  # lockstep: wait this long for a cycle's command
     wait_controller_s: float = 5.0  # before the run, wait this long for a ControllerStatus
     status_period_s: float = 0.05
@@ -90,6 +93,7 @@ class PlantNode:
         self._valves: tuple[int, ...] | None = None  # the latest valve modes (hydraulic actuator)
         self.wrong_output_commands = 0  # torque for the hydraulic actuator, or valves for a torque one
         self._fresh = False
+        self._fresh_in_a_row = 0  # cycles with a valid command, counted while in base braking
         self._last_valid = 0.0
         self._next_status = 0.0
         self._next_driver = 0.0
@@ -175,7 +179,8 @@ class PlantNode:
     def _apply(self, sim_t: float) -> None:
         """Choose the torque for the coming period: the latest valid command, or base braking."""
         if self._fresh:
-            if self.base_braking:
+            self._fresh_in_a_row += 1
+            if self.base_braking and self._fresh_in_a_row >= self.cfg.resume_cycles:
                 self.base_braking = False
                 if self.abs_regained_at_s is None:
                     self.abs_regained_at_s = round(sim_t, 4)  # the first recovery, after the first loss
@@ -183,6 +188,7 @@ class PlantNode:
                     self.fallbacks[-1]["regained_at_s"] = round(sim_t, 4)
             self._fresh = False
         else:
+            self._fresh_in_a_row = 0
             self.missing_commands += 1
             silent = time.monotonic() - self._last_valid
             if not self.base_braking and silent > self._timeout():

@@ -12,7 +12,7 @@ import pytest
 
 from abs_hil import codec as c
 from abs_hil.bus import BusSpec, open_bus
-from abs_hil.controllers.base import BrakeCommand
+from abs_hil.controllers.base import BrakeCommand, Measurement
 from abs_hil.runner import run_in_threads
 from abs_hil.service import LISTEN, ControllerService, ServiceConfig
 from abs_hil.simulation import RunConfig, controller_config, default_gains, simulate
@@ -137,6 +137,25 @@ def test_watchdog_goes_passive_and_recovers() -> None:
     assert h.service.summary()["passive_episodes"] == 1
 
 
+def test_a_backlog_after_a_stall_is_not_a_silent_plant() -> None:
+    """The watchdog judges the bus's silence by arrival times: a controller stalled past its
+    watchdog (descheduled; here one slow step) that finds the next cycle waiting stays active."""
+    with Harness(watchdog_cycles=200) as h:  # 0.2 s
+        step = h.service.controller.step
+
+        def slow_first_step(measurement: Measurement) -> BrakeCommand:
+            if h.service.cycles == 0:
+                time.sleep(0.3)
+            return step(measurement)
+
+        h.service.controller.step = slow_first_step
+        h.cycle(0)
+        time.sleep(0.01)
+        h.cycle(1)  # arrives 10 ms after cycle 0, while the controller is still on it
+        assert len(h.commands(0.35)) == 2  # both answered, the second about 0.3 s after it came
+        assert h.service.summary()["passive_episodes"] == 0
+
+
 def test_the_end_of_a_run_is_idle_not_a_fault() -> None:
     with Harness(watchdog_cycles=200) as h:  # 0.2 s: the stop comes first
         h.cycle(0)
@@ -210,3 +229,29 @@ def test_one_service_serves_run_after_run() -> None:
     assert service.runs_started == 2
     assert results[0].summary()["bd_m"] == results[1].summary()["bd_m"]
     assert results[0].kpis.ise == results[1].kpis.ise
+
+
+def test_after_a_fallback_abs_resumes_only_on_valid_commands_three_cycles_in_a_row() -> None:
+    """A loop that answers in time only now and then (jitter at the cycle boundary) is not
+    handed the brakes for one cycle at a time."""
+    bus = open_bus(BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}"))
+    node = PlantNode(bus, scenario("high_mu"), PlantNodeConfig(mode="realtime", rate_hz=200.0))
+    codec = c.Codec()
+
+    def cycle(answered: bool) -> bool:
+        """One cycle: publish, maybe receive its command, choose the torque; True if ABS."""
+        node._counter = (node._counter + 1) % 16
+        if answered:
+            assert node._handle(c.torque_command_frame(codec, node._counter, BrakeCommand((900.0,) * 4)), None)
+        node._apply(0.0)
+        return not node.base_braking
+
+    try:
+        assert cycle(True)
+        time.sleep(0.02)  # longer than the 10 ms command timeout
+        assert not cycle(False) and node.fallback_episodes == 1
+        assert [cycle(a) for a in (True, True, False, True, True, False)] == [False] * 6
+        assert [cycle(True) for _ in range(4)] == [False, False, True, True]
+        assert node._command == (900.0,) * 4 and node.fallback_episodes == 1
+    finally:
+        bus.shutdown()

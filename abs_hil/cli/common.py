@@ -36,6 +36,16 @@ def positive_float(text: str) -> float:
     return value
 
 
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got {text!r}")
+    return value
+
+
 def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
     """--scenario, --actuator, --plant-step: how the plant is set up."""
     parser.add_argument("--scenario", default="high_mu", help="shipped scenario name or YAML path (default high_mu)")

@@ -89,6 +89,7 @@ def plant_config(
         plant_step_s=args.plant_step or DEFAULT_PLANT_STEP_S,
         command_timeout_s=args.command_timeout,
         max_command_age=args.max_command_age,
+        resume_cycles=args.resume_cycles,
         wait_controller_s=args.wait_controller,
         dbc=args.dbc,
         controller_label=controller_label,
@@ -114,7 +115,7 @@ def command_age(text: str) -> int | None:
 
 
 def add_plant_node_arguments(parser: argparse.ArgumentParser) -> None:
-    from abs_hil.cli.common import positive_float
+    from abs_hil.cli.common import positive_float, positive_int
 
     parser.add_argument(
         "--mode",
@@ -137,6 +138,13 @@ def add_plant_node_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="realtime: discard a command answering a sensor cycle more than N cycles old "
         "(default 0: it must answer the cycle last published; none: off)",
+    )
+    parser.add_argument(
+        "--resume-cycles",
+        type=positive_int,
+        default=3,
+        metavar="N",
+        help="after a fallback to base braking, resume ABS once N cycles in a row brought a valid command (default 3)",
     )
     parser.add_argument(
         "--wait-controller",
