@@ -105,7 +105,7 @@ def _batch_job(job: tuple[float, float, float]) -> float:
     sc = dataclasses.replace(
         base,
         road=Road.sides(mu, mu).with_axles(base.vehicle.lf_m, base.vehicle.lr_m),
-        vehicle=dataclasses.replace(base.vehicle, mass_kg=base.vehicle.mass_kg * mass),
+        vehicle=base.vehicle._replace(mass_kg=base.vehicle.mass_kg * mass),
     )
     gains = tuple(g * gain for g in base.gains["smc-ndob"])
     return float(simulate(sc, RunConfig(controller="smc-ndob", gains=gains)).series["t"][-1])

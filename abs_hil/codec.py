@@ -9,6 +9,7 @@ from the DBC's ``E2E_DataIDList`` attribute.
 
 from __future__ import annotations
 
+import math
 import os
 from collections import Counter
 from dataclasses import dataclass
@@ -191,6 +192,18 @@ class Codec:
         self._sequenced = {m.name for m in self.db.messages if _send_type(m) != "Event"}
         #: (minimum, maximum) of every signal, per message
         self.ranges = {m.name: {s.name: (s.minimum, s.maximum) for s in m.signals} for m in self.db.messages}
+        #: the same as open intervals for the receive check, (name, below, above) per signal
+        self._limits = {
+            m.name: tuple(
+                (
+                    s.name,
+                    -math.inf if s.minimum is None else s.minimum - 1e-9,
+                    math.inf if s.maximum is None else s.maximum + 1e-9,
+                )
+                for s in m.signals
+            )
+            for m in self.db.messages
+        }
         self._by_id = {m.frame_id: m for m in self.db.messages}
         self._data_ids = {m.name: _data_ids(m, dbc_path(str(path) if path else None)) for m in self.db.messages}
         self._tx_counter: Counter[str] = Counter()
@@ -198,6 +211,7 @@ class Codec:
         self.rejections: Counter[str] = Counter()
         self.rejections_by_message: Counter[tuple[str, str]] = Counter()
         self.accepted = 0
+        self.rejected = 0  # all rejections, whatever the cause
         self.foreign = 0  # frames with IDs not in the contract
         self.last_rejection: str | None = None
         self.lost = 0  # frames missing between two accepted ones (counter gaps within MaxDeltaCounter)
@@ -245,6 +259,7 @@ class Codec:
     # --- receive --------------------------------------------------------------------
     def reject(self, name: str, cause: str) -> None:
         self.last_rejection = cause
+        self.rejected += 1
         self.rejections[cause] += 1
         self.rejections_by_message[(name, cause)] += 1
 
@@ -258,45 +273,44 @@ class Codec:
         if msg is None:
             self.foreign += 1
             return None
-        data = bytes(frame.data)
+        name, data = msg.name, bytes(frame.data)
         if len(data) != msg.length or frame.dlc != msg.length:
-            self.reject(msg.name, DLC)
+            self.reject(name, DLC)
             return None
         counter = data[1] & 0x0F
-        if verify and data[0] != profile2_crc(data, self._data_ids[msg.name][counter]):
-            self.reject(msg.name, CRC)
+        if verify and data[0] != profile2_crc(data, self._data_ids[name][counter]):
+            self.reject(name, CRC)
             return None
         try:
-            signals = msg.decode(data, decode_choices=False)
+            signals = msg.decode_simple(data, decode_choices=False)  # none of the contract's is a container
         except Exception:  # cantools' decode errors have several types
-            self.reject(msg.name, MALFORMED)
+            self.reject(name, MALFORMED)
             return None
-        for sig in msg.signals:
-            value = signals[sig.name]
-            if (sig.minimum is not None and value < sig.minimum - 1e-9) or (
-                sig.maximum is not None and value > sig.maximum + 1e-9
-            ):
-                self.reject(msg.name, RANGE)
+        for signal, below, above in self._limits[name]:
+            if not below <= signals[signal] <= above:
+                self.reject(name, RANGE)
                 return None
-        if verify and msg.name in self._sequenced:
-            state = self._rx.setdefault(msg.name, _RxState())
+        if verify and name in self._sequenced:
+            state = self._rx.get(name)
+            if state is None:
+                state = self._rx[name] = _RxState()
             last = state.last_counter
             if last is not None:
                 delta = (counter - last) % 16
                 if delta == 0:
-                    self.reject(msg.name, REPEATED)
+                    self.reject(name, REPEATED)
                     return None
                 if delta > STALE_DELTA:  # behind the last one: a late, reordered or replayed frame
-                    self.reject(msg.name, STALE)
+                    self.reject(name, STALE)
                     return None
                 state.last_counter = counter
                 if delta > self.max_delta_counter:  # too far ahead: rejected, and resynchronised
-                    self.reject(msg.name, SKIPPED)
+                    self.reject(name, SKIPPED)
                     return None
                 self.lost += delta - 1
             state.last_counter = counter
         self.accepted += 1
-        return Decoded(msg.name, signals, counter, frame.timestamp)
+        return Decoded(name, signals, counter, frame.timestamp)
 
     def resync(self, name: str | None = None) -> None:
         """Forget the last counters (a sender restarted, or a new run began)."""
@@ -304,10 +318,6 @@ class Codec:
             self._rx.clear()
         else:
             self._rx.pop(name, None)
-
-    @property
-    def rejected(self) -> int:
-        return sum(self.rejections.values())
 
 
 # --- the typed layer: the contract's messages as the nodes use them -----------------------
@@ -391,7 +401,7 @@ def driver_demand_frame(codec: Codec, driver_torque: tuple[float, ...]) -> can.M
 
 
 def driver_torque_from(decoded: Decoded) -> tuple[float, float, float, float]:
-    front, rear = decoded.signals["DriverTorqueFront"], decoded.signals["DriverTorqueRear"]
+    front, rear = float(decoded.signals["DriverTorqueFront"]), float(decoded.signals["DriverTorqueRear"])
     return (front, front, rear, rear)
 
 
@@ -452,7 +462,7 @@ class SensorAssembler:
             parts["WheelSpeedsRear"].signals["WheelSpeed_RL"],
             parts["WheelSpeedsRear"].signals["WheelSpeed_RR"],
         )
-        fz = tuple(parts["WheelLoads"].signals[f"WheelLoad_{w}"] for w in WHEEL_SUFFIX)
+        fz = tuple(float(parts["WheelLoads"].signals[f"WheelLoad_{w}"]) for w in WHEEL_SUFFIX)  # an integer signal
         step = int(s["PlantStep"])
         m = Measurement(
             step * self.control_period_s,

@@ -10,6 +10,8 @@ start; and never acts on a rejected frame.
 from __future__ import annotations
 
 import gc
+import math
+import os
 import threading
 import time
 from collections import Counter
@@ -42,6 +44,7 @@ class ServiceConfig:
     hold_cycles: int = 1  # a sensor frame missing from a cycle may be replaced by one this many cycles old
     output: str = "torque"  # or "valve": ValveModeCommand from the controller's pressure estimate
     status_period_s: float = 0.02
+    spin_s: float = 0.0  # realtime plant: poll, not sleep, from this long before a sensor cycle is due
     dbc: str | None = None
 
 
@@ -69,6 +72,8 @@ class ControllerService:
         self._flags_since_status = 0
         self._last_sensor = -1.0  # monotonic s when the last sensor cycle was processed
         self._last_sensor_rx = 0.0  # its arrival on the bus (the frame's timestamp; 0: none)
+        self._last_arrival = -1.0  # that arrival on the monotonic clock (estimated)
+        self._timed_out = False  # the watchdog tripped, and no sensor cycle came since
         # our recent command payloads, oldest first: a backlog of looped-back frames (a node
         # descheduled for a while) must not read as a foreign sender
         self._sent_payloads: dict[bytes, None] = {}
@@ -80,6 +85,7 @@ class ControllerService:
         """Serve until ``stop`` is set; the cyclic GC runs only between runs. ``ready`` is
         called once the service can answer at once (after the start-up collection)."""
         self.codec.warm_up()
+        self.controller.warm_up()
         with no_gc_pauses():
             if ready is not None:
                 ready()
@@ -95,15 +101,31 @@ class ControllerService:
                 self._send_status()
                 next_status = max(next_status + period, now)
             wait = next_status - now
-            if self.state == "active":
-                wait = min(wait, self._last_sensor + watchdog - now)
+            watching = self.in_run and not self._timed_out  # active, or started and awaiting a cycle
+            if watching:
+                wait = min(wait, self._last_sensor + watchdog - now, self._until_polling(now))
             frame = self.bus.recv(timeout=max(0.0, min(wait, 0.05)))
             if frame is not None:
                 self.handle(frame)
+            elif wait <= 0.0:
+                os.sched_yield()  # polling: a node sharing this CPU (the plant, say) still gets it
             # checked after every frame, not only on silence: other traffic (a flood, our own
             # looped-back frames) must not keep the watchdog from tripping
-            if self.state == "active" and (silence := self._sensor_silence(frame)) > watchdog:
+            if watching and self.in_run and (silence := self._sensor_silence(frame)) > watchdog:
                 self._go_passive(silence)
+
+    def _until_polling(self, now: float) -> float:
+        """Seconds until the service should poll the bus rather than sleep in it (0: poll now).
+
+        It polls from ``spin_s`` before the next sensor cycle of a realtime plant is due (a
+        period after the last one's arrival on the bus) until a period after that: waking
+        from a sleep costs tens to hundreds of microseconds (measured: p50 88 us, p99 520 us
+        against 12 us and 17 us polling), more than a whole cycle's work."""
+        if self.cfg.spin_s <= 0.0 or self.plant_mode != "realtime":
+            return math.inf
+        period = self.cfg.controller.control_period_s
+        start = self._last_arrival + period - self.cfg.spin_s
+        return max(0.0, start - now) if now <= start + self.cfg.spin_s + period else math.inf
 
     def _sensor_silence(self, frame: can.Message | None) -> float:
         """Seconds without a sensor cycle, as the bus saw it: up to this frame's arrival, so that
@@ -139,9 +161,12 @@ class ControllerService:
         measurement, sensor_counter, rx_timestamp = complete
         self._last_sensor = time.monotonic()
         self._last_sensor_rx = frame.timestamp
+        queued = time.time() - frame.timestamp  # how long it waited for us (the bus's timestamp)
+        self._last_arrival = self._last_sensor - (queued if 0.0 < queued < 1.0 else 0.0)
         if self.state != "active":
             self.state = "active"
             self.in_run = True
+            self._timed_out = False
         command = self.controller.step(measurement)
         if self.cfg.output == "valve":
             out = c.valve_command_frame(self.codec, sensor_counter, command.valve_modes)
@@ -181,6 +206,8 @@ class ControllerService:
             if command == c.RUN_COMMANDS["start"]:
                 self.runs_started += 1
                 self.in_run = True
+                # sensor cycles are due from now: the watchdog runs, the lamp stays off meanwhile
+                self._last_sensor, self._last_sensor_rx, self._timed_out = time.monotonic(), 0.0, False
         elif command == c.RUN_COMMANDS["stop"]:
             self.in_run = False
             self.state = "passive"  # the run is over: idle, not a fault
@@ -190,12 +217,13 @@ class ControllerService:
     def _go_passive(self, silence_s: float) -> None:
         self.detection_delays.add(silence_s)
         self.state = "passive"
+        self._timed_out = True
         self.passive_episodes += 1
         self.faults_seen["sensor_timeout"] += 1
 
     def _send_status(self) -> None:
         flags = self._flags_since_status
-        if self.state == "passive" and self.in_run:
+        if self._timed_out and self.in_run:
             flags |= c.FAULT_SENSOR_TIMEOUT
         self._flags_since_status = 0
         frame = self.codec.encode(

@@ -12,7 +12,10 @@ from abc import ABC, abstractmethod
 from collections import deque
 from dataclasses import dataclass
 
+import numpy as np
+
 from plant_emulator import hydraulics as hy
+from plant_emulator.compiled import compiled
 
 
 @dataclass(frozen=True)
@@ -91,25 +94,34 @@ class LagActuator(Actuator):
 
     def __init__(self, params: ActuatorParams) -> None:
         super().__init__(params)
+        self.torque = np.zeros(4)
         self._pending: deque[tuple[float, list[float]]] = deque()
-        self._target = [0.0] * 4
+        self._target = (0.0,) * 4
 
     def command(self, t: float, brake_torque: tuple[float, ...]) -> None:
         self._pending.append((t + self.params.delay_s, [self.clip(tb) for tb in brake_torque]))
 
     def advance(self, t: float, h: float) -> tuple[float, ...]:
         while self._pending and self._pending[0][0] <= t + 0.5 * h:  # delay to the nearest step
-            self._target = self._pending.popleft()[1]
+            self._target = tuple(self._pending.popleft()[1])
         p = self.params
-        max_step = p.slew_nm_per_s * h
-        gain = 1.0 - math.exp(-h / p.lag_tau_s)
-        applied = []
-        for i, target in enumerate(self._target):
-            start = self.torque[i]
-            delta = min(max((target - start) * gain, -max_step), max_step)
-            self.torque[i] = start + delta
-            applied.append(0.5 * (start + self.torque[i]))
-        return tuple(applied)
+        return lag_step(self.torque, self._target, math.exp(-h / p.lag_tau_s), p.slew_nm_per_s * h)
+
+
+@compiled
+def lag_step(
+    torque: np.ndarray, target: tuple[float, float, float, float], decay: float, max_step: float
+) -> tuple[float, float, float, float]:
+    """One step of a first-order lag (``decay`` = exp(-h/tau)) towards the target torques
+    [N m], each change capped at ``max_step`` (the slew limit), in place; returns the torque
+    applied over the step (trapezoid)."""
+    applied = np.empty(4)
+    for i in range(4):
+        start = torque[i]
+        delta = min(max((target[i] - start) * (1.0 - decay), -max_step), max_step)
+        torque[i] = start + delta
+        applied[i] = 0.5 * (start + torque[i])
+    return applied[0], applied[1], applied[2], applied[3]
 
 
 class HydraulicActuator(Actuator):
@@ -119,7 +131,6 @@ class HydraulicActuator(Actuator):
     ``valve_min_on_s``. Brake torque = brake gain x caliper pressure."""
 
     name = "hydraulic"
-    CIRCUIT = (0, 1, 1, 0)
 
     def __init__(self, params: ActuatorParams, driver_torque: tuple[float, ...] = (0.0,) * 4) -> None:
         super().__init__(params)
@@ -127,8 +138,9 @@ class HydraulicActuator(Actuator):
         self.gain = (p.brake_gain_front_nm_per_bar,) * 2 + (p.brake_gain_rear_nm_per_bar,) * 2
         self.compliance = (p.caliper_compliance_front_cm3_per_bar,) * 2 + (p.caliper_compliance_rear_cm3_per_bar,) * 2
         self.master_bar = tuple(hy.master_pressure(d, g) for d, g in zip(driver_torque, self.gain, strict=True))
-        self.pressure = [0.0] * 4  # bar, caliper
-        self.accumulator_cm3 = [0.0, 0.0]
+        self.pressure = np.zeros(4)  # bar, caliper
+        self.torque = np.zeros(4)  # N m, gain x pressure
+        self.accumulator_cm3 = np.zeros(2)
         self.modes = [hy.APPLY] * 4  # the valves' state now
         self._wanted = [hy.APPLY] * 4  # the latest request that has passed the switching delay
         self._pending: deque[tuple[float, tuple[int, ...]]] = deque()
@@ -159,29 +171,26 @@ class HydraulicActuator(Actuator):
                 self.switches += 1
 
     def advance(self, t: float, h: float) -> tuple[float, ...]:
-        self._switch_valves(t)
+        if self._pending or self._wanted != self.modes:
+            self._switch_valves(t)
         p = self.params
-        before = list(self.torque)
-        for i, mode in enumerate(self.modes):
-            c, pc = self.compliance[i], self.pressure[i]
-            if mode == hy.APPLY:
-                pc = hy.pressure_through_orifice(pc, self.master_bar[i], p.inlet_flow_coeff, c, h)
-            elif mode == hy.DUMP:
-                k = self.CIRCUIT[i]
-                room = p.accumulator_capacity_cm3 - self.accumulator_cm3[k]
-                p_acc = hy.accumulator_pressure(
-                    self.accumulator_cm3[k], p.accumulator_preload_bar, p.accumulator_stiffness_bar_per_cm3
-                )
-                if pc > p_acc and room > 0.0:
-                    new = hy.pressure_through_orifice(pc, p_acc, p.outlet_flow_coeff, c, h)
-                    new = max(new, pc - room / c)  # a full accumulator takes no more
-                    self.accumulator_cm3[k] += c * (pc - new)
-                    pc = new
-            self.pressure[i] = pc
-            self.torque[i] = self.clip(self.gain[i] * pc)
-        for k in range(2):
-            self.accumulator_cm3[k] = max(0.0, self.accumulator_cm3[k] - p.pump_flow_cm3_per_s * h)
-        return tuple(0.5 * (a + b) for a, b in zip(before, self.torque, strict=True))
+        return hy.modulator_step(
+            self.pressure,
+            self.accumulator_cm3,
+            self.torque,
+            tuple(self.modes),
+            self.master_bar,
+            self.gain,
+            self.compliance,
+            p.inlet_flow_coeff,
+            p.outlet_flow_coeff,
+            p.accumulator_capacity_cm3,
+            p.accumulator_preload_bar,
+            p.accumulator_stiffness_bar_per_cm3,
+            p.pump_flow_cm3_per_s,
+            p.max_torque_nm,
+            h,
+        )
 
 
 ACTUATORS: dict[str, type[Actuator]] = {cls.name: cls for cls in (IdealActuator, LagActuator, HydraulicActuator)}

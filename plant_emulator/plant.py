@@ -6,13 +6,15 @@ offline loop and the CAN plant process both drive it through ``command`` and ``a
 
 from __future__ import annotations
 
+import copy
 from typing import NamedTuple
+
+import numpy as np
 
 from plant_emulator import vehicle
 from plant_emulator.actuators import make_actuator
 from plant_emulator.driver import Driver
 from plant_emulator.scenario import Scenario
-from plant_emulator.tire import reference_slip_eq38
 
 #: Default plant integration step [s]; the convergence test shows halving it moves BD < 0.1 %.
 DEFAULT_PLANT_STEP_S = 0.0005
@@ -49,54 +51,75 @@ class Plant:
         self.actuator = make_actuator(actuator, scenario.actuator, scenario.driver_torque_nm)
         self.driver = Driver(scenario.driver)
         self.steer_rad = self.driver.angle_rad
-        self.state = vehicle.initial_state(self.params, scenario.initial_speed_mps)
+        self._state = vehicle.state_vector(vehicle.initial_state(self.params, scenario.initial_speed_mps))
+        self._params = np.array(self.params, dtype=float)
         self._applied: tuple[float, ...] = (0.0,) * 4
+        self._load_compiled()
+
+    def _load_compiled(self) -> None:
+        """Run the compiled physics once on copies, so that it is loaded (from numba's cache, or
+        compiled) now and not in the first step of a realtime run."""
+        h, mu = self.plant_step_s, self.scenario.road.mu(0.0)
+        vehicle.step_vector(self._state.copy(), self._params, (0.0,) * 4, mu, 0.0, h)
+        copy.deepcopy(self.actuator).advance(0.0, h)
+        self.outputs()
+
+    @property
+    def state(self) -> vehicle.VehicleState:
+        """The vehicle's state now."""
+        return vehicle.state_from_vector(self._state)
+
+    @property
+    def t(self) -> float:
+        """Simulated time [s]."""
+        return self._state.item(0)
 
     def command(self, brake_torque: tuple[float, ...]) -> None:
         """Hand the actuator a new brake torque command [N m]."""
-        self.actuator.command(self.state.t, brake_torque)
+        self.actuator.command(self.t, brake_torque)
 
     def command_valves(self, modes: tuple[int, ...]) -> None:
         """Hand the (hydraulic) actuator new valve modes, apply / hold / dump per wheel."""
-        self.actuator.command_valves(self.state.t, modes)
+        self.actuator.command_valves(self.t, modes)
 
     def base_braking(self) -> None:
         """ABS off: the driver's demand reaches the brakes (valves at rest for hydraulics)."""
-        self.actuator.base_braking(self.state.t, self.scenario.driver_torque_nm)
+        self.actuator.base_braking(self.t, self.scenario.driver_torque_nm)
 
     def advance(self, duration_s: float) -> None:
         """Integrate the plant over ``duration_s`` in whole plant steps."""
         n = max(1, round(duration_s / self.plant_step_s))
         h = duration_s / n
-        sc, params, state = self.scenario, self.params, self.state
-        steer = self.steer_rad = self.driver.steer(state.psi, state.r, duration_s)
+        v, p, road, actuator = self._state, self._params, self.scenario.road, self.actuator
+        steer = self.steer_rad = self.driver.steer(v.item(3), v.item(6), duration_s)
         for _ in range(n):
-            applied = self.actuator.advance(state.t, h)
-            state = vehicle.step(state, params, applied, sc.road.mu(state.path), steer, h)
-        self.state = state
+            applied = actuator.advance(v.item(0), h)
+            vehicle.step_vector(v, p, applied, road.mu(v.item(14)), steer, h)
         self._applied = applied
 
     def outputs(self) -> PlantOutputs:
-        s, sc = self.state, self.scenario
-        fz = vehicle.wheel_loads(self.params, s.ax_lt, s.ay_lt)
+        t, x, _, psi, vx, _, r, w0, w1, w2, w3, _, _, ax, path = self._state.tolist()
+        f0, f1, f2, f3, s0, s1, s2, s3, r0, r1, r2, r3 = vehicle.observe_vector(
+            self._state, self._params, self.steer_rad
+        )
         return PlantOutputs(
-            t=s.t,
-            x=s.x,
-            vx=s.vx,
-            ax=s.ax,
-            yaw_rate=s.r,
-            psi=s.psi,
-            omega=s.omega,
-            slip=vehicle.slips(s, self.params, self.steer_rad),
-            slip_ref=tuple(-reference_slip_eq38(f) for f in fz),
-            fz=fz,
-            mu=sc.road.mu(s.path),
+            t=t,
+            x=x,
+            vx=vx,
+            ax=ax,
+            yaw_rate=r,
+            psi=psi,
+            omega=(w0, w1, w2, w3),
+            slip=(s0, s1, s2, s3),
+            slip_ref=(r0, r1, r2, r3),
+            fz=(f0, f1, f2, f3),
+            mu=self.scenario.road.mu(path),
             brake_torque=self._applied,
-            driver_torque=sc.driver_torque_nm,
+            driver_torque=self.scenario.driver_torque_nm,
             steer=self.steer_rad,
         )
 
     @property
     def stopped(self) -> bool:
         """True once the vehicle has slowed to the scenario's exit speed."""
-        return self.state.vx <= self.scenario.exit_speed_mps
+        return self._state.item(4) <= self.scenario.exit_speed_mps

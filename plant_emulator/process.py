@@ -6,17 +6,18 @@ cycle and applies the latest valid brake command.
 - *realtime*: steps against the wall clock at ``rate_hz`` with absolute deadlines (sleep,
   then a short spin), counting late steps and cycles that got no new command.
 
-A realtime command answering a sensor cycle more than ``max_command_age`` cycles old is
-discarded (counted as stale): a loop delay the controller was not designed for is a fault,
-not a command. With no valid command for ``command_timeout_s`` it falls back to base braking (the
-driver's torque, no ABS), as a car with ABS off does, says so in PlantStatus and in its
-summary, and resumes ABS once valid commands have come ``resume_cycles`` cycles in a row: a loop
-that only now and then answers in time (jitter at the cycle boundary) is not handed the brakes
-for one cycle at a time.
+A realtime command answering a sensor cycle more than ``max_command_age`` cycles old, or
+arriving later than ``command_deadline`` of the cycle after it, is discarded (counted as
+stale): a loop delay the controller was not designed for is a fault, not a command. With
+no valid command for ``command_timeout_s`` it falls back to base braking (the driver's
+torque, no ABS), as a car with ABS off does, says so in PlantStatus and in its summary,
+and resumes ABS once valid commands have come ``resume_cycles`` cycles in a row: a loop
+that only now and then answers in time is not handed the brakes one cycle at a time.
 """
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -50,6 +51,8 @@ class PlantNodeConfig:
     command_timeout_s: float = 0.01  # realtime: no valid command this long -> base braking
     max_command_age: int | None = 0  # realtime: discard a command answering a cycle older than this
     resume_cycles: int = 3  # after a fallback: consecutive cycles with a valid command before ABS resumes
+    spin_s: float = 0.0  # realtime: poll, not sleep, this long after publishing (the command is due)
+    command_deadline: float | None = 0.8  # realtime: a command must arrive within this part of the cycle
     lockstep_timeout_s: float = 1.0  # lockstep: wait this long for a cycle's command
     wait_controller_s: float = 5.0  # before the run, wait this long for a ControllerStatus
     status_period_s: float = 0.05
@@ -86,6 +89,8 @@ class PlantNode:
         self.late_steps = 0
         self.lateness = Histogram()
         self.stale_commands = 0  # valid commands not applied: for another cycle (lockstep), too old (realtime)
+        self.late_commands = 0  # of those, realtime ones for the right cycle that came after the deadline
+        self._published_at = 0.0
         self._counter = 0  # the VehicleReference counter of the cycle last published
         self.controller_seen = False
         self.controller_algo: int | None = None
@@ -121,7 +126,7 @@ class PlantNode:
                 {
                     "PlantState": c.PLANT_STATES[state],
                     "PlantMode": 0 if self.cfg.mode == "lockstep" else 1,
-                    "SimTime": min(self.plant.state.t, 16777.215),
+                    "SimTime": min(self.plant.t, 16777.215),
                     "StepCounter": self.step % 16777216,
                 },
             )
@@ -136,6 +141,7 @@ class PlantNode:
         """Send this cycle's sensor frames; return the VehicleReference counter."""
         for frame in c.sensor_frames(self.codec, self.step, out.omega, out.vx, out.ax, out.fz):
             self._send(frame)
+        self._published_at = time.time()  # the bus's clock: received frames carry its timestamps
         return self.codec.last_tx_counter("VehicleReference")
 
     def _handle(self, frame: can.Message, expected_counter: int | None) -> bool:
@@ -160,6 +166,10 @@ class PlantNode:
         if self.cfg.max_command_age is not None and age > self.cfg.max_command_age:
             self.stale_commands += 1  # the loop is slower than the controller was designed for
             return False
+        if expected_counter is None and age == 0 and self._too_late(frame):
+            self.stale_commands += 1
+            self.late_commands += 1
+            return False
         if d.name == "ValveModeCommand":
             self._valves = c.command_valves(d)
         else:
@@ -167,6 +177,17 @@ class PlantNode:
         self._fresh = True
         self._last_valid = time.monotonic()
         return True
+
+    def _too_late(self, frame: can.Message) -> bool:
+        """True if a command for the cycle just published arrived after ``command_deadline`` of
+        the cycle: a loop at the edge of its cycle alternates fresh and held commands, which
+        cost SMC+NDOB more than locking the wheels (measured: BD/BD_min 1.077 against 1.074
+        with 2 ms each way at 200 Hz), so it is a fault, not a command."""
+        if self.cfg.command_deadline is None:
+            return False
+        now = time.time()
+        arrived = frame.timestamp if abs(frame.timestamp - now) < 1.0 else now  # a bus on another clock: now
+        return arrived - self._published_at > self.cfg.command_deadline * self.period
 
     # --- the run --------------------------------------------------------------------
     def _wait_for_controller(self, stop: threading.Event) -> None:
@@ -237,7 +258,7 @@ class PlantNode:
             if self.cfg.mode == "lockstep":
                 self._await_command(counter, stop)
             else:
-                self._until(t0 + (self.step + 1) * self.period, stop)
+                self._until(t0 + (self.step + 1) * self.period, stop, time.perf_counter() + self.cfg.spin_s)
             self._apply(out.t)
             takes_valves = self.plant.actuator.takes_valves
             self.recorder.add(out, tuple(out.brake_torque if takes_valves else self._command))
@@ -265,16 +286,21 @@ class PlantNode:
             if remaining <= 0.0:
                 return
 
-    def _until(self, deadline: float, stop: threading.Event) -> None:
-        """Realtime: take frames until the absolute deadline (sleeping in recv, then polling
-        for the last stretch), then record the lateness."""
+    def _until(self, deadline: float, stop: threading.Event, poll_until: float) -> None:
+        """Realtime: take frames until the absolute deadline, then record the lateness. Until
+        ``poll_until`` or the cycle's command, and for the last stretch, it polls: waking from
+        a sleep in recv costs 0.1-0.5 ms, a good part of a cycle."""
         while not stop.is_set():
-            remaining = deadline - time.perf_counter()
+            now = time.perf_counter()
+            remaining = deadline - now
             if remaining <= 0.0:
                 break
-            frame = self.bus.recv(timeout=remaining - SPIN_S if remaining > SPIN_S else 0.0)
+            polling = remaining <= SPIN_S or (now < poll_until and not self._fresh)
+            frame = self.bus.recv(timeout=0.0 if polling else remaining - SPIN_S)
             if frame is not None:
                 self._handle(frame, None)
+            elif polling:
+                os.sched_yield()  # a node sharing this CPU (the controller, say) still gets it
         late = time.perf_counter() - deadline
         self.lateness.add(late)
         if late > LATE_S:
@@ -317,6 +343,7 @@ class PlantNode:
             "base_braking_cycles": self.base_braking_cycles,
             "missing_commands": self.missing_commands,
             "stale_commands": self.stale_commands,
+            "late_commands": self.late_commands,
             "wrong_output_commands": self.wrong_output_commands,
             "late_steps": self.late_steps,
             "lateness": self.lateness.summary_us() if self.cfg.mode == "realtime" else None,

@@ -65,7 +65,7 @@ _SCHEMA: dict[str, Any] = {
     },
     "gains": {"smc": "pair", "smc-ndob": "pair"},
     "max_time_s": float,
-    "vehicle": {f.name: float for f in dataclasses.fields(VehicleParams)},
+    "vehicle": dict.fromkeys(VehicleParams._fields, float),
     "actuator": {f.name: float for f in dataclasses.fields(ActuatorParams)},
 }
 #: Parameters that may be zero (a resistance or delay switched off); the rest must be positive.

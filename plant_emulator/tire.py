@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+from plant_emulator.compiled import compiled
+
 #: Eq. 2 curvature factor E_x (S_hx = S_vx = 0).
 CURVATURE_E = 0.1
 #: Load at which eq. 2's coefficients take their base values [N].
@@ -20,23 +22,27 @@ FZ_BASE_N = 1940.0
 PacejkaCoefficients = tuple[float, float, float]
 
 
+@compiled
 def pacejka_coefficients(fz_n: float) -> PacejkaCoefficients:
     """B_x, C_x, D_x of eq. 2 as functions of the wheel load Fz [N] (eq. 2)."""
     dfz = fz_n - FZ_BASE_N
     return 22.0 + dfz / 430.0, 1.35 - dfz / 16125.0, 1750.0 + dfz / 0.956
 
 
+@compiled
 def _phi(slip: float, b: float) -> float:
     """Eq. 2's composite slip Phi_x (S_hx = 0)."""
     return (1.0 - CURVATURE_E) * slip + CURVATURE_E / b * math.atan(b * slip)
 
 
+@compiled
 def tire_force_x(slip: float, fz_n: float, mu: float = 1.0) -> float:
     """Longitudinal tire force Fx [N] at signed slip and load Fz [N], scaled by road mu (eq. 2)."""
     b, c, d = pacejka_coefficients(fz_n)
     return mu * d * math.sin(c * math.atan(b * _phi(slip, b)))
 
 
+@compiled
 def tire_force_x_and_slope(slip: float, coeffs: PacejkaCoefficients, mu: float = 1.0) -> tuple[float, float]:
     """Fx [N] and dFx/dslip [N] of eq. 2 with precomputed coefficients (implicit wheel update)."""
     b, c, d = coeffs
@@ -48,6 +54,7 @@ def tire_force_x_and_slope(slip: float, coeffs: PacejkaCoefficients, mu: float =
     return mu * d * math.sin(angle), slope
 
 
+@compiled
 def peak_force_x(fz_n: float, mu: float = 1.0) -> float:
     """Largest |Fx| eq. 2 can give at load Fz [N]: mu * D_x (C_x > 1 in eq. 2's load range)."""
     return mu * pacejka_coefficients(fz_n)[2]
@@ -71,6 +78,7 @@ def peak_slip(fz_n: float) -> float:
     return slip
 
 
+@compiled
 def reference_slip_eq38(fz_n: float) -> float:
     """Optimal slip magnitude lambda*(Fz) fitted by the paper (eq. 38); SPEC-NOTES: the
     controller's reference is its negative, ``lam_ref = -reference_slip_eq38(Fz)``."""
@@ -83,6 +91,7 @@ CORNERING_STIFFNESS_PER_FZ = 16.0
 LATERAL_SHAPE_C = 1.3
 
 
+@compiled
 def tire_force_y(slip_angle_rad: float, fz_n: float, coeffs: PacejkaCoefficients, mu: float, force_x_n: float) -> float:
     """Lateral tire force Fy [N]: a Pacejka-shaped curve with eq. 2's peak D_x, reduced by a
     friction ellipse for the longitudinal force already in use (combined slip).

@@ -15,19 +15,20 @@ force that balances the wheel's impulse, and is advanced explicitly (semi-implic
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from functools import cached_property
 from typing import NamedTuple
 
-from plant_emulator.tire import pacejka_coefficients, tire_force_x_and_slope, tire_force_y
+import numpy as np
+
+from plant_emulator.compiled import compiled
+from plant_emulator.tire import pacejka_coefficients, reference_slip_eq38, tire_force_x_and_slope, tire_force_y
 
 GRAVITY = 9.81
 WHEELS = ("FL", "FR", "RL", "RR")
 
 
-@dataclass(frozen=True)
-class VehicleParams:
-    """Vehicle parameters: Table 2 of the paper, plus stated values the paper omits."""
+class VehicleParams(NamedTuple):
+    """Vehicle parameters: Table 2 of the paper, plus stated values the paper omits. A tuple
+    of floats, so that the compiled physics takes it as it is."""
 
     mass_kg: float = 1100.0  # Table 2
     wheel_inertia_kgm2: float = 0.6  # Table 2, J_w
@@ -48,11 +49,6 @@ class VehicleParams:
     def wheelbase_m(self) -> float:
         return self.lf_m + self.lr_m
 
-    @cached_property
-    def wheel_positions(self) -> tuple[tuple[float, float], ...]:
-        """(x, y) of FL, FR, RL, RR relative to the CG [m]."""
-        return ((self.lf_m, self.tw_m), (self.lf_m, -self.tw_m), (-self.lr_m, self.tw_m), (-self.lr_m, -self.tw_m))
-
 
 class VehicleState(NamedTuple):
     """Plant state. Position in the road frame; velocities in the body frame."""
@@ -71,24 +67,32 @@ class VehicleState(NamedTuple):
     path: float  # m, path length travelled by the CG
 
 
+@compiled
+def wheel_position(params: VehicleParams, i: int) -> tuple[float, float]:
+    """(x, y) of wheel i (FL, FR, RL, RR) relative to the CG [m]."""
+    return (params.lf_m if i < 2 else -params.lr_m), (params.tw_m if i % 2 == 0 else -params.tw_m)
+
+
 def initial_state(params: VehicleParams, v0_mps: float) -> VehicleState:
     """Straight-ahead driving at v0 with free-rolling wheels and static loads."""
-    w = v0_mps / params.r_eff_m
-    return VehicleState(0.0, 0.0, 0.0, 0.0, v0_mps, 0.0, 0.0, (w, w, w, w), 0.0, 0.0, 0.0, 0.0)
+    v0 = float(v0_mps)
+    w = v0 / params.r_eff_m
+    return VehicleState(0.0, 0.0, 0.0, 0.0, v0, 0.0, 0.0, (w, w, w, w), 0.0, 0.0, 0.0, 0.0)
 
 
-def wheel_loads(params: VehicleParams, ax_mps2: float, ay_mps2: float) -> tuple[float, ...]:
+@compiled
+def wheel_loads(params: VehicleParams, ax_mps2: float, ay_mps2: float) -> tuple[float, float, float, float]:
     """Fz of FL, FR, RL, RR [N]: static split plus longitudinal and lateral load transfer."""
-    m, h, ell = params.mass_kg, params.cg_height_m, params.wheelbase_m
+    m, h, ell = params.mass_kg, params.cg_height_m, params.lf_m + params.lr_m
     front = m * (GRAVITY * params.lr_m - ax_mps2 * h) / (2.0 * ell)
     rear = m * (GRAVITY * params.lf_m + ax_mps2 * h) / (2.0 * ell)
     lateral = m * ay_mps2 * h / (2.0 * params.tw_m)
     df, dr = lateral * params.roll_share_front, lateral * (1.0 - params.roll_share_front)
     lo = params.fz_min_n
-    fz = (front - df, front + df, rear - dr, rear + dr)
-    return fz if min(fz) >= lo else tuple(f if f > lo else lo for f in fz)
+    return max(front - df, lo), max(front + df, lo), max(rear - dr, lo), max(rear + dr, lo)
 
 
+@compiled
 def corner_kinematics(
     vx: float, vy: float, r: float, x_i: float, y_i: float, steer_rad: float, r_eff_m: float
 ) -> tuple[float, float]:
@@ -103,26 +107,72 @@ def corner_kinematics(
     return alpha, math.hypot(vxi, vyi) * math.cos(alpha) / r_eff_m
 
 
+@compiled
 def wheel_slip(omega: float, omega_v_: float) -> float:
     """Longitudinal slip (omega - omega_v) / omega_v (eq. 1, 7; SPEC-NOTES sign)."""
     return (omega - omega_v_) / omega_v_
 
 
+@compiled
 def aero_drag(params: VehicleParams, vx: float) -> float:
     """Aerodynamic drag force along x [N], opposing the motion."""
     return -0.5 * params.air_density_kgm3 * params.drag_area_m2 * vx * abs(vx)
 
 
+@compiled
 def rolling_resistance_torque(params: VehicleParams, fz_n: float, omega: float) -> float:
     """Rolling resistance moment on a wheel [N m], part of Delta_i in eq. 3-6; zero when locked."""
     return params.rolling_resistance * fz_n * params.r_eff_m if omega > 0.0 else 0.0
 
 
+@compiled
+def corner_step(
+    params: VehicleParams,
+    i: int,
+    vx: float,
+    vy: float,
+    r: float,
+    omega: float,
+    fz: float,
+    brake_torque: float,
+    mu: float,
+    steer_rad: float,
+    h: float,
+) -> tuple[float, float, float, float]:
+    """Wheel i over h [s]: its new speed [rad/s], and the force (Fx, Fy) [N] and yaw moment
+    Mz [N m] it puts on the body (eq. 3-6, 8-16).
+
+    Eq. 3-6, J dw/dt = -T_b - r_eff Fx - T_rr, is taken as one exponential Euler step
+    linearised in w on the stable branch (exact for a linear tire under a torque step,
+    L-stable); the body gets the force that balances the wheel's impulse.
+    """
+    j, r_eff = params.wheel_inertia_kgm2, params.r_eff_m
+    xi, yi = wheel_position(params, i)
+    steer = steer_rad if i < 2 else 0.0
+    alpha, wv = corner_kinematics(vx, vy, r, xi, yi, steer, r_eff)
+    coeffs = pacejka_coefficients(fz)
+    fx, dfx = tire_force_x_and_slope(wheel_slip(omega, wv), coeffs, mu)
+    tb_rr = brake_torque + rolling_resistance_torque(params, fz, omega)
+    accel = (-tb_rr - r_eff * fx) / j
+    z = -h * r_eff * dfx / (j * wv)  # h * d(accel)/dw, used only where it damps (z < 0)
+    w_new = omega + h * accel * (math.expm1(z) / z if z < -1e-9 else 1.0)
+    if w_new < 0.0:
+        w_new = 0.0  # locked: the brake's static friction holds the wheel
+        fx_eff = fx
+    else:
+        fx_eff = -(tb_rr + j * (w_new - omega) / h) / r_eff  # the impulse the wheel took from the road
+    fy = tire_force_y(alpha, fz, coeffs, mu, fx_eff)
+    cs, sn = math.cos(steer), math.sin(steer)
+    fxi, fyi = fx_eff * cs - fy * sn, fx_eff * sn + fy * cs
+    return w_new, fxi, fyi, xi * fyi - yi * fxi
+
+
+@compiled
 def step(
     state: VehicleState,
     params: VehicleParams,
-    brake_torque: tuple[float, ...],
-    mu: tuple[float, ...],
+    brake_torque: tuple[float, float, float, float],
+    mu: tuple[float, float, float, float],
     steer_rad: float,
     h: float,
 ) -> VehicleState:
@@ -131,34 +181,15 @@ def step(
     T_e = 0 in eq. 5-6.
     """
     t, x, y, psi, vx, vy, r, omegas, ax_lt, ay_lt, _, path = state
-    j, r_eff = params.wheel_inertia_kgm2, params.r_eff_m
     fzs = wheel_loads(params, ax_lt, ay_lt)
-    front_cos, front_sin = math.cos(steer_rad), math.sin(steer_rad)
     fx_body = fy_body = mz = 0.0
-    new_omega = []
-    for i, (xi, yi) in enumerate(params.wheel_positions):
-        steer, cs, sn = (steer_rad, front_cos, front_sin) if i < 2 else (0.0, 1.0, 0.0)
-        alpha, wv = corner_kinematics(vx, vy, r, xi, yi, steer, r_eff)
-        fz, w = fzs[i], omegas[i]
-        coeffs = pacejka_coefficients(fz)
-        fx, dfx = tire_force_x_and_slope(wheel_slip(w, wv), coeffs, mu[i])
-        # Eq. 3-6: J dw/dt = -T_b - r_eff Fx - T_rr, one exponential Euler step linearised in
-        # w on the stable branch (exact for a linear tire under a torque step, L-stable).
-        tb_rr = brake_torque[i] + rolling_resistance_torque(params, fz, w)
-        accel = (-tb_rr - r_eff * fx) / j
-        z = -h * r_eff * dfx / (j * wv)  # h * d(accel)/dw, used only where it damps (z < 0)
-        w_new = w + h * accel * (math.expm1(z) / z if z < -1e-9 else 1.0)
-        if w_new < 0.0:
-            w_new = 0.0  # locked: the brake's static friction holds the wheel
-            fx_eff = fx
-        else:
-            fx_eff = -(tb_rr + j * (w_new - w) / h) / r_eff  # the impulse the wheel took from the road
-        fy = tire_force_y(alpha, fz, coeffs, mu[i], fx_eff)
-        fxi, fyi = fx_eff * cs - fy * sn, fx_eff * sn + fy * cs
+    new_omega = np.empty(4)
+    for i in range(4):
+        w, fxi, fyi, mzi = corner_step(params, i, vx, vy, r, omegas[i], fzs[i], brake_torque[i], mu[i], steer_rad, h)
+        new_omega[i] = w
         fx_body += fxi
         fy_body += fyi
-        mz += xi * fyi - yi * fxi
-        new_omega.append(w_new)
+        mz += mzi
     m = params.mass_kg
     ax = (fx_body + aero_drag(params, vx)) / m
     ay = fy_body / m
@@ -177,7 +208,7 @@ def step(
         vx_new,
         vy_new,
         r_new,
-        tuple(new_omega),
+        (new_omega[0], new_omega[1], new_omega[2], new_omega[3]),
         ax + (ax_lt - ax) * decay,
         ay + (ay_lt - ay) * decay,
         ax,
@@ -185,10 +216,83 @@ def step(
     )
 
 
-def slips(state: VehicleState, params: VehicleParams, steer_rad: float = 0.0) -> tuple[float, ...]:
+@compiled
+def slip_of(state: VehicleState, params: VehicleParams, i: int, steer_rad: float) -> float:
+    """Wheel i's slip (eq. 7) at the given state."""
+    xi, yi = wheel_position(params, i)
+    _, wv = corner_kinematics(state.vx, state.vy, state.r, xi, yi, steer_rad if i < 2 else 0.0, params.r_eff_m)
+    return wheel_slip(state.omega[i], wv)
+
+
+@compiled
+def slips(state: VehicleState, params: VehicleParams, steer_rad: float = 0.0) -> tuple[float, float, float, float]:
     """The four wheels' slip (eq. 7) at the given state."""
-    out = []
-    for i, (xi, yi) in enumerate(params.wheel_positions):
-        _, wv = corner_kinematics(state.vx, state.vy, state.r, xi, yi, steer_rad if i < 2 else 0.0, params.r_eff_m)
-        out.append(wheel_slip(state.omega[i], wv))
-    return tuple(out)
+    return (
+        slip_of(state, params, 0, steer_rad),
+        slip_of(state, params, 1, steer_rad),
+        slip_of(state, params, 2, steer_rad),
+        slip_of(state, params, 3, steer_rad),
+    )
+
+
+# --- the hot path: the state as a flat vector, stepped in place by one compiled call --------
+# (a NamedTuple argument costs microseconds to pass into compiled code; an array does not)
+
+#: VehicleState's fields in order, omega spread over four entries.
+STATE_VECTOR_SIZE = 15
+
+
+def state_vector(state: VehicleState) -> np.ndarray:
+    """The state as a float vector (t, x, y, psi, vx, vy, r, omega x 4, ax_lt, ay_lt, ax, path)."""
+    return np.array([*state[:7], *state.omega, *state[8:]], dtype=float)
+
+
+@compiled
+def state_from_vector(v: np.ndarray) -> VehicleState:
+    """The VehicleState a state vector holds."""
+    return VehicleState(v[0], v[1], v[2], v[3], v[4], v[5], v[6], (v[7], v[8], v[9], v[10]), v[11], v[12], v[13], v[14])
+
+
+@compiled
+def params_from_vector(p: np.ndarray) -> VehicleParams:
+    """The VehicleParams a float vector of its fields (in order) holds."""
+    return VehicleParams(p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13])
+
+
+@compiled
+def step_vector(
+    v: np.ndarray,
+    p: np.ndarray,
+    brake_torque: tuple[float, float, float, float],
+    mu: tuple[float, float, float, float],
+    steer_rad: float,
+    h: float,
+) -> None:
+    """``step`` on a state vector, in place, with the parameters as a vector."""
+    s = step(state_from_vector(v), params_from_vector(p), brake_torque, mu, steer_rad, h)
+    v[0], v[1], v[2], v[3], v[4], v[5], v[6] = s.t, s.x, s.y, s.psi, s.vx, s.vy, s.r
+    v[7], v[8], v[9], v[10] = s.omega
+    v[11], v[12], v[13], v[14] = s.ax_lt, s.ay_lt, s.ax, s.path
+
+
+@compiled
+def observe_vector(v: np.ndarray, p: np.ndarray, steer_rad: float) -> tuple[float, ...]:
+    """What the plant shows at a state vector: Fz [N], slip (eq. 7) and the reference slip
+    -lambda*(Fz) (eq. 38) of the four wheels, as one flat 12-tuple."""
+    s, params = state_from_vector(v), params_from_vector(p)
+    f0, f1, f2, f3 = wheel_loads(params, s.ax_lt, s.ay_lt)
+    s0, s1, s2, s3 = slips(s, params, steer_rad)
+    return (
+        f0,
+        f1,
+        f2,
+        f3,
+        s0,
+        s1,
+        s2,
+        s3,
+        -reference_slip_eq38(f0),
+        -reference_slip_eq38(f1),
+        -reference_slip_eq38(f2),
+        -reference_slip_eq38(f3),
+    )

@@ -10,6 +10,15 @@ from abs_hil.simulation import RunConfig, RunResult, simulate
 from plant_emulator.scenario import Scenario, load_scenario
 
 
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Compile the numba kernels (or load them from its cache) once, before any test starts
+    nodes as processes: compiling takes seconds, and nodes compiling at once would spend
+    them inside a timed start-up."""
+    for controller, actuator in (("smc-ndob", "ideal"), ("smc", "lag"), ("rule-based", "hydraulic")):
+        simulate(load_scenario("high_mu"), RunConfig(controller=controller, actuator=actuator))
+    simulate(load_scenario("high_mu"), RunConfig(actuator="hydraulic", output="valve"))
+
+
 @cache
 def scenario(name: str) -> Scenario:
     return load_scenario(name)

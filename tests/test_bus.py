@@ -156,6 +156,23 @@ def test_a_backlog_after_a_stall_is_not_a_silent_plant() -> None:
         assert h.service.summary()["passive_episodes"] == 0
 
 
+def test_waiting_for_the_first_cycle_is_not_a_fault_until_the_watchdog_says_so() -> None:
+    """Between RunControl start and the first sensor cycle the lamp stays off, unless no
+    cycle comes within the watchdog's time."""
+    with Harness(watchdog_cycles=200) as h:  # 0.2 s; status frames every 20 ms
+        status_id = h.codec.frame_id("ControllerStatus")
+        decode = h.codec.db.get_message_by_name("ControllerStatus").decode
+
+        def lamps(seconds: float) -> list[int]:
+            frames = h.commands_and_status(seconds)
+            return [decode(m.data)["WarningLamp"] for m in frames if m.arbitration_id == status_id]
+
+        early = lamps(0.12)
+        assert early and set(early) == {0} and h.service.summary()["passive_episodes"] == 0
+        assert 1 in lamps(0.3)
+    assert h.service.summary()["passive_episodes"] == 1
+
+
 def test_the_end_of_a_run_is_idle_not_a_fault() -> None:
     with Harness(watchdog_cycles=200) as h:  # 0.2 s: the stop comes first
         h.cycle(0)

@@ -15,13 +15,6 @@ from netns import ROOT, in_vcan_vm, needs_netns, needs_vcan
 
 from abs_hil.faults import CASE_NAMES
 
-#: Cases that do not always hold, and why (the campaign reports them as NO when they fail).
-KNOWN_LIMITS = {
-    # a round trip right at one cycle: some commands still arrive fresh, and the loop then runs
-    # with almost a cycle of delay: BD/BD_min 1.0735 in three runs, 1.0808 (worse than base
-    # braking, 1.0743) in one loaded CI run; the freshness check only sees whole cycles
-    "delay_2ms": "loop delay at the cycle boundary",
-}
 FIELDS = {"fault", "detected", "detection_ms", "reaction", "bd_ratio", "frames_rejected", "logger_frames_lost"}
 
 
@@ -52,8 +45,7 @@ def test_the_matrix_is_a_list_of_rows_every_case_holds_and_the_logger_lost_nothi
     assert returncode == (0 if all(row["holds"] for row in rows) else 1)
     for row in rows:
         assert set(row) >= FIELDS, row["fault"]
-        if row["fault"] not in KNOWN_LIMITS:
-            assert row["holds"], (row["fault"], row["violations"])
+        assert row["holds"], (row["fault"], row["violations"])
         assert row["logger_frames_lost"] == 0 and row["logger_frames"] > 3000, row["fault"]
 
 
@@ -69,7 +61,8 @@ def test_a_clean_run_through_the_campaign_is_clean(matrix) -> None:
 
 @needs_netns
 @pytest.mark.parametrize(
-    "name", ["drop_1pct", "drop_10pct", "burst_50ms", "delay_1ms", "delay_5ms", "jitter_0_5ms", "reorder_5pct"]
+    "name",
+    ["drop_1pct", "drop_10pct", "burst_50ms", "delay_1ms", "delay_2ms", "delay_5ms", "jitter_0_5ms", "reorder_5pct"],
 )
 def test_loss_delay_and_reordering_degrade_no_worse_than_base_braking(matrix, name: str) -> None:
     row = matrix[1][name]
@@ -88,9 +81,11 @@ def test_a_burst_trips_both_watchdogs_and_both_recover(matrix) -> None:
 
 @needs_netns
 def test_a_loop_slower_than_one_cycle_is_a_fault_not_a_command(matrix) -> None:
-    for name in ("delay_5ms", "jitter_0_5ms"):
+    for name in ("delay_2ms", "delay_5ms", "jitter_0_5ms"):
         plant = matrix[1][name]["nodes"]["plant"]
         assert plant["stale_commands"] > 100 and plant["abs_lost_at_s"] is not None
+    # a round trip just under one cycle: its commands come for the right cycle, but too late
+    assert matrix[1]["delay_2ms"]["nodes"]["plant"]["late_commands"] > 100
 
 
 @needs_netns

@@ -25,13 +25,13 @@ def test_static_loads_and_transfer_conserve_weight() -> None:
 @pytest.mark.parametrize(("name", "expected"), [("high_mu", 70.41), ("low_mu", 22.24)])
 def test_bound_without_drag_matches_spec_notes(name: str, expected: float) -> None:
     sc = scenario(name)
-    no_drag = replace(sc, vehicle=replace(sc.vehicle, drag_area_m2=0.0))
+    no_drag = replace(sc, vehicle=sc.vehicle._replace(drag_area_m2=0.0))
     assert bd_min(no_drag) == pytest.approx(expected, abs=0.005)
 
 
 def test_drag_shortens_the_bound() -> None:
     sc = scenario("high_mu")
-    assert bd_min(sc) < bd_min(replace(sc, vehicle=replace(sc.vehicle, drag_area_m2=0.0)))
+    assert bd_min(sc) < bd_min(replace(sc, vehicle=sc.vehicle._replace(drag_area_m2=0.0)))
 
 
 def test_locked_wheel_stop_matches_closed_form(scenario_name: str) -> None:
@@ -43,7 +43,7 @@ def test_locked_wheel_stop_matches_closed_form(scenario_name: str) -> None:
 def test_locked_wheel_numbers_of_spec_notes() -> None:
     for name, lo, hi in (("high_mu", 76.0, 77.0), ("low_mu", 24.2, 24.4)):
         sc = scenario(name)
-        no_drag = replace(sc, vehicle=replace(sc.vehicle, drag_area_m2=0.0, cg_height_m=0.0))
+        no_drag = replace(sc, vehicle=sc.vehicle._replace(drag_area_m2=0.0, cg_height_m=0.0))
         assert lo <= locked_wheel_distance(no_drag) <= hi
 
 
@@ -62,7 +62,7 @@ def test_coast_loses_speed_only_through_the_resistances() -> None:
     v = plant.state.vx
     assert v == pytest.approx(coast_speed(sc.vehicle, sc.initial_speed_mps, plant.state.t), rel=2e-4)
     assert v < sc.initial_speed_mps
-    frictionless = replace(coasting, vehicle=replace(sc.vehicle, rolling_resistance=0.0, drag_area_m2=0.0))
+    frictionless = replace(coasting, vehicle=sc.vehicle._replace(rolling_resistance=0.0, drag_area_m2=0.0))
     plant = Plant(frictionless)
     plant.command((0.0,) * 4)
     plant.advance(2.0)

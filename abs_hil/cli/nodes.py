@@ -72,6 +72,7 @@ def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfi
         controller=controller_config(scenario, cfg, gains),
         watchdog_cycles=args.watchdog_cycles,
         hold_cycles=args.hold_cycles,
+        spin_s=args.spin * 1e-6,
         output=cfg.resolved_output,
         dbc=args.dbc,
     )
@@ -90,6 +91,8 @@ def plant_config(
         command_timeout_s=args.command_timeout,
         max_command_age=args.max_command_age,
         resume_cycles=args.resume_cycles,
+        command_deadline=args.command_deadline,
+        spin_s=args.spin * 1e-6,
         wait_controller_s=args.wait_controller,
         dbc=args.dbc,
         controller_label=controller_label,
@@ -111,6 +114,19 @@ def command_age(text: str) -> int | None:
         value = -1
     if not 0 <= value <= 15:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number of cycles in 0-15 (the counter's range) or none")
+    return value
+
+
+def cycle_fraction(text: str) -> float | None:
+    """--command-deadline: a fraction of the cycle in (0, 1], or ``none``."""
+    if text.lower() == "none":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a fraction of the cycle in (0, 1] or none")
     return value
 
 
@@ -138,6 +154,14 @@ def add_plant_node_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="realtime: discard a command answering a sensor cycle more than N cycles old "
         "(default 0: it must answer the cycle last published; none: off)",
+    )
+    parser.add_argument(
+        "--command-deadline",
+        type=cycle_fraction,
+        default=0.8,
+        metavar="F",
+        help="realtime: discard a command for the cycle just published that arrives later than F of the cycle "
+        "after it (default 0.8; none: off)",
     )
     parser.add_argument(
         "--resume-cycles",
@@ -180,6 +204,29 @@ def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
         help="run under SCHED_FIFO at priority N (1-99) where permitted (root or CAP_SYS_NICE)",
     )
     parser.add_argument("--cpu", type=int, metavar="K", help="pin the node to CPU K where permitted")
+    add_spin_argument(parser)
+
+
+def spin_us(text: str) -> float:
+    """--spin: microseconds, 0 or more."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value <= 1e6:
+        raise argparse.ArgumentTypeError(f"expected microseconds in 0-1000000, got {text!r}")
+    return value
+
+
+def add_spin_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--spin",
+        type=spin_us,
+        default=300.0,
+        metavar="US",
+        help="realtime: poll the bus instead of sleeping for this many microseconds where the other "
+        "node's frame is due (waking from a sleep costs 0.1-0.5 ms; default 300, 0: always sleep)",
+    )
 
 
 def apply_realtime(args: argparse.Namespace, name: str) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 from abs_hil.bus import BusError, add_bus_arguments
 from abs_hil.cli.common import CliError, add_controller_arguments, add_plant_arguments, print_json, scenario_from
@@ -12,6 +13,7 @@ from abs_hil.cli.nodes import (
     add_controller_node_arguments,
     add_dbc_argument,
     add_plant_node_arguments,
+    add_spin_argument,
     bus_spec,
     load_codec,
     plant_config,
@@ -53,6 +55,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--pin-cpus", action="store_true", help="plant on the first CPU, controller on the last (processes only)"
     )
+    add_spin_argument(parser)
     parser.add_argument(
         "--timeout",
         type=float,
@@ -73,6 +76,7 @@ def realtime_args(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     import os
 
     common = ["--rt-priority", str(args.rt_priority)] if args.rt_priority is not None else []
+    common += ["--spin", repr(args.spin)]
     if not args.pin_cpus:
         return common, common
     last = (os.cpu_count() or 1) - 1
@@ -93,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop:
         try:
             if spec.interface in (None, "virtual"):
+                # threads share one interpreter lock: a node polling the bus would starve the other
+                service_cfg, plant_cfg = replace(service_cfg, spin_s=0.0), replace(plant_cfg, spin_s=0.0)
                 outcome = run_in_threads(scenario, service_cfg, plant_cfg, stop, spec.channel, log_path)
             else:
                 outcome = run_in_processes(

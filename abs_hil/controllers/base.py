@@ -16,7 +16,8 @@ from plant_emulator.actuators import ActuatorParams
 
 
 class Measurement(NamedTuple):
-    """One control cycle's inputs. Wheels in FL, FR, RL, RR order."""
+    """One control cycle's inputs, all floats (the compiled control laws are typed on them).
+    Wheels in FL, FR, RL, RR order."""
 
     t: float  # s
     omega: tuple[float, float, float, float]  # rad/s, wheel speeds
@@ -72,6 +73,13 @@ class Controller(ABC):
     @abstractmethod
     def step(self, m: Measurement) -> BrakeCommand:
         """Compute this cycle's brake command from this cycle's measurement."""
+
+    def warm_up(self) -> None:
+        """One step on a typical measurement, then ``reset``: compiled code loads now rather
+        than in the first real cycle."""
+        omega = 20.0 / self.config.r_eff_m
+        self.step(Measurement(0.0, (omega,) * 4, 20.0, -5.0, (3000.0,) * 4, (1000.0,) * 4))
+        self.reset()
 
     def applied(self, brake_torque: tuple[float, ...]) -> None:  # noqa: B027 - only observers use it
         """The torque the actuator is estimated to deliver for the last command (a valve

@@ -6,16 +6,21 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from abs_hil.controllers.axles import coordinate_axles
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
+from plant_emulator.compiled import compiled
 from plant_emulator.tire import reference_slip_eq38, tire_force_x
 
 
+@compiled
 def sliding_surface(slip: float, slip_ref: float) -> float:
     """s = lam - lam_ref (eq. 27)."""
     return slip - slip_ref
 
 
+@compiled
 def nominal_slip_rate(
     slip: float, omega_v: float, domega_v: float, brake_torque: float, force_x_nominal: float, j: float, r_eff: float
 ) -> float:
@@ -23,6 +28,7 @@ def nominal_slip_rate(
     return (-(1.0 + slip) * domega_v / omega_v) - (r_eff * force_x_nominal + brake_torque) / (j * omega_v)
 
 
+@compiled
 def smc_brake_torque(
     slip: float,
     s: float,
@@ -45,6 +51,7 @@ def smc_brake_torque(
     return -j * (1.0 + slip) * domega_v - r_eff * force_x_nominal - j * omega_v * dslip_ref + gain * j * omega_v * sgn
 
 
+@compiled
 def observer_update(d_hat: float, slip_rate: float, f_nominal: float, pole: float) -> float:
     """NDOB (eq. 23-25 as corrected in SPEC-NOTES): d_hat/d = L/(s+L), discretised exactly.
 
@@ -54,9 +61,60 @@ def observer_update(d_hat: float, slip_rate: float, f_nominal: float, pole: floa
     return pole * d_hat + (1.0 - pole) * (slip_rate - f_nominal)
 
 
+@compiled
 def disturbance_torque(d_hat: float, omega_v: float, j: float) -> float:
     """T_dob = J * omega_v * d_hat (eq. 26 with SPEC-NOTES' omega_v)."""
     return j * omega_v * d_hat
+
+
+#: Columns of the per-wheel controller memory: last slip reference, last slip, last torque
+#: [N m], observer estimate d_hat [1/s]; NaN where there is no last value yet.
+SLIP_REF_PREV, SLIP_PREV, TORQUE_PREV, D_HAT = range(4)
+
+
+@compiled
+def smc_wheels(
+    memory: np.ndarray,
+    omega: tuple[float, float, float, float],
+    fz: tuple[float, float, float, float],
+    limit: tuple[float, float, float, float],
+    gains: np.ndarray,
+    v_ref: float,
+    a_ref: float,
+    j: float,
+    r_eff: float,
+    ts: float,
+    tire_scale: float,
+    boundary_layer: float,
+    observer_pole: float,
+) -> tuple[float, float, float, float]:
+    """One control period of SMC (observer_pole < 0: without the NDOB) for the four wheels:
+    their brake torques in [0, limit] [N m]; ``memory`` (4 x 4, the columns above) is updated."""
+    omega_v = v_ref / r_eff
+    domega_v = a_ref / r_eff
+    out = np.empty(4)
+    for i in range(4):
+        slip = (omega[i] - omega_v) / omega_v
+        slip_ref = -reference_slip_eq38(fz[i])
+        last_ref = memory[i, SLIP_REF_PREV]
+        dslip_ref = 0.0 if math.isnan(last_ref) else (slip_ref - last_ref) / ts
+        fx_nominal = tire_scale * tire_force_x(slip, fz[i], 1.0)
+        s = sliding_surface(slip, slip_ref)
+        torque = smc_brake_torque(slip, s, omega_v, domega_v, dslip_ref, fx_nominal, gains[i], j, r_eff, boundary_layer)
+        if observer_pole >= 0.0:
+            last_slip = memory[i, SLIP_PREV]
+            if not math.isnan(last_slip):
+                # f at the period's end (backward Euler): at low speed the slip settles
+                # faster than the control period, so f at its start would be mostly error.
+                f_nominal = nominal_slip_rate(slip, omega_v, domega_v, memory[i, TORQUE_PREV], fx_nominal, j, r_eff)
+                memory[i, D_HAT] = observer_update(memory[i, D_HAT], (slip - last_slip) / ts, f_nominal, observer_pole)
+            torque += disturbance_torque(memory[i, D_HAT], omega_v, j)
+        torque = 0.0 if torque < 0.0 else (limit[i] if torque > limit[i] else torque)
+        memory[i, SLIP_REF_PREV] = slip_ref
+        memory[i, SLIP_PREV] = slip
+        memory[i, TORQUE_PREV] = torque
+        out[i] = torque
+    return out[0], out[1], out[2], out[3]
 
 
 class SlidingMode(Controller):
@@ -67,61 +125,44 @@ class SlidingMode(Controller):
 
     def reset(self) -> None:
         c = self.config
-        self._pole = math.exp(-2.0 * math.pi * c.observer_bandwidth_hz * c.control_period_s)
-        self._gain = (c.gains[0], c.gains[0], c.gains[1], c.gains[1])
-        self._slip_ref_prev: list[float | None] = [None] * 4
-        self._slip_prev: list[float | None] = [None] * 4
-        self._torque_prev = [0.0] * 4
-        self._d_hat = [0.0] * 4
-        self._t_prev: float | None = None
+        pole = math.exp(-2.0 * math.pi * c.observer_bandwidth_hz * c.control_period_s)
+        self._pole = pole if self.uses_observer else -1.0
+        self._gains = np.array((c.gains[0], c.gains[0], c.gains[1], c.gains[1]), dtype=float)
+        self._memory = np.full((4, 4), math.nan)
+        self._memory[:, D_HAT] = 0.0
+        self._memory[:, TORQUE_PREV] = 0.0
 
     def applied(self, brake_torque: tuple[float, ...]) -> None:
-        self._torque_prev = list(brake_torque)
+        self._memory[:, TORQUE_PREV] = brake_torque
 
     @property
     def d_hat(self) -> tuple[float, ...]:
         """The observer's current disturbance estimates [1/s] (zero without the observer)."""
-        return tuple(self._d_hat)
+        return tuple(self._memory[:, D_HAT].tolist())
 
     def step(self, m: Measurement) -> BrakeCommand:
         c: ControllerConfig = self.config
-        j, r_eff, ts, scale = c.wheel_inertia_kgm2, c.r_eff_m, c.control_period_s, c.tire_model_scale
-        omega_v = m.v_ref / r_eff
-        domega_v = m.a_ref / r_eff
-        slip_ref_prev, slip_prev, torque_prev, d_hat = (
-            self._slip_ref_prev,
-            self._slip_prev,
-            self._torque_prev,
-            self._d_hat,
+        t_max = c.max_torque_nm
+        limit = tuple(d if d < t_max else t_max for d in m.driver_torque)
+        torque = smc_wheels(
+            self._memory,
+            m.omega,
+            m.fz,
+            limit,
+            self._gains,
+            m.v_ref,
+            m.a_ref,
+            c.wheel_inertia_kgm2,
+            c.r_eff_m,
+            c.control_period_s,
+            c.tire_model_scale,
+            c.boundary_layer,
+            self._pole,
         )
-        out = []
-        for i in range(4):
-            fz = m.fz[i]
-            slip = (m.omega[i] - omega_v) / omega_v
-            slip_ref = -reference_slip_eq38(fz)
-            dslip_ref = 0.0 if slip_ref_prev[i] is None else (slip_ref - slip_ref_prev[i]) / ts
-            fx_nominal = scale * tire_force_x(slip, fz)
-            s = sliding_surface(slip, slip_ref)
-            torque = smc_brake_torque(
-                slip, s, omega_v, domega_v, dslip_ref, fx_nominal, self._gain[i], j, r_eff, c.boundary_layer
-            )
-            if self.uses_observer:
-                if slip_prev[i] is not None:
-                    # f at the period's end (backward Euler): at low speed the slip settles
-                    # faster than the control period, so f at its start would be mostly error.
-                    f_nominal = nominal_slip_rate(slip, omega_v, domega_v, torque_prev[i], fx_nominal, j, r_eff)
-                    d_hat[i] = observer_update(d_hat[i], (slip - slip_prev[i]) / ts, f_nominal, self._pole)
-                torque += disturbance_torque(d_hat[i], omega_v, j)
-            limit = min(c.max_torque_nm, m.driver_torque[i])
-            torque = 0.0 if torque < 0.0 else (limit if torque > limit else torque)
-            slip_ref_prev[i] = slip_ref
-            slip_prev[i] = slip
-            torque_prev[i] = torque
-            out.append(torque)
         if c.select_low_rear or c.yaw_moment_limit:
-            out = coordinate_axles(out, m.t, c)
-            torque_prev[:] = out
-        return BrakeCommand(tuple(out))
+            torque = tuple(coordinate_axles(list(torque), m.t, c))
+            self._memory[:, TORQUE_PREV] = torque
+        return BrakeCommand(torque)
 
 
 class SlidingModeNdob(SlidingMode):

@@ -41,11 +41,11 @@ class PressureEstimate:
 
     @property
     def pressure(self) -> tuple[float, ...]:
-        return tuple(self.model.pressure)
+        return tuple(self.model.pressure.tolist())
 
     @property
     def torque(self) -> tuple[float, float, float, float]:
-        return tuple(self.model.torque)  # type: ignore[return-value]
+        return tuple(self.model.torque.tolist())  # type: ignore[return-value]
 
 
 def valve_mode(pressure_demand_bar: float, pressure_estimate_bar: float, deadband_bar: float) -> int:
