@@ -235,10 +235,11 @@ class PlantNode:
         self.codec.warm_up()
         self._wait_for_controller(stop)
         start = time.perf_counter()
-        self._run_control("start")
-        self._driver(time.monotonic())
         n_max = int(self.scenario.max_time_s * self.cfg.rate_hz)
         with no_gc_pauses():
+            # after the collection that opens the block: the controller's watchdog runs from start
+            self._run_control("start")
+            self._driver(time.monotonic())
             self._loop(stop, n_max)
             # before the collection that ends the block: a pause there must not delay the
             # stop past the controller's watchdog

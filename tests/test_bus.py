@@ -258,6 +258,7 @@ def test_after_a_fallback_abs_resumes_only_on_valid_commands_three_cycles_in_a_r
     def cycle(answered: bool) -> bool:
         """One cycle: publish, maybe receive its command, choose the torque; True if ABS."""
         node._counter = (node._counter + 1) % 16
+        node._published_at = time.time()
         if answered:
             assert node._handle(c.torque_command_frame(codec, node._counter, BrakeCommand((900.0,) * 4)), None)
         node._apply(0.0)

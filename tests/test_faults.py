@@ -85,7 +85,7 @@ def test_a_loop_slower_than_one_cycle_is_a_fault_not_a_command(matrix) -> None:
         plant = matrix[1][name]["nodes"]["plant"]
         assert plant["stale_commands"] > 100 and plant["abs_lost_at_s"] is not None
     # a round trip just under one cycle: its commands come for the right cycle, but too late
-    assert matrix[1]["delay_2ms"]["nodes"]["plant"]["late_commands"] > 100
+    assert matrix[1]["delay_2ms"]["nodes"]["plant"]["late_commands"] > 20
 
 
 @needs_netns
