@@ -282,18 +282,19 @@ def closed_loop(cfg: BenchConfig, folder: Path, rate_hz: float, realtime: bool =
     return {**figures, "sched_fifo_and_pinned": realtime}
 
 
-def closed_loop_vcan(cfg: BenchConfig, folder: Path) -> dict:
+def closed_loop_vcan(cfg: BenchConfig, folder: Path, rate_hz: float) -> dict:
     """The same over real vcan0 inside vcan-vm (a User-Mode-Linux guest with one CPU)."""
     if not VCAN_VM.is_file() or not shutil.which("linux"):
         raise RuntimeError(f"vcan-vm not available ({VCAN_VM}; needs user-mode-linux)")
     scenario = _long_stop(folder, cfg.loop_seconds)
     inner = (
-        f"{sys.executable} -m abs_hil run --iface vcan0 --mode realtime --scenario {scenario} --no-log "
-        f"--format json --timeout {cfg.loop_seconds + 60:g} | tr -d '\\n'; echo"
+        f"{sys.executable} -m abs_hil run --iface vcan0 --mode realtime --rate {rate_hz:g} "
+        f"--control-period {1.0 / rate_hz!r} --scenario {scenario} --no-log "
+        f"--format json --timeout {cfg.loop_seconds * 2 + 60:g} | tr -d '\\n'; echo"
     )
-    command = [str(VCAN_VM), "--timeout", str(int(cfg.loop_seconds + 120)), "--", "bash", "-c", inner]
-    run = _run_loop(command, cfg.loop_seconds + 200)
-    return _loop_figures(run, 1000.0, "vcan0 (vcan-vm, one CPU)")
+    command = [str(VCAN_VM), "--timeout", str(int(cfg.loop_seconds * 2 + 120)), "--", "bash", "-c", inner]
+    run = _run_loop(command, cfg.loop_seconds * 2 + 200)
+    return _loop_figures(run, rate_hz, "vcan0 (vcan-vm, one CPU)")
 
 
 def soak(cfg: BenchConfig, folder: Path) -> dict:

@@ -67,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
             ("loop_2khz_fifo", lambda: b.closed_loop(cfg, folder, 2000.0, realtime=True)),
         ]
         if not cfg.quick:
-            sections.append(("loop_vcan", lambda: b.closed_loop_vcan(cfg, folder)))
+            sections.append(("loop_vcan_1khz", lambda: b.closed_loop_vcan(cfg, folder, 1000.0)))
+            sections.append(("loop_vcan_200hz", lambda: b.closed_loop_vcan(cfg, folder, 200.0)))
         if cfg.soak:
             sections.append(("soak", lambda: b.soak(cfg, folder)))
         for name, section in sections:
@@ -105,7 +106,17 @@ def format_text(r: dict) -> str:
             )
     elif offline:
         lines.append(f"offline: {_kv(offline)}")
-    for name in ("batch", "codec", "decode_log", "loop_1khz", "loop_1khz_fifo", "loop_2khz_fifo", "loop_vcan", "soak"):
+    for name in (
+        "batch",
+        "codec",
+        "decode_log",
+        "loop_1khz",
+        "loop_1khz_fifo",
+        "loop_2khz_fifo",
+        "loop_vcan_1khz",
+        "loop_vcan_200hz",
+        "soak",
+    ):
         if name in r:
             lines.append(f"{name}: {_kv(r[name])}")
     return "\n".join(lines)

@@ -219,13 +219,16 @@ def spin_us(text: str) -> float:
 
 
 def add_spin_argument(parser: argparse.ArgumentParser) -> None:
+    import os
+
     parser.add_argument(
         "--spin",
         type=spin_us,
-        default=300.0,
+        default=300.0 if (os.cpu_count() or 1) > 1 else 0.0,  # on one CPU a poller only delays its peer
         metavar="US",
         help="realtime: poll the bus instead of sleeping for this many microseconds where the other "
-        "node's frame is due (waking from a sleep costs 0.1-0.5 ms; default 300, 0: always sleep)",
+        "node's frame is due (waking from a sleep costs 0.1-0.5 ms; default 300, 0 on a one-CPU machine: "
+        "always sleep)",
     )
 
 
