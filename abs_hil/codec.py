@@ -382,7 +382,7 @@ def command_valves(decoded: Decoded) -> tuple[int, int, int, int]:
 
 
 def command_torques(decoded: Decoded) -> tuple[float, float, float, float]:
-    return tuple(decoded.signals[f"BrakeTorque_{w}"] for w in WHEEL_SUFFIX)  # type: ignore[return-value]
+    return tuple(float(decoded.signals[f"BrakeTorque_{w}"]) for w in WHEEL_SUFFIX)  # type: ignore[return-value]
 
 
 def driver_demand_frame(codec: Codec, driver_torque: tuple[float, ...]) -> can.Message:

@@ -41,8 +41,6 @@ class FaultCase:
     kill: str | None = None  # "plant" or "controller", SIGKILLed mid-stop, then started again
 
 
-#: A third node's frames may cost the loop a little time on a loaded host, never the stop.
-MAX_MISSED_UNDER_THIRD_NODE_PCT = 2.0
 SENSOR_IDS = "WheelSpeedsFront,WheelSpeedsRear,VehicleReference,WheelLoads"
 CASES = (
     FaultCase("baseline", "no fault"),
@@ -154,7 +152,9 @@ class _Case:
             self.wait_for(node, ready)
         return node
 
-    def wait_for(self, node: _Node, text: str, timeout_s: float = 30.0) -> None:
+    def wait_for(self, node: _Node, text: str, timeout_s: float = 120.0) -> None:
+        """Wait for a node's ready line (its start, with imports and the compiled physics
+        loaded, took up to 25 s in vcan-vm on a loaded host)."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if text in node.err.read_text(errors="replace"):
@@ -409,7 +409,7 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
         "description": case.fault,
         "detected": bool(detections),
         "detection": "; ".join(detections) or "not detected",
-        "detection_ms": round(max(timed), 2) if timed else None,
+        "detection_ms": _detection_ms(case, timed, ctrl, plant),
         "reaction": "; ".join(reaction) or "none needed",
         "recovery": "; ".join(recovery) or "-",
         "bd_ratio": run_summary.get("bd_ratio"),
@@ -437,6 +437,16 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
     row["holds"] = not violations
     row["violations"] = violations
     return row
+
+
+def _detection_ms(case: FaultCase, timed: list[float], ctrl: dict, plant: dict) -> float | None:
+    """How long the fault took to detect: for a killed node, the time of the node that must
+    detect it (a restarted controller's own start-up is another matter); else the slowest."""
+    if case.kill == "controller" and plant.get("fallback_detection_s") is not None:
+        return round(plant["fallback_detection_s"] * 1000.0, 2)
+    if case.kill == "plant" and ctrl.get("passive_episodes"):
+        return round(ctrl["watchdog_detection"]["max_us"] / 1000.0, 2)
+    return round(max(timed), 2) if timed else None
 
 
 def _plant_sent_messages(cfg: CampaignConfig) -> set[str]:
@@ -493,15 +503,12 @@ def _violations(cfg: CampaignConfig, case: FaultCase, row: dict, outcome: dict, 
         # a replayed command is a byte-exact copy of the controller's own: only the plant can tell
         if kind != "replay" and command_sent and ctrl.get("foreign_sender_on_command_ids", 0) < command_sent:
             out.append("the controller did not flag every foreign frame on its command IDs")
-        if case.name.startswith("flood"):
-            # the claim is the controller's: it still answers every cycle within the cycle (the
-            # plant's own misses here measure the flood's CPU load on the host, reported)
-            p99_ms = (row["controller_latency_us"]["p99_us"] or 0.0) / 1000.0
-            answered = (row["controller_latency_us"]["count"] or 0) / (plant.get("steps", 0) + 1)
-            if p99_ms >= 1000.0 / cfg.rate_hz or answered < 0.99:
-                out.append(f"under the flood the controller answered {answered:.1%} of cycles, p99 {p99_ms:.2f} ms")
-        elif case.kill is None and row["missed_commands_pct"] > MAX_MISSED_UNDER_THIRD_NODE_PCT:
-            out.append(f"the plant missed {row['missed_commands_pct']} % of its commands under a third node's frames")
+        # the claim is the controller's: it still answers every cycle within the cycle; the
+        # plant's own misses here measure the third node's CPU load on the host (reported)
+        p99_ms = (row["controller_latency_us"]["p99_us"] or 0.0) / 1000.0
+        answered = (row["controller_latency_us"]["count"] or 0) / (plant.get("steps", 0) + 1)
+        if case.kill is None and (p99_ms >= 1000.0 / cfg.rate_hz or answered < 0.99):
+            out.append(f"under a third node the controller answered {answered:.1%} of cycles, p99 {p99_ms:.2f} ms")
         if bd > 1.02:
             out.append(f"BD/BD_min {bd} > 1.02 under a third node's frames (a bad frame was applied?)")
     if case.kill == "plant":

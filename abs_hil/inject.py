@@ -27,7 +27,7 @@ class FaultSpec:
 
     drop: float = 0.0
     burst_s: float = 0.0  # drop every frame for this long ...
-    burst_at_s: float = 1.0  # ... starting this long after the gateway starts
+    burst_at_s: float = 1.0  # ... starting this long after the first frame from side a
     delay_s: float = 0.0
     jitter_s: float = 0.0  # extra delay, uniform in [0, jitter_s]; frames keep their order
     duplicate: float = 0.0
@@ -57,7 +57,8 @@ class FaultModel:
         self._last_due = 0.0
 
     def plan(self, frame: can.Message, t: float) -> list[tuple[float, can.Message]]:
-        """The (delay, frame) pairs to send for a frame received ``t`` s after the start."""
+        """The (delay, frame) pairs to send for a frame received ``t`` s after the traffic began
+        (negative before it)."""
         s, rng = self.spec, self.rng
         self.counts["received"] += 1
         if s.burst_s and s.burst_at_s <= t < s.burst_at_s + s.burst_s:
@@ -120,10 +121,9 @@ class Gateway:
         self.forwarded: Counter[str] = Counter()
         self.send_errors = 0
         self.lateness = Histogram(limit_s=0.5)
-        self._start = 0.0
+        self._start: float | None = None  # the first frame from side a: the traffic's start
 
     def run(self, stop: threading.Event) -> None:
-        self._start = time.perf_counter()
         receivers = [threading.Thread(target=self._receive, args=(side, stop), daemon=True) for side in ("a", "b")]
         for thread in receivers:
             thread.start()
@@ -143,8 +143,11 @@ class Gateway:
             if key in self._sent[side]:
                 continue  # our own frame looped back (udp_multicast)
             now = time.perf_counter()
+            if self._start is None and side == "a":
+                self._start = now  # fault timing (the burst) counts from here, not from our own start
+            t = now - self._start if self._start is not None else -1.0
             with self._cv:
-                self._schedule(model.plan(frame, now - self._start), other, now)
+                self._schedule(model.plan(frame, t), other, now)
 
     def _schedule(self, plan: list[tuple[float, can.Message]], to: str, now: float) -> None:
         for delay, frame in plan:

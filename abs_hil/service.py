@@ -112,6 +112,9 @@ class ControllerService:
             # checked after every frame, not only on silence: other traffic (a flood, our own
             # looped-back frames) must not keep the watchdog from tripping
             if watching and self.in_run and (silence := self._sensor_silence(frame)) > watchdog:
+                if frame is None and (late := self.bus.recv(timeout=0.0)) is not None:
+                    self.handle(late)  # it came while we were descheduled after the wait: no silence
+                    continue
                 self._go_passive(silence)
 
     def _until_polling(self, now: float) -> float:

@@ -51,8 +51,9 @@ class Actuator(ABC):
         self.torque: list[float] = [0.0] * 4
 
     def clip(self, torque_nm: float) -> float:
-        """A caliper can only squeeze: torque in [0, T_max]."""
-        return min(max(torque_nm, 0.0), self.params.max_torque_nm)
+        """A caliper can only squeeze: torque in [0, T_max] (a float: the compiled physics is
+        typed on floats, and an integer would make it compile again)."""
+        return float(min(max(torque_nm, 0.0), self.params.max_torque_nm))
 
     @abstractmethod
     def command(self, t: float, brake_torque: tuple[float, ...]) -> None:

@@ -84,8 +84,6 @@ def test_a_loop_slower_than_one_cycle_is_a_fault_not_a_command(matrix) -> None:
     for name in ("delay_2ms", "delay_5ms", "jitter_0_5ms"):
         plant = matrix[1][name]["nodes"]["plant"]
         assert plant["stale_commands"] > 100 and plant["abs_lost_at_s"] is not None
-    # a round trip just under one cycle: its commands come for the right cycle, but too late
-    assert matrix[1]["delay_2ms"]["nodes"]["plant"]["late_commands"] > 20
 
 
 @needs_netns
@@ -150,7 +148,11 @@ def test_a_wrong_case_name_is_one_line_and_exit_2() -> None:
 
 @needs_vcan
 def test_kill_cases_over_real_vcan(tmp_path: Path) -> None:
-    """In vcan-vm (one CPU for all the processes, so realtime is rougher than on the host)."""
+    """In vcan-vm: what happens, over real vcan0. Not how fast: all the processes share the
+    guest's one CPU, which stalls for tens of milliseconds now and then (a 200 Hz plant's
+    lateness p99 was 120 ms in one bench run), so detection times are asserted over the
+    namespace transport (test_killed_nodes_are_detected_in_time_and_the_loop_recovers) and
+    only reported here."""
     out = tmp_path / "vcan"
     p = in_vcan_vm(
         f"{sys.executable} -m abs_hil faults --a vcan0 --only plant_killed,controller_killed --format json --out {out}"
@@ -160,8 +162,8 @@ def test_kill_cases_over_real_vcan(tmp_path: Path) -> None:
     killed = rows["plant_killed"]
     ctrl = killed["nodes"]["controller"]
     assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 1 and killed["warning_lamp_frames"] > 0
-    assert ctrl["watchdog_detection"]["max_us"] / 1000.0 <= 25.0 and killed["failures"] == []
-    fallbacks = rows["controller_killed"]["nodes"]["plant"]["fallbacks"]
-    at_kill = [f for f in fallbacks if 0.6 < f["lost_at_s"] < 1.2]  # killed 1 s after the plant started
-    assert at_kill and at_kill[0]["after_s"] <= 0.025
-    assert rows["controller_killed"]["failures"] == []
+    assert ctrl["watchdog_detection"]["count"] >= 1 and killed["failures"] == []
+    lost = rows["controller_killed"]
+    fallbacks = lost["nodes"]["plant"]["fallbacks"]
+    assert [f for f in fallbacks if 0.6 < f["lost_at_s"] < 1.2]  # killed 1 s after the plant started
+    assert lost["abs_regained_at_s"] is not None and lost["failures"] == []

@@ -53,7 +53,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--drop", type=float, default=0.0, metavar="P", help="drop a frame with probability P")
     parser.add_argument("--burst", type=float, default=0.0, metavar="MS", help="drop every frame for MS milliseconds")
-    parser.add_argument("--burst-at", type=float, default=1.0, metavar="S", help="when the burst starts (default 1 s)")
+    parser.add_argument(
+        "--burst-at",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="when the burst starts, after the first frame from --a (default 1 s)",
+    )
     parser.add_argument("--delay", type=float, default=0.0, metavar="MS", help="delay every frame by MS milliseconds")
     parser.add_argument("--jitter", type=float, default=0.0, metavar="MS", help="plus a uniform 0..MS ms delay")
     parser.add_argument(
