@@ -526,6 +526,7 @@ def _violations(cfg: CampaignConfig, case: FaultCase, row: dict, outcome: dict, 
             out.append("the plant did not fall back to base braking")
         elif plant["fallback_detection_s"] * 1000.0 > limit_ms:
             out.append(f"the plant fell back after {plant['fallback_detection_s'] * 1000:.1f} ms > {limit_ms:.0f} ms")
-        if plant.get("abs_regained_at_s") is None:
+        episodes = plant.get("fallbacks") or [{}]
+        if episodes[-1].get("regained_at_s") is None:  # the kill's episode, not a start-up one
             out.append("ABS did not come back with the new controller")
     return out

@@ -58,10 +58,12 @@ needs_vcan = pytest.mark.skipif(vcan_reason() is not None, reason=str(vcan_reaso
 
 
 def in_vcan_vm(script: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    """Run a bash script inside vcan-vm, next to a real vcan0."""
+    """Run a bash script inside vcan-vm, next to a real vcan0. The physics runs as plain
+    Python there (NUMBA_DISABLE_JIT): the guest's one CPU took up to 10 s to import numba,
+    longer than a restarted node may take; these tests are about the bus, not speed."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLCONFIGDIR": "/tmp"}
     return subprocess.run(
-        [str(VCAN_VM), "--timeout", str(int(timeout)), "--", "bash", "-c", script],
+        [str(VCAN_VM), "--timeout", str(int(timeout)), "--", "bash", "-c", f"export NUMBA_DISABLE_JIT=1; {script}"],
         capture_output=True,
         text=True,
         cwd=ROOT,
