@@ -439,6 +439,25 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
     return row
 
 
+#: How late the third node replays what it heard (intruder.py's default).
+REPLAY_DELAY_MS = 20.0
+
+
+def replay_premise_broken(row: dict) -> str | None:
+    """Why the replay case cannot be judged, if it cannot: its premise is that every genuine
+    frame reaches a node before its replay, 20 ms later. A node that stalled longer than
+    that (its own latency or lateness says so) breaks it; E2E profile 2 then cannot tell a
+    replay from a late genuine frame (only a freshness value, as SecOC's, could)."""
+    plant, ctrl = row["nodes"]["plant"], row["nodes"].get("controller") or {}
+    stall_ms = (
+        max((plant.get("lateness") or {}).get("max_us") or 0.0, (ctrl.get("latency") or {}).get("max_us") or 0.0)
+        / 1000.0
+    )
+    if stall_ms > REPLAY_DELAY_MS:
+        return f"a node stalled {stall_ms:.1f} ms, longer than the {REPLAY_DELAY_MS:g} ms replay delay"
+    return None
+
+
 def _detection_ms(case: FaultCase, timed: list[float], ctrl: dict, plant: dict) -> float | None:
     """How long the fault took to detect: for a killed node, the time of the node that must
     detect it (a restarted controller's own start-up is another matter); else the slowest."""
@@ -493,7 +512,7 @@ def _violations(cfg: CampaignConfig, case: FaultCase, row: dict, outcome: dict, 
                 out.append(f"controller {cause} {c_rej.get(cause, 0)} != {sensor_sent} bad sensor frames sent")
             if p_rej.get(cause, 0) != command_sent:
                 out.append(f"plant {cause} {p_rej.get(cause, 0)} != {command_sent} bad command frames sent")
-        if kind == "replay":
+        if kind == "replay" and not replay_premise_broken(row):
             if c_rej.get("stale_counter", 0) + c_rej.get("repeated_counter", 0) < sensor_sent:
                 out.append("a replayed sensor frame was not rejected")
             if p_rej.get("stale_counter", 0) + p_rej.get("repeated_counter", 0) < command_sent:

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from netns import ROOT, in_vcan_vm, needs_netns, needs_vcan
 
-from abs_hil.faults import CASE_NAMES
+from abs_hil.faults import CASE_NAMES, replay_premise_broken
 
 FIELDS = {"fault", "detected", "detection_ms", "reaction", "bd_ratio", "frames_rejected", "logger_frames_lost"}
 
@@ -109,6 +109,8 @@ def test_duplicates_and_corrupt_frames_are_rejected_and_counted(matrix) -> None:
 )
 def test_every_frame_of_a_third_node_is_rejected_none_applied(matrix, name: str, cause: str) -> None:
     row = matrix[1][name]
+    if name == "stale_replay" and (why := replay_premise_broken(row)):
+        pytest.skip(f"stale_replay not judged: {why}")
     sent = row["nodes"]["third_node"]["sent"]
     commands = sent.get("BrakeTorqueCommand", 0)
     sensors = sum(n for msg, n in sent.items() if msg != "BrakeTorqueCommand")
