@@ -278,9 +278,9 @@ def _drive(run: _Case, recording: Recording) -> dict:
     if case.kill is not None:
         time.sleep(cfg.kill_after_s)
         victim = plant if case.kill == "plant" else controller
+        killed_at = time.monotonic()  # the machine's clock, which the plant stamps its fallbacks with
         victim.proc.send_signal(signal.SIGKILL)
         victim.proc.wait()
-        killed_at = time.monotonic()
         time.sleep(cfg.restart_after_s)
         if case.kill == "plant":
             plant = second = run.start("plant_2", _plant_args(cfg), ready="abs-hil plant:")
@@ -346,6 +346,7 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
     plant = run_summary.get("plant") or {}
     ctrl = outcome["controller"] or {}
     period_ms = 1000.0 / cfg.rate_hz
+    killed = kill_episode(plant, outcome["killed_at"]) if case.kill == "controller" else None
     detections: list[str] = []
     timed: list[float] = []
     reaction: list[str] = []
@@ -382,6 +383,11 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
         )
         if plant.get("abs_regained_at_s") is not None:
             recovery.append(f"ABS regained at t = {plant['abs_regained_at_s']:.3f} s")
+    if killed is not None:
+        ms = killed["after_s"] * 1e3
+        reaction.append(f"the kill: ABS lost at t = {killed['lost_at_s']:.3f} s, after {ms:.1f} ms")
+        if killed["regained_at_s"] is not None:
+            recovery.append(f"ABS back with the new controller at t = {killed['regained_at_s']:.3f} s")
     if plant.get("stale_commands"):
         detections.append(f"plant: {plant['stale_commands']} commands too old to apply")
     if ctrl.get("held_frames"):
@@ -404,12 +410,15 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
         lost = sum(v for k, v in log.get("lost_by_counter", {}).items() if k in plant_ids)
         lost_by = "alive counters"
     latency = ctrl.get("latency", {})
+    lost_at, regained_at = plant.get("abs_lost_at_s"), plant.get("abs_regained_at_s")
+    if killed is not None:  # the kill's loss and recovery, not an earlier stall's
+        lost_at, regained_at = killed["lost_at_s"], killed["regained_at_s"]
     row = {
         "fault": case.name,
         "description": case.fault,
         "detected": bool(detections),
         "detection": "; ".join(detections) or "not detected",
-        "detection_ms": _detection_ms(case, timed, ctrl, plant),
+        "detection_ms": _detection_ms(case, timed, ctrl, plant, killed),
         "reaction": "; ".join(reaction) or "none needed",
         "recovery": "; ".join(recovery) or "-",
         "bd_ratio": run_summary.get("bd_ratio"),
@@ -428,8 +437,9 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
             "controller": {k: v for k, v in c_rej.items() if v},
             "plant": {k: v for k, v in p_rej.items() if v},
         },
-        "abs_lost_at_s": plant.get("abs_lost_at_s"),
-        "abs_regained_at_s": plant.get("abs_regained_at_s"),
+        "abs_lost_at_s": lost_at,
+        "abs_regained_at_s": regained_at,
+        "kill_episode": killed,
         "failures": outcome["failures"],
         "nodes": {k: outcome[k] for k in ("controller", "gateway", "third_node")} | {"plant": plant},
     }
@@ -458,11 +468,25 @@ def replay_premise_broken(row: dict) -> str | None:
     return None
 
 
-def _detection_ms(case: FaultCase, timed: list[float], ctrl: dict, plant: dict) -> float | None:
+def kill_episode(plant: dict, killed_at: float | None) -> dict | None:
+    """The plant's fallback episode that a controller kill at ``killed_at`` (monotonic s)
+    caused: the one in effect then or the first after it. Not the first loss, which on a
+    slow machine may be a start-up stall; not found by simulated time, which lags the wall
+    clock after the plant's schedule slipped."""
+    if killed_at is None:
+        return None
+    for episode in plant.get("fallbacks") or []:
+        regained = episode.get("regained_monotonic_s")
+        if regained is None or regained > killed_at:
+            return episode
+    return None
+
+
+def _detection_ms(case: FaultCase, timed: list[float], ctrl: dict, plant: dict, killed: dict | None) -> float | None:
     """How long the fault took to detect: for a killed node, the time of the node that must
     detect it (a restarted controller's own start-up is another matter); else the slowest."""
-    if case.kill == "controller" and plant.get("fallback_detection_s") is not None:
-        return round(plant["fallback_detection_s"] * 1000.0, 2)
+    if case.kill == "controller":
+        return round(killed["after_s"] * 1000.0, 2) if killed is not None else None
     if case.kill == "plant" and ctrl.get("passive_episodes"):
         return round(ctrl["watchdog_detection"]["max_us"] / 1000.0, 2)
     return round(max(timed), 2) if timed else None
@@ -541,11 +565,12 @@ def _violations(cfg: CampaignConfig, case: FaultCase, row: dict, outcome: dict, 
             out.append("the controller did not serve the new plant")
     if case.kill == "controller":
         limit_ms = (cfg.timeout_cycles + 1) * 1000.0 / cfg.rate_hz + 5.0
-        if plant.get("abs_lost_at_s") is None:
-            out.append("the plant did not fall back to base braking")
-        elif plant["fallback_detection_s"] * 1000.0 > limit_ms:
-            out.append(f"the plant fell back after {plant['fallback_detection_s'] * 1000:.1f} ms > {limit_ms:.0f} ms")
-        episodes = plant.get("fallbacks") or [{}]
-        if episodes[-1].get("regained_at_s") is None:  # the kill's episode, not a start-up one
-            out.append("ABS did not come back with the new controller")
+        killed = row["kill_episode"]
+        if killed is None:
+            out.append("the plant did not fall back to base braking after the kill")
+        else:
+            if killed["after_s"] * 1000.0 > limit_ms:
+                out.append(f"the plant fell back after {killed['after_s'] * 1000:.1f} ms > {limit_ms:.0f} ms")
+            if killed["regained_at_s"] is None:
+                out.append("ABS did not come back with the new controller")
     return out

@@ -4,7 +4,11 @@ cycle and applies the latest valid brake command.
 - *lockstep*: after publishing cycle k it waits for the command that answers cycle k
   (its SensorCounter), then advances: deterministic, as fast as the bus allows.
 - *realtime*: steps against the wall clock at ``rate_hz`` with absolute deadlines (sleep,
-  then a short spin), counting late steps and cycles that got no new command.
+  then a short spin), counting late steps and cycles that got no new command. A step that
+  overran a whole cycle (a stall, a machine too slow for the rate) does not start a burst
+  of steps back to back to catch up, which no controller could answer: the schedule slips
+  by the overrun (counted as ``overruns``, the total as ``slipped_s``), so simulated time
+  then lags the wall clock.
 
 A realtime command answering a sensor cycle more than ``max_command_age`` cycles old, or
 arriving later than ``command_deadline`` of the cycle after it, is discarded (counted as
@@ -36,7 +40,7 @@ LISTEN = ("RunControl", "BrakeTorqueCommand", "ValveModeCommand", "ControllerSta
 LATE_S = 0.0002
 #: Fallback episodes listed one by one in the summary (the rest are only counted).
 MAX_FALLBACK_LOG = 50
-#: Spin (rather than sleep) for the last stretch before a deadline.
+#: Spin (rather than sleep) for the last stretch before a deadline, where the node spins at all.
 SPIN_S = 0.0002
 
 
@@ -51,7 +55,7 @@ class PlantNodeConfig:
     command_timeout_s: float = 0.01  # realtime: no valid command this long -> base braking
     max_command_age: int | None = 0  # realtime: discard a command answering a cycle older than this
     resume_cycles: int = 3  # after a fallback: consecutive cycles with a valid command before ABS resumes
-    spin_s: float = 0.0  # realtime: poll, not sleep, this long after publishing (the command is due)
+    spin_s: float = 0.0  # realtime: poll, not sleep, this long after publishing (the command is due); 0: never
     command_deadline: float | None = 0.8  # realtime: a command must arrive within this part of the cycle
     lockstep_timeout_s: float = 1.0  # lockstep: wait this long for a cycle's command
     wait_controller_s: float = 5.0  # before the run, wait this long for a ControllerStatus
@@ -74,6 +78,8 @@ class PlantNode:
         self.cfg = cfg
         self.codec = codec or c.Codec(cfg.dbc)
         self.period = 1.0 / cfg.rate_hz
+        # no spin (one CPU, threads): sleep to the deadline, not poll the CPU from the controller
+        self._final_spin_s = SPIN_S if cfg.spin_s > 0.0 else 0.0
         self.plant = Plant(scenario, cfg.actuator, cfg.plant_step_s)
         self.recorder = Recorder()
         self.step = 0
@@ -83,11 +89,15 @@ class PlantNode:
         self.fallback_detection_s: float | None = None  # last valid command -> base braking (wall s)
         self.frames_sent = 0
         self.fallback_episodes = 0
-        self.fallbacks: list[dict] = []  # the first MAX_FALLBACK_LOG episodes: when, after how long, regained
+        # the first MAX_FALLBACK_LOG episodes: when (simulated s, and this machine's monotonic
+        # clock, which its other processes share), after how long a silence, when regained
+        self.fallbacks: list[dict] = []
         self.base_braking_cycles = 0
         self.missing_commands = 0
         self.late_steps = 0
         self.lateness = Histogram()
+        self.overruns = 0  # steps that overran a whole cycle: the schedule slipped
+        self.slipped_s = 0.0  # by this much in all [s]
         self.stale_commands = 0  # valid commands not applied: for another cycle (lockstep), too old (realtime)
         self.late_commands = 0  # of those, realtime ones for the right cycle that came after the deadline
         self._published_at = 0.0
@@ -207,6 +217,7 @@ class PlantNode:
                     self.abs_regained_at_s = round(sim_t, 4)  # the first recovery, after the first loss
                 if self.fallbacks and self.fallbacks[-1]["regained_at_s"] is None:
                     self.fallbacks[-1]["regained_at_s"] = round(sim_t, 4)
+                    self.fallbacks[-1]["regained_monotonic_s"] = time.monotonic()
             self._fresh = False
         else:
             self._fresh_in_a_row = 0
@@ -219,7 +230,13 @@ class PlantNode:
                     self.abs_lost_at_s, self.fallback_detection_s = round(sim_t, 4), silent
                 if len(self.fallbacks) < MAX_FALLBACK_LOG:
                     self.fallbacks.append(
-                        {"lost_at_s": round(sim_t, 4), "after_s": round(silent, 5), "regained_at_s": None}
+                        {
+                            "lost_at_s": round(sim_t, 4),
+                            "after_s": round(silent, 5),
+                            "regained_at_s": None,
+                            "lost_monotonic_s": time.monotonic(),
+                            "regained_monotonic_s": None,
+                        }
                     )
         if self.base_braking:
             self.base_braking_cycles += 1
@@ -249,7 +266,7 @@ class PlantNode:
 
     def _loop(self, stop: threading.Event, n_max: int) -> None:
         self._last_valid = time.monotonic()
-        t0 = time.perf_counter()
+        deadline = time.perf_counter() + self.period
         while not stop.is_set():
             now = time.monotonic()
             self._driver(now)
@@ -259,7 +276,7 @@ class PlantNode:
             if self.cfg.mode == "lockstep":
                 self._await_command(counter, stop)
             else:
-                self._until(t0 + (self.step + 1) * self.period, stop, time.perf_counter() + self.cfg.spin_s)
+                deadline = self._until(deadline, stop, time.perf_counter() + self.cfg.spin_s)
             self._apply(out.t)
             takes_valves = self.plant.actuator.takes_valves
             self.recorder.add(out, tuple(out.brake_torque if takes_valves else self._command))
@@ -287,25 +304,31 @@ class PlantNode:
             if remaining <= 0.0:
                 return
 
-    def _until(self, deadline: float, stop: threading.Event, poll_until: float) -> None:
-        """Realtime: take frames until the absolute deadline, then record the lateness. Until
-        ``poll_until`` or the cycle's command, and for the last stretch, it polls: waking from
-        a sleep in recv costs 0.1-0.5 ms, a good part of a cycle."""
+    def _until(self, deadline: float, stop: threading.Event, poll_until: float) -> float:
+        """Realtime: take frames until the absolute deadline, record the lateness and return
+        the next deadline. Until ``poll_until`` or the cycle's command, and for the last
+        stretch, it polls: waking from a sleep in recv costs 0.1-0.5 ms, a good part of a cycle."""
         while not stop.is_set():
             now = time.perf_counter()
             remaining = deadline - now
             if remaining <= 0.0:
                 break
-            polling = remaining <= SPIN_S or (now < poll_until and not self._fresh)
-            frame = self.bus.recv(timeout=0.0 if polling else remaining - SPIN_S)
+            polling = remaining <= self._final_spin_s or (now < poll_until and not self._fresh)
+            frame = self.bus.recv(timeout=0.0 if polling else remaining - self._final_spin_s)
             if frame is not None:
                 self._handle(frame, None)
             elif polling:
                 os.sched_yield()  # a node sharing this CPU (the controller, say) still gets it
-        late = time.perf_counter() - deadline
+        now = time.perf_counter()
+        late = now - deadline
         self.lateness.add(late)
         if late > LATE_S:
             self.late_steps += 1
+        if late < self.period:
+            return deadline + self.period
+        self.overruns += 1
+        self.slipped_s += late
+        return now + self.period
 
     def result(self, wall_s: float) -> RunResult:
         cfg = RunConfig(
@@ -347,6 +370,8 @@ class PlantNode:
             "late_commands": self.late_commands,
             "wrong_output_commands": self.wrong_output_commands,
             "late_steps": self.late_steps,
+            "overruns": self.overruns,
+            "slipped_s": round(self.slipped_s, 4),
             "lateness": self.lateness.summary_us() if self.cfg.mode == "realtime" else None,
             "rejections": {cause: self.codec.rejections.get(cause, 0) for cause in c.REJECTION_CAUSES},
             "rejected_total": self.codec.rejected,

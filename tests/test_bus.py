@@ -273,3 +273,30 @@ def test_after_a_fallback_abs_resumes_only_on_valid_commands_three_cycles_in_a_r
         assert node._command == (900.0,) * 4 and node.fallback_episodes == 1
     finally:
         bus.shutdown()
+
+
+def test_a_stall_slips_the_realtime_schedule_instead_of_bursting_steps() -> None:
+    """After a step overran whole cycles, the plant does not run the missed steps back to back
+    (no controller could answer them): its schedule slips, so the stop takes that much longer
+    in wall time, and the summary counts it."""
+    bus = open_bus(BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}"))
+    cfg = PlantNodeConfig(mode="realtime", rate_hz=100.0, wait_controller_s=0.0, command_timeout_s=1.0)
+    node = PlantNode(bus, scenario("high_mu"), cfg)
+    advance, stall_s = node.plant.advance, 0.3
+
+    def advance_with_one_stall(dt: float) -> None:
+        if node.step == 50:
+            time.sleep(stall_s)
+        advance(dt)
+
+    node.plant.advance = advance_with_one_stall
+    try:
+        started = time.monotonic()
+        node.run()
+        wall_s = time.monotonic() - started
+    finally:
+        bus.shutdown()
+    summary = node.summary()
+    assert summary["overruns"] >= 1 and summary["slipped_s"] >= stall_s - cfg.rate_hz**-1
+    # a catch-up burst would end the stop on time; a slipped schedule ends it the stall later
+    assert wall_s >= (summary["steps"] + 1) / cfg.rate_hz + stall_s - 2 / cfg.rate_hz

@@ -154,11 +154,12 @@ def test_kill_cases_over_real_vcan(tmp_path: Path) -> None:
     guest's one CPU, which stalls for tens of milliseconds now and then (a 200 Hz plant's
     lateness p99 was 120 ms in one bench run), so detection times are asserted over the
     namespace transport (test_killed_nodes_are_detected_in_time_and_the_loop_recovers) and
-    only reported here."""
+    only reported here. At 100 Hz: three processes at 200 Hz saturate it (a system call
+    there costs about 40 us, a clock read 26 us, against 0.3 us and 0.2 us on the host), and
+    the loop then misses cycles before any kill."""
     out = tmp_path / "vcan"
-    p = in_vcan_vm(
-        f"{sys.executable} -m abs_hil faults --a vcan0 --only plant_killed,controller_killed --format json --out {out}"
-    )
+    cases = "--only plant_killed,controller_killed --rate 100"
+    p = in_vcan_vm(f"{sys.executable} -m abs_hil faults --a vcan0 {cases} --format json --out {out}")
     assert p.stdout, p.stderr[-3000:]
     rows = {row["fault"]: row for row in json.loads((out / "faults.json").read_text())}
     killed = rows["plant_killed"]
@@ -166,6 +167,8 @@ def test_kill_cases_over_real_vcan(tmp_path: Path) -> None:
     assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 1 and killed["warning_lamp_frames"] > 0
     assert ctrl["watchdog_detection"]["count"] >= 1 and killed["failures"] == []
     lost = rows["controller_killed"]
-    fallbacks = lost["nodes"]["plant"]["fallbacks"]
-    assert [f for f in fallbacks if 0.6 < f["lost_at_s"] < 1.2]  # killed 1 s after the plant started
-    assert lost["abs_regained_at_s"] is not None and lost["failures"] == []
+    # the episode the kill caused, found by the machine's clock: on the guest's slow CPU the
+    # plant's schedule slips and its simulated time lags the wall clock
+    killed = lost["kill_episode"]
+    assert killed is not None and killed["lost_monotonic_s"] > 0.0
+    assert killed["regained_at_s"] is not None and lost["failures"] == []  # the new controller took over

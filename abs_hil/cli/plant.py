@@ -45,7 +45,7 @@ def plant_text(plant: dict) -> str:
     lines = [
         f"  plant             {plant['mode']} at {plant['rate_hz']:g} Hz, {plant['steps']} steps; "
         f"missing commands {plant['missing_commands']} (stale {plant['stale_commands']}), "
-        f"late steps {plant['late_steps']}, "
+        f"late steps {plant['late_steps']} (overran a cycle {plant['overruns']}, slipped {plant['slipped_s']:g} s), "
         f"rejected frames {plant['rejected_total']}"
     ]
     if lost is not None:
