@@ -143,6 +143,17 @@ class HydraulicActuator(Actuator):
         self.torque = np.zeros(4)  # N m, gain x pressure
         self.accumulator_cm3 = np.zeros(2)
         self.modes = [hy.APPLY] * 4  # the valves' state now
+        self._modes = tuple(self.modes)  # the same, as the compiled step takes it
+        # the modulator's constants, in modulator_step's order
+        self._constants = (
+            p.inlet_flow_coeff,
+            p.outlet_flow_coeff,
+            p.accumulator_capacity_cm3,
+            p.accumulator_preload_bar,
+            p.accumulator_stiffness_bar_per_cm3,
+            p.pump_flow_cm3_per_s,
+            p.max_torque_nm,
+        )
         self._wanted = [hy.APPLY] * 4  # the latest request that has passed the switching delay
         self._pending: deque[tuple[float, tuple[int, ...]]] = deque()
         self._last_switch = [-math.inf] * 4
@@ -170,26 +181,21 @@ class HydraulicActuator(Actuator):
                 self.modes[i] = wanted
                 self._last_switch[i] = t
                 self.switches += 1
+        self._modes = tuple(self.modes)
 
     def advance(self, t: float, h: float) -> tuple[float, ...]:
-        if self._pending or self._wanted != self.modes:
+        pending = self._pending
+        if (pending and pending[0][0] <= t) or self._wanted != self.modes:
             self._switch_valves(t)
-        p = self.params
         return hy.modulator_step(
             self.pressure,
             self.accumulator_cm3,
             self.torque,
-            tuple(self.modes),
+            self._modes,
             self.master_bar,
             self.gain,
             self.compliance,
-            p.inlet_flow_coeff,
-            p.outlet_flow_coeff,
-            p.accumulator_capacity_cm3,
-            p.accumulator_preload_bar,
-            p.accumulator_stiffness_bar_per_cm3,
-            p.pump_flow_cm3_per_s,
-            p.max_torque_nm,
+            *self._constants,
             h,
         )
 

@@ -28,11 +28,14 @@ class PressureEstimate:
         self.model = HydraulicActuator(config.hydraulics)
         self.gain = self.model.gain
         self._t = 0.0
+        self._driver_torque: tuple[float, ...] | None = None  # the demand master_bar was last computed for
 
     def advance(self, modes: tuple[int, ...], driver_torque: tuple[float, ...], dt_s: float) -> None:
         """Feed this cycle's modes and let the model run one control period."""
         model = self.model
-        model.master_bar = tuple(hy.master_pressure(d, g) for d, g in zip(driver_torque, self.gain, strict=True))
+        if driver_torque != self._driver_torque:
+            model.master_bar = tuple(hy.master_pressure(d, g) for d, g in zip(driver_torque, self.gain, strict=True))
+            self._driver_torque = driver_torque
         model.command_valves(self._t, modes)
         n = max(1, round(dt_s / MODEL_STEP_S))
         for _ in range(n):
