@@ -5,7 +5,7 @@ asserts a time: the machines are shared and noisy.
 Sections: offline simulation speed, batch throughput on every core, the closed loop at
 1 kHz and 2 kHz between two processes (udp_multicast in a private network namespace, and
 vcan in vcan-vm), codec throughput, decoding a large log (wall time and peak memory), and
-with ``soak`` a long realtime run's memory.
+with ``soak`` the memory of both nodes over ten minutes of ABS stops.
 """
 
 from __future__ import annotations
@@ -39,7 +39,11 @@ MISSED_TARGET_PCT = 0.1
 NETNS_SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
 VCAN_VM = Path(os.environ.get("VCAN_VM", Path(__file__).resolve().parents[2] / "shared/tools/vcan-vm/vcan-vm"))
 
-#: A long, gentle stop for the closed-loop and soak runs: 130 km/h, a light brake, mu 1.
+#: A high_mu ABS stop on a bus, in wall seconds with the pause between two stops (measured: 3.7 s
+#: simulated and about 0.1 s between): the soak runs as many as fit in its time.
+SOAK_STOP_WALL_S = 3.8
+
+#: A long, gentle stop for the closed-loop runs: 130 km/h, a light brake, mu 1.
 LONG_STOP_YAML = """name: bench_long_stop
 description: A light brake from 130 km/h that lasts about {seconds} s, for timing runs
 initial_speed_kmh: 130
@@ -298,34 +302,47 @@ def closed_loop_vcan(cfg: BenchConfig, folder: Path, rate_hz: float) -> dict:
 
 
 def soak(cfg: BenchConfig, folder: Path) -> dict:
-    """A long realtime run at 1 kHz (namespace): the resident memory of both nodes, sampled
-    from /proc every 30 s; growth is the last sample minus the one after the first 30 s."""
-    scenario = _long_stop(folder, cfg.soak_seconds)
+    """Both nodes as long-lived processes for ``soak_seconds`` at 1 kHz (namespace): the
+    controller serving, the plant running high_mu ABS stops one after another
+    (``--stops``); their resident memory sampled from /proc every 30 s. Growth is the
+    last sample minus the first (at 30 s, once both are warm)."""
+    stops = max(1, round(cfg.soak_seconds / SOAK_STOP_WALL_S))
+    bus = "--interface udp_multicast --channel 239.74.163.9"
     sampler = (
-        "rss() { for p in $(pgrep -f 'abs_hi[l] (plant|controller) .*long_stop'); do "
-        "n=$(tr '\\0' ' ' < /proc/$p/cmdline | grep -o 'abs_hil [a-z]*' | cut -d' ' -f2); "
+        "rss() { for p in $C $P; do n=$(tr '\\0' ' ' < /proc/$p/cmdline | grep -o 'abs_hil [a-z]*' | cut -d' ' -f2); "
         "echo \"rss $n $(grep VmRSS /proc/$p/status | tr -s ' ' | cut -d' ' -f2)\"; done; }; "
     )
+    py = f"{sys.executable} -m abs_hil"
     inner = (
-        f"{sampler}{sys.executable} -m abs_hil run --interface udp_multicast --channel 239.74.163.9 --mode realtime "
-        f"--scenario {scenario} --no-log --format json --timeout {cfg.soak_seconds + 120:g} "
-        f"> {folder}/soak.json & R=$!; "
-        "while kill -0 $R 2>/dev/null; do sleep 30; rss >&2; done; wait $R"
+        f"{sampler}{py} controller {bus} --format json > {folder}/soak_controller.json 2>/dev/null & C=$!; "
+        f"{py} plant {bus} --scenario high_mu --mode realtime --stops {stops} --format json "
+        f"> {folder}/soak_plant.json 2>/dev/null & P=$!; "
+        "while kill -0 $P 2>/dev/null; do sleep 30; kill -0 $P 2>/dev/null && rss >&2; done; "
+        "kill -INT $C; wait $C; wait $P"
     )
     unshare = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
     p = subprocess.run(
         [*unshare, "sh", "-c", f"{NETNS_SETUP} && {inner}"],
         capture_output=True,
         text=True,
-        timeout=cfg.soak_seconds + 300,
+        timeout=cfg.soak_seconds * 2 + 300,
     )
     samples: dict[str, list[int]] = {}
     for line in p.stderr.splitlines():
         parts = line.split()
         if len(parts) == 3 and parts[0] == "rss" and parts[2].isdigit():
             samples.setdefault(parts[1], []).append(int(parts[2]))
-    run = json.loads((folder / "soak.json").read_text() or "{}")
-    out: dict = {"seconds": round(run.get("sim_s", 0.0), 1)}
+    plant = json.loads((folder / "soak_plant.json").read_text() or "{}")
+    ctrl = json.loads((folder / "soak_controller.json").read_text() or "{}")
+    out: dict = {
+        "stops": plant.get("stops"),
+        "seconds": round(sum(s["plant"]["steps"] for s in plant.get("each", [])) / 1000.0, 1),
+        "bd_ratio": plant.get("bd_ratio"),
+        "fallback_stops": plant.get("fallback_stops"),
+        "missed_pct": round(100.0 * plant.get("missing_commands", 0) / max(1, plant.get("steps", 0)), 3),
+        "controller_runs": ctrl.get("runs_started"),
+        "controller_latency_p99_us": (ctrl.get("latency") or {}).get("p99_us"),
+    }
     for node, kb in samples.items():
         out[f"{node}_rss_mb"] = {
             "samples": len(kb),
@@ -333,6 +350,7 @@ def soak(cfg: BenchConfig, folder: Path) -> dict:
             "last": round(kb[-1] / 1024, 1),
             "max": round(max(kb) / 1024, 1),
             "growth_mb": round((kb[-1] - kb[0]) / 1024, 2),
+            "every_30_s": [round(v / 1024, 1) for v in kb],
         }
     return out
 

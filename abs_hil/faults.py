@@ -478,7 +478,11 @@ def kill_episode(plant: dict, killed_at: float | None) -> dict | None:
     for episode in plant.get("fallbacks") or []:
         regained = episode.get("regained_monotonic_s")
         if regained is None or regained > killed_at:
-            return episode
+            return {
+                **episode,
+                "detected_after_kill_ms": round((episode["lost_monotonic_s"] - killed_at) * 1000.0, 2),
+                "regained_after_kill_s": round(regained - killed_at, 3) if regained is not None else None,
+            }
     return None
 
 

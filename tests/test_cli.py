@@ -148,6 +148,8 @@ def test_report_writes_table_and_figures(tmp_path: Path) -> None:
         (("run", "--rate", "500"), "--control-period must equal 1/--rate"),
         (("controller", "--output", "pwm"), "invalid choice"),
         (("simulate", "--actuator", "hydraulic", "--output", "torque"), "driven by valve modes"),
+        (("plant", "--stops", "2", "--out", "run.csv"), "use it with --stops 1"),
+        (("plant", "--stops", "0"), "--stops"),
     ],
 )
 def test_bad_bus_input_is_one_line(args: tuple[str, ...], needle: str) -> None:

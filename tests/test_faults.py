@@ -138,9 +138,9 @@ def test_killed_nodes_are_detected_in_time_and_the_loop_recovers(matrix) -> None
     assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 1 and killed["warning_lamp_frames"] > 0
     assert 15.0 <= killed["detection_ms"] <= 25.0  # the watchdog: 3 cycles of 5 ms
     lost = matrix[1]["controller_killed"]
-    assert 0.6 < lost["abs_lost_at_s"] < 1.2  # killed 1 s after the plant started
-    assert 15.0 <= lost["detection_ms"] <= 25.0
-    assert lost["abs_regained_at_s"] > lost["abs_lost_at_s"] + 0.5  # the new controller
+    killed = lost["kill_episode"]  # found by the machine's clock: simulated time lags it after a slip
+    assert killed["detected_after_kill_ms"] > 0.0 and 15.0 <= lost["detection_ms"] <= 25.0
+    assert killed["regained_after_kill_s"] > 0.5  # the new controller, started 0.5 s after the kill
 
 
 def test_a_wrong_case_name_is_one_line_and_exit_2() -> None:
@@ -148,20 +148,46 @@ def test_a_wrong_case_name_is_one_line_and_exit_2() -> None:
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "nosuch" in p.stderr
 
 
+#: A long stop for the kill cases in vcan-vm: starting a node there took 3-7 s (its one CPU
+#: shared with the running nodes; a system call 40-50 us), so the new controller must find
+#: the stop still running.
+VCAN_KILL_SCENARIO = """name: vcan_kill_long_stop
+description: low_mu from 100 km/h, about 10 s of braking
+initial_speed_kmh: 100
+exit_speed_kmh: 5
+road: {mu: 0.3}
+driver: {brake_torque_front_nm: 2500, brake_torque_rear_nm: 1500}
+gains: {smc: [51, 35], smc-ndob: [16, 15]}
+max_time_s: 40
+"""
+
+
 @needs_vcan
 def test_kill_cases_over_real_vcan(tmp_path: Path) -> None:
-    """In vcan-vm: what happens, over real vcan0. Not how fast: all the processes share the
-    guest's one CPU, which stalls for tens of milliseconds now and then (a 200 Hz plant's
-    lateness p99 was 120 ms in one bench run), so detection times are asserted over the
-    namespace transport (test_killed_nodes_are_detected_in_time_and_the_loop_recovers) and
-    only reported here. At 100 Hz: three processes at 200 Hz saturate it (a system call
-    there costs about 40 us, a clock read 26 us, against 0.3 us and 0.2 us on the host), and
-    the loop then misses cycles before any kill."""
-    out = tmp_path / "vcan"
-    cases = "--only plant_killed,controller_killed --rate 100"
+    """In vcan-vm: what happens, over real vcan0, not how fast. All the processes share the
+    guest's one CPU, where a system call costs 40-50 us and a clock read 26-47 us (0.3 us
+    and 0.2 us on the host): at 200 Hz the plant, the controller and the logger need about
+    the whole CPU and the loop misses cycles before any kill. So the cases run at 50 Hz, on
+    a stop long enough for a restarted node; detection times are asserted over the
+    namespace transport (test_killed_nodes_are_detected_in_time_and_the_loop_recovers).
+
+    The premise is a loop that runs there at all: a clean stop first. On a heavily loaded
+    host the guest's system calls slow down by another factor of several (a 50 Hz
+    controller took p50 33 ms a cycle once), and then no kill can be judged: the test
+    skips, saying so, rather than pass or fail on the host's load."""
+    out, scenario = tmp_path / "vcan", tmp_path / "long_stop.yaml"
+    scenario.write_text(VCAN_KILL_SCENARIO)
+    cases = f"--only baseline,plant_killed,controller_killed --rate 50 --scenario {scenario}"
     p = in_vcan_vm(f"{sys.executable} -m abs_hil faults --a vcan0 {cases} --format json --out {out}")
     assert p.stdout, p.stderr[-3000:]
     rows = {row["fault"]: row for row in json.loads((out / "faults.json").read_text())}
+    clean = rows["baseline"]
+    assert clean["failures"] == [] and clean["nodes"]["controller"]["cycles"] > 0
+    if clean["missed_commands_pct"] > 20.0:
+        pytest.skip(
+            f"vcan-vm cannot run a 50 Hz loop now: its clean stop missed {clean['missed_commands_pct']} % of "
+            f"the commands (controller latency p50 {clean['controller_latency_us']['p50_us']} us)"
+        )
     killed = rows["plant_killed"]
     ctrl = killed["nodes"]["controller"]
     assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 1 and killed["warning_lamp_frames"] > 0
@@ -170,5 +196,5 @@ def test_kill_cases_over_real_vcan(tmp_path: Path) -> None:
     # the episode the kill caused, found by the machine's clock: on the guest's slow CPU the
     # plant's schedule slips and its simulated time lags the wall clock
     killed = lost["kill_episode"]
-    assert killed is not None and killed["lost_monotonic_s"] > 0.0
+    assert killed is not None and killed["detected_after_kill_ms"] > 0.0
     assert killed["regained_at_s"] is not None and lost["failures"] == []  # the new controller took over

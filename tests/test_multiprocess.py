@@ -53,6 +53,26 @@ def test_two_terminals_as_a_user_would_start_them() -> None:
     assert summary["rejected_total"] == 0
 
 
+def test_a_series_of_stops_is_fresh_each_stop() -> None:
+    """plant --stops: one long-lived plant runs stop after stop against one controller; in
+    lockstep every stop is the quantised offline loop again (a fresh vehicle, record and E2E
+    state each time), and the controller counts each as a run."""
+    p = in_netns(
+        'cd "$(mktemp -d)"; '
+        f"{ABS_HIL} controller {BUS} --scenario low_mu --format json > ctrl.json & C=$!; "
+        f"{ABS_HIL} plant {BUS} --scenario low_mu --stops 3 --format json; "
+        "kill -TERM $C; wait $C; echo; cat ctrl.json"
+    )
+    assert p.returncode == 0, p.stderr
+    plant_json, ctrl_json = p.stdout.split("\n}\n", 1)
+    series, ctrl = json.loads(plant_json + "\n}"), json.loads(ctrl_json)
+    offline = simulate(scenario("low_mu"), RunConfig(controller="smc-ndob", quantise=True)).summary()
+    assert series["stops"] == 3 and len(series["each"]) == 3 and ctrl["runs_started"] == 3
+    assert [s["bd_m"] for s in series["each"]] == [offline["bd_m"]] * 3
+    assert series["bd_ratio"]["stdev"] == 0.0 and series["fallback_stops"] == 0
+    assert ctrl["rejected_total"] == 0 and sum(s["plant"]["rejected_total"] for s in series["each"]) == 0
+
+
 def test_run_exits_non_zero_when_a_node_fails() -> None:
     """The controller child refuses its arguments; the plant completes on base braking; run says so."""
     p = in_netns(
@@ -109,8 +129,9 @@ def test_controller_killed_mid_stop_plant_falls_back_to_base_braking(tmp_path) -
     )
     assert p.returncode == 0, p.stderr
     plant = json.loads((tmp_path / "p.json").read_text())["plant"]
-    after_kill = [f for f in plant["fallbacks"] if f["lost_at_s"] > 0.5]  # a load hiccup may come earlier
-    assert after_kill and after_kill[-1]["regained_at_s"] is None and plant["base_braking_cycles"] > 100
+    # the last episode, whichever stall or kill began it, lasts to the end: no controller came back
+    assert plant["fallbacks"] and plant["fallbacks"][-1]["regained_at_s"] is None
+    assert plant["base_braking_cycles"] > 100 and plant["abs_lost_at_s"] is not None
 
 
 def test_run_leaves_no_orphan_when_a_child_dies(tmp_path) -> None:

@@ -1,12 +1,15 @@
-"""``abs-hil plant``: the plant emulator as a CAN node, one stop per invocation."""
+"""``abs-hil plant``: the plant emulator as a CAN node, one stop per invocation, or a
+series of stops (``--stops N``: a soak, or the loop's repeatability)."""
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
+from dataclasses import replace
 
 from abs_hil.bus import add_bus_arguments
-from abs_hil.cli.common import add_plant_arguments, print_json, scenario_from
+from abs_hil.cli.common import CliError, add_plant_arguments, positive_int, print_json, scenario_from
 from abs_hil.cli.nodes import (
     add_dbc_argument,
     add_plant_node_arguments,
@@ -27,15 +30,23 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "plant",
         help="run the plant emulator on a CAN bus",
-        description="Simulate the vehicle through one stop on the bus, publishing sensor "
-        "frames each cycle and applying the controller's commands.",
+        description="Simulate the vehicle through one stop on the bus (or --stops N, one "
+        "after another), publishing sensor frames each cycle and applying the controller's commands.",
     )
     add_bus_arguments(parser)
     add_plant_arguments(parser)
     add_plant_node_arguments(parser)
     add_realtime_arguments(parser)
     add_dbc_argument(parser)
-    parser.add_argument("--out", metavar="CSV", help="write the time series (one row per cycle)")
+    parser.add_argument("--out", metavar="CSV", help="write the time series (one row per cycle; one stop)")
+    parser.add_argument(
+        "--stops",
+        type=positive_int,
+        default=1,
+        metavar="N",
+        help="run N stops one after another, each a fresh vehicle and a RunControl start (default 1); "
+        "with more than one, the output lists each stop and the spread of BD/BD_min",
+    )
     parser.add_argument("--format", choices=("text", "json"), default="text")
     parser.set_defaults(func=run)
 
@@ -57,23 +68,75 @@ def plant_text(plant: dict) -> str:
     return "\n".join(lines)
 
 
+def series_summary(stops: list[dict]) -> dict:
+    """A series of stops: each stop's summary, and how BD/BD_min and the loop spread over them."""
+    ratios = [s["bd_ratio"] for s in stops]
+    plants = [s["plant"] for s in stops]
+    return {
+        "stops": len(stops),
+        "bd_ratio": {
+            "mean": round(statistics.fmean(ratios), 5),
+            "min": min(ratios),
+            "max": max(ratios),
+            "stdev": round(statistics.stdev(ratios), 6) if len(ratios) > 1 else 0.0,
+        },
+        "wheel_lock_stops": sum(bool(s["wheel_lock"]) for s in stops),
+        "fallback_stops": sum(p["abs_lost_at_s"] is not None for p in plants),
+        "missing_commands": sum(p["missing_commands"] for p in plants),
+        "steps": sum(p["steps"] for p in plants),
+        "overruns": sum(p.get("overruns", 0) for p in plants),
+        "each": stops,
+    }
+
+
+def series_text(series: dict) -> str:
+    r = series["bd_ratio"]
+    lines = [
+        f"  stop {k + 1:<4d} BD/BD_min {s['bd_ratio']:.5f}, missing commands {s['plant']['missing_commands']}, "
+        f"fallbacks {s['plant']['fallback_episodes']}"
+        for k, s in enumerate(series["each"])
+    ]
+    lines.append(
+        f"  {series['stops']} stops   BD/BD_min mean {r['mean']:.5f} (min {r['min']:.5f}, max {r['max']:.5f}, "
+        f"stdev {r['stdev']:.6f}); stops with a fallback {series['fallback_stops']}, with a locked wheel "
+        f"{series['wheel_lock_stops']}; missing commands {series['missing_commands']} of {series['steps']} steps"
+    )
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.out and args.stops > 1:
+        raise CliError("--out writes one stop's time series: use it with --stops 1")
     scenario = scenario_from(args)
     spec = bus_spec(args)
     cfg = plant_config(args)
     codec = load_codec(args.dbc)
     apply_realtime(args, "plant")
     bus = open_node_bus(spec, codec, LISTEN)
+    stops: list[dict] = []
     try:
-        node = PlantNode(bus, scenario, cfg, codec)
         with stop_on_signals() as stop:
             print(f"abs-hil plant: {scenario.name} ({cfg.mode}) on {spec.describe()}", file=sys.stderr, flush=True)
-            result = node.run(stop)
+            for k in range(args.stops):
+                # a fresh vehicle, record and E2E state each stop: memory stays that of one stop
+                codec = codec if k == 0 else load_codec(args.dbc)
+                node = PlantNode(bus, scenario, replace(cfg, run_id=(cfg.run_id + k) % 256), codec)
+                result = node.run(stop)
+                stops.append(result.summary())
+                if stop.is_set():
+                    break
     finally:
         bus.shutdown()
     if args.out:
         write_csv(result.series, args.out)
-    summary = result.summary()
+    if args.stops > 1:
+        series = series_summary(stops)
+        if args.format == "json":
+            print_json(series)
+        else:
+            print(series_text(series))
+        return 0
+    summary = stops[0]
     if args.format == "json":
         print_json(summary)
     else:
