@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from abs_hil.bus import BusSpec
-from abs_hil.codec import COMMAND_MESSAGES, Codec
+from abs_hil.codec import COMMAND_MESSAGES, RUN_COMMANDS, SENSOR_MESSAGES, Codec
 from abs_hil.logs import ReadStatus, read_frames
 from abs_hil.runner import Recording
 from plant_emulator.bounds import locked_wheel_distance
@@ -241,18 +241,37 @@ def run_case(cfg: CampaignConfig, case: FaultCase) -> dict:
     finally:
         run.kill_all()
         log = recording.finish()
-    outcome["warning_lamp_frames"] = warning_lamp_frames(case_dir / "bus.blf", cfg.dbc)
+    outcome |= bus_witness(case_dir / "bus.blf", cfg.dbc)
     return matrix_row(cfg, case, outcome, log or {})
 
 
-def warning_lamp_frames(path: Path, dbc: str | None) -> int:
-    """ControllerStatus frames in the log with the warning lamp on: the fault as the bus saw it."""
+def bus_witness(path: Path, dbc: str | None) -> dict:
+    """What the bus log saw, as a witness beside the nodes' own accounts: ControllerStatus
+    frames with the warning lamp on, and the plant's longest silence within a run [ms]
+    (RunControl start to a sensor message's first frame, then between its frames, or to the
+    next start if the run never stopped; by the kernel's receive stamps)."""
     codec, status = Codec(dbc), ReadStatus()
-    status_id, lamp = codec.frame_id("ControllerStatus"), 0
+    status_id, run_id = codec.frame_id("ControllerStatus"), codec.frame_id("RunControl")
+    cycle_ids = {codec.frame_id(name) for name in SENSOR_MESSAGES}
+    lamp, gap_max, last = 0, 0.0, {}
+    start, stop = RUN_COMMANDS["start"], RUN_COMMANDS["stop"]
     for frame in read_frames(path, status):
-        if frame.arbitration_id == status_id and (d := codec.decode(frame)) is not None:
+        frame_id = frame.arbitration_id
+        if frame_id in cycle_ids:
+            if frame_id in last:
+                gap_max = max(gap_max, frame.timestamp - last[frame_id])
+                last[frame_id] = frame.timestamp
+        elif frame_id == status_id and (d := codec.decode(frame)) is not None:
             lamp += int(d.signals["WarningLamp"])
-    return lamp
+        elif frame_id == run_id and (d := codec.decode(frame)) is not None:
+            command = int(d.signals["Command"])
+            if command == start:
+                if last:  # a run with no stop: its plant went silent (killed) until this one began
+                    gap_max = max(gap_max, frame.timestamp - min(last.values()))
+                last = dict.fromkeys(cycle_ids, frame.timestamp)
+            elif command == stop:
+                last = {}
+    return {"warning_lamp_frames": lamp, "sensor_silence_max_ms": round(gap_max * 1000.0, 2)}
 
 
 def _drive(run: _Case, recording: Recording) -> dict:
@@ -431,6 +450,7 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
         "logger_frames": log.get("frames", 0),
         "logger_lost_by": lost_by,
         "warning_lamp_frames": outcome["warning_lamp_frames"],
+        "sensor_silence_max_ms": outcome["sensor_silence_max_ms"],
         "controller_latency_us": {k: latency.get(k) for k in ("p50_us", "p99_us", "max_us", "count")},
         "missed_commands_pct": round(100.0 * missing / (plant.get("steps", 0) + 1), 2),  # steps + 1 cycles
         "rejections": {
@@ -466,6 +486,34 @@ def replay_premise_broken(row: dict) -> str | None:
     if stall_ms > REPLAY_DELAY_MS:
         return f"a node stalled {stall_ms:.1f} ms, longer than the {REPLAY_DELAY_MS:g} ms replay delay"
     return None
+
+
+def clean_run_faults(row: dict) -> list[str]:
+    """What makes a clean run's row a fault. It rejects no frame. Its warning lamp may light
+    only when the bus saw the plant silent for longer than the controller's watchdog, and
+    the plant may fall back only when a node stalled for more than two cycles: a loaded host
+    can deschedule a node that long, and then detecting it is the watchdogs' job. The end of
+    a stop is no fault."""
+    out = []
+    if row["frames_rejected"]:
+        out.append(f"a clean run rejected {row['frames_rejected']} frames")
+    plant, ctrl = row["nodes"]["plant"], row["nodes"].get("controller") or {}
+    watchdog_ms = ctrl.get("watchdog_s", 0.0) * 1000.0
+    if row["warning_lamp_frames"] and row["sensor_silence_max_ms"] <= watchdog_ms:
+        out.append(
+            f"the warning lamp lit in {row['warning_lamp_frames']} status frames of a clean run, yet the bus saw "
+            f"the plant silent at most {row['sensor_silence_max_ms']} ms (watchdog {watchdog_ms:.0f} ms)"
+        )
+    two_cycles_ms = 2000.0 / plant["rate_hz"]
+    stall_ms = (
+        max((plant.get("lateness") or {}).get("max_us") or 0.0, row["controller_latency_us"]["max_us"] or 0.0) / 1000.0
+    )
+    if plant.get("abs_lost_at_s") is not None and stall_ms <= two_cycles_ms:
+        out.append(
+            f"a clean run fell back to base braking at t = {plant['abs_lost_at_s']} s, yet no node stalled "
+            f"longer than {stall_ms:.1f} ms (two cycles: {two_cycles_ms:g} ms)"
+        )
+    return out
 
 
 def kill_episode(plant: dict, killed_at: float | None) -> dict | None:
@@ -520,8 +568,7 @@ def _violations(cfg: CampaignConfig, case: FaultCase, row: dict, outcome: dict, 
     third = outcome["third_node"]
     c_rej, p_rej = ctrl.get("rejections", {}), plant.get("rejections", {})
     if case.name == "baseline":
-        if row["frames_rejected"] or plant.get("abs_lost_at_s") is not None:
-            out.append("a clean run rejected frames or fell back")
+        out += clean_run_faults(row)
         if bd > 1.02:
             out.append(f"clean BD/BD_min {bd} > 1.02")
     if case.name == "corrupt_2pct":

@@ -10,10 +10,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import can
 import pytest
 from netns import ROOT, in_vcan_vm, needs_netns, needs_vcan
 
-from abs_hil.faults import CASE_NAMES, replay_premise_broken
+from abs_hil.codec import E2E_SIGNALS, RUN_COMMANDS, SENSOR_MESSAGES, Codec
+from abs_hil.faults import CASE_NAMES, bus_witness, clean_run_faults, replay_premise_broken
 
 FIELDS = {"fault", "detected", "detection_ms", "reaction", "bd_ratio", "frames_rejected", "logger_frames_lost"}
 
@@ -53,9 +55,9 @@ def test_the_matrix_is_a_list_of_rows_every_case_holds_and_the_logger_lost_nothi
 def test_a_clean_run_through_the_campaign_is_clean(matrix) -> None:
     row = matrix[1]["baseline"]
     plant = row["nodes"]["plant"]
-    assert row["frames_rejected"] == 0 and row["abs_lost_at_s"] is None
+    assert clean_run_faults(row) == []  # a lamp or a fallback only where the host stalled a node
     assert plant["stale_commands"] <= 0.01 * plant["steps"]  # a loaded host may make a command late
-    assert row["warning_lamp_frames"] == 0  # the end of a stop is not a fault
+    assert row["sensor_silence_max_ms"] > 0.0
     assert row["bd_ratio"] < 1.02 and not row["wheel_lock"]
 
 
@@ -137,10 +139,61 @@ def test_killed_nodes_are_detected_in_time_and_the_loop_recovers(matrix) -> None
     ctrl = killed["nodes"]["controller"]
     assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 1 and killed["warning_lamp_frames"] > 0
     assert 15.0 <= killed["detection_ms"] <= 25.0  # the watchdog: 3 cycles of 5 ms
+    assert killed["sensor_silence_max_ms"] > 500.0  # the bus saw it: the next plant came 0.5 s later
     lost = matrix[1]["controller_killed"]
     killed = lost["kill_episode"]  # found by the machine's clock: simulated time lags it after a slip
     assert killed["detected_after_kill_ms"] > 0.0 and 15.0 <= lost["detection_ms"] <= 25.0
     assert killed["regained_after_kill_s"] > 0.5  # the new controller, started 0.5 s after the kill
+
+
+def _write_log(path: Path, frames: list[tuple[float, str, dict[str, float]]]) -> None:
+    codec = Codec()
+    with can.Logger(str(path)) as log:
+        for t, name, values in frames:
+            msg = codec.db.get_message_by_name(name)
+            signals = {s.name: s.minimum or 0.0 for s in msg.signals if s.name not in E2E_SIGNALS}
+            frame = codec.encode(name, signals | values)
+            frame.timestamp = t
+            log.on_message_received(frame)
+
+
+def test_the_bus_witness_sees_the_plant_silent_within_a_run_only(tmp_path: Path) -> None:
+    start, stop = {"Command": RUN_COMMANDS["start"]}, {"Command": RUN_COMMANDS["stop"]}
+    cycle = [(name, {}) for name in SENSOR_MESSAGES]
+    frames = [(100.0, "RunControl", start)]
+    times = [100.004 + 0.005 * k for k in range(10)] + [100.080 + 0.005 * k for k in range(10)]  # a 31 ms stall
+    frames += [(t + 1e-5 * i, name, v) for t in times for i, (name, v) in enumerate(cycle)]
+    frames += [(100.2, "ControllerStatus", {"WarningLamp": 1}), (100.21, "RunControl", stop)]
+    frames += [(101.0 + 1e-5 * i, name, v) for i, (name, v) in enumerate(cycle)]  # after the stop: no silence
+    frames += [(102.0, "RunControl", start), (102.003, "WheelLoads", {})]  # killed before a whole cycle
+    frames += [(102.5, "RunControl", start)]  # the next plant's start ends the killed one's silence
+    _write_log(tmp_path / "bus.blf", frames)
+    witness = bus_witness(tmp_path / "bus.blf", None)
+    assert witness == {"warning_lamp_frames": 1, "sensor_silence_max_ms": pytest.approx(500.0, abs=0.01)}
+    _write_log(tmp_path / "short.blf", frames[:-2])
+    assert bus_witness(tmp_path / "short.blf", None)["sensor_silence_max_ms"] == pytest.approx(31.0, abs=0.01)
+
+
+def _clean_row(lamp: int = 0, silence_ms: float = 6.0, lost_at: float | None = None, stall_ms: float = 2.0) -> dict:
+    plant = {"rate_hz": 200.0, "abs_lost_at_s": lost_at, "lateness": {"max_us": 900.0}}
+    return {
+        "frames_rejected": 0,
+        "warning_lamp_frames": lamp,
+        "sensor_silence_max_ms": silence_ms,
+        "controller_latency_us": {"max_us": stall_ms * 1000.0},
+        "nodes": {"plant": plant, "controller": {"watchdog_s": 0.015}},
+    }
+
+
+def test_a_lamp_or_a_fallback_in_a_clean_run_needs_a_stalled_node() -> None:
+    assert clean_run_faults(_clean_row()) == []
+    assert clean_run_faults(_clean_row(lamp=2, silence_ms=31.0)) == []  # the bus saw the plant silent
+    assert clean_run_faults(_clean_row(lost_at=0.7, stall_ms=17.4)) == []  # the controller stalled 3.5 cycles
+    (lamp,) = clean_run_faults(_clean_row(lamp=2, silence_ms=8.5))
+    assert "8.5 ms" in lamp and "15 ms" in lamp
+    (fallback,) = clean_run_faults(_clean_row(lost_at=0.7, stall_ms=9.0))
+    assert "0.7 s" in fallback and "10 ms" in fallback
+    assert clean_run_faults(_clean_row() | {"frames_rejected": 3}) == ["a clean run rejected 3 frames"]
 
 
 def test_a_wrong_case_name_is_one_line_and_exit_2() -> None:

@@ -38,6 +38,7 @@ ROW_FIELDS = (
     "logger_frames_lost",
     "logger_frames",
     "warning_lamp_frames",
+    "sensor_silence_max_ms",
     "controller_latency_us",
     "missed_commands_pct",
     "abs_lost_at_s",
