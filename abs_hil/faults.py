@@ -139,13 +139,15 @@ class _Case:
     dir: Path
     nodes: list[_Node] = field(default_factory=list)
 
-    def start(self, name: str, args: list[str], ready: str | None = None) -> _Node:
+    def start(self, name: str, args: list[str], ready: str | None = None, nice: int = 0) -> _Node:
         out, err = self.dir / f"{name}.json", self.dir / f"{name}.err"
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         with out.open("w") as fo, err.open("w") as fe:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "abs_hil", *args], stdout=fo, stderr=fe, env=env, start_new_session=True
             )
+        if nice:
+            os.setpriority(os.PRIO_PROCESS, proc.pid, nice)
         node = _Node(name, proc, out, err)
         self.nodes.append(node)
         if ready is not None:
@@ -292,7 +294,7 @@ def _drive(run: _Case, recording: Recording) -> dict:
         time.sleep(0.5)  # inside the stop, so that both nodes hear every frame it sends
         args = ["inject", "--on", side_arg(cfg.bus_a), "--send", kind, "--duration", "2.0", "--format", "json"]
         args += (["--messages", messages] if messages else []) + (["--rate", repr(rate)] if rate else [])
-        third = run.start("third_node", [*args, "--seed", str(cfg.seed)], ready="abs-hil inject:")
+        third = run.start("third_node", [*args, "--seed", str(cfg.seed)], ready="abs-hil inject:", nice=THIRD_NODE_NICE)
     second = None
     if case.kill is not None:
         time.sleep(cfg.kill_after_s)
@@ -468,6 +470,11 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
     row["violations"] = violations
     return row
 
+
+#: The third node's niceness. On a bench it is another ECU with a CPU of its own; here it
+#: shares the nodes' cores, and at 5000 frames/s it takes most of one: its CPU time must not
+#: count as the controller's latency. Its rate is measured (``frames_per_s``), not assumed.
+THIRD_NODE_NICE = 19
 
 #: How late the third node replays what it heard (intruder.py's default).
 REPLAY_DELAY_MS = 20.0

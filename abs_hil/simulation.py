@@ -7,6 +7,7 @@ recorded: the state at the period's start with the torque applied just before it
 
 from __future__ import annotations
 
+import operator
 import time
 from array import array
 from dataclasses import dataclass, field
@@ -22,6 +23,9 @@ from plant_emulator.scenario import Scenario
 
 WHEEL_SERIES = ("omega", "slip", "slip_ref", "brake_torque", "command", "fz", "mu")
 SCALAR_SERIES = ("t", "x", "vx", "ax", "yaw_rate", "psi")
+OUTPUT_WHEEL_SERIES = tuple(name for name in WHEEL_SERIES if name != "command")  # the plant's, per wheel
+_scalars_of = operator.attrgetter(*SCALAR_SERIES)
+_wheels_of = operator.attrgetter(*OUTPUT_WHEEL_SERIES)
 
 
 @dataclass(frozen=True)
@@ -120,22 +124,25 @@ class Recorder:
     long realtime run records every cycle."""
 
     def __init__(self) -> None:
-        self._scalars = {name: array("d") for name in SCALAR_SERIES}
-        self._wheels = {name: array("d") for name in WHEEL_SERIES}
+        self._scalar_rows = array("d")  # SCALAR_SERIES, row after row
+        self._wheel_rows = array("d")  # OUTPUT_WHEEL_SERIES, four values each, row after row
+        self._commands = array("d")
         self.rows = 0
 
     def add(self, out: PlantOutputs, command: tuple[float, ...]) -> None:
-        for name, column in self._scalars.items():
-            column.append(getattr(out, name))
-        for name, column in self._wheels.items():
-            column.extend(command if name == "command" else getattr(out, name))
+        self._scalar_rows.extend(_scalars_of(out))
+        omega, slip, slip_ref, brake_torque, fz, mu = _wheels_of(out)
+        self._wheel_rows.extend(omega + slip + slip_ref + brake_torque + fz + mu)  # one extend: each costs ~0.5 us
+        self._commands.extend(command)
         self.rows += 1
 
     def series(self) -> dict[str, np.ndarray]:
-        series = {name: np.array(column, dtype=float) for name, column in self._scalars.items()}
-        for name, column in self._wheels.items():
-            series[name] = np.array(column, dtype=float).reshape(self.rows, 4)
-        return series
+        scalars = np.array(self._scalar_rows, dtype=float).reshape(self.rows, len(SCALAR_SERIES))
+        wheels = np.array(self._wheel_rows, dtype=float).reshape(self.rows, len(OUTPUT_WHEEL_SERIES), 4)
+        series = {name: np.ascontiguousarray(scalars[:, k]) for k, name in enumerate(SCALAR_SERIES)}
+        series |= {name: np.ascontiguousarray(wheels[:, k]) for k, name in enumerate(OUTPUT_WHEEL_SERIES)}
+        series["command"] = np.array(self._commands, dtype=float).reshape(self.rows, 4)
+        return {name: series[name] for name in (*SCALAR_SERIES, *WHEEL_SERIES)}
 
 
 def result_from(

@@ -134,30 +134,60 @@ class HydraulicActuator(Actuator):
     name = "hydraulic"
 
     def __init__(self, params: ActuatorParams, driver_torque: tuple[float, ...] = (0.0,) * 4) -> None:
+        self._state = np.zeros(hy.STATE_SIZE)  # pressure, torque, accumulator volume: hydraulics.STATE_SIZE
         super().__init__(params)
         p = params
         self.gain = (p.brake_gain_front_nm_per_bar,) * 2 + (p.brake_gain_rear_nm_per_bar,) * 2
         self.compliance = (p.caliper_compliance_front_cm3_per_bar,) * 2 + (p.caliper_compliance_rear_cm3_per_bar,) * 2
-        self.master_bar = tuple(hy.master_pressure(d, g) for d, g in zip(driver_torque, self.gain, strict=True))
-        self.pressure = np.zeros(4)  # bar, caliper
-        self.torque = np.zeros(4)  # N m, gain x pressure
-        self.accumulator_cm3 = np.zeros(2)
-        self.modes = [hy.APPLY] * 4  # the valves' state now
-        self._modes = tuple(self.modes)  # the same, as the compiled step takes it
-        # the modulator's constants, in modulator_step's order
-        self._constants = (
-            p.inlet_flow_coeff,
-            p.outlet_flow_coeff,
-            p.accumulator_capacity_cm3,
-            p.accumulator_preload_bar,
-            p.accumulator_stiffness_bar_per_cm3,
-            p.pump_flow_cm3_per_s,
-            p.max_torque_nm,
+        self._params = np.array(  # in hydraulics.PARAMS_SIZE's order
+            [
+                *(hy.master_pressure(d, g) for d, g in zip(driver_torque, self.gain, strict=True)),
+                *self.gain,
+                *self.compliance,
+                p.inlet_flow_coeff,
+                p.outlet_flow_coeff,
+                p.accumulator_capacity_cm3,
+                p.accumulator_preload_bar,
+                p.accumulator_stiffness_bar_per_cm3,
+                p.pump_flow_cm3_per_s,
+                p.max_torque_nm,
+            ]
         )
+        self.modes = [hy.APPLY] * 4  # the valves' state now
+        self._modes = np.array(self.modes, dtype=np.int64)  # the same, as the compiled step takes it
         self._wanted = [hy.APPLY] * 4  # the latest request that has passed the switching delay
+        self._requested = tuple(self._wanted)  # the latest request
         self._pending: deque[tuple[float, tuple[int, ...]]] = deque()
         self._last_switch = [-math.inf] * 4
         self.switches = 0
+
+    @property
+    def pressure(self) -> np.ndarray:
+        """Caliper pressure [bar] per wheel (a view of the state)."""
+        return self._state[hy.PRESSURE : hy.PRESSURE + 4]
+
+    @property
+    def torque(self) -> np.ndarray:  # type: ignore[override]
+        """Brake torque [N m] per wheel, gain x pressure (a view of the state)."""
+        return self._state[hy.TORQUE : hy.TORQUE + 4]
+
+    @torque.setter
+    def torque(self, torque_nm: list[float]) -> None:
+        self._state[hy.TORQUE : hy.TORQUE + 4] = torque_nm
+
+    @property
+    def accumulator_cm3(self) -> np.ndarray:
+        """Fluid in each circuit's low-pressure accumulator [cm^3] (a view of the state)."""
+        return self._state[hy.ACCUMULATOR : hy.ACCUMULATOR + 2]
+
+    @property
+    def master_bar(self) -> tuple[float, ...]:
+        """Master cylinder pressure [bar] per wheel, as the driver's demand sets it."""
+        return tuple(self._params[hy.MASTER : hy.MASTER + 4].tolist())
+
+    @master_bar.setter
+    def master_bar(self, bar: tuple[float, ...]) -> None:
+        self._params[hy.MASTER : hy.MASTER + 4] = bar
 
     @property
     def takes_valves(self) -> bool:
@@ -167,7 +197,10 @@ class HydraulicActuator(Actuator):
         raise ValueError("the hydraulic actuator is driven by valve modes: use a valve output (--output valve)")
 
     def command_valves(self, t: float, modes: tuple[int, ...]) -> None:
-        self._pending.append((t + self.params.valve_delay_s, tuple(modes)))
+        modes = tuple(modes)
+        if modes != self._requested:  # a repeated request would change nothing when it came due
+            self._pending.append((t + self.params.valve_delay_s, modes))
+            self._requested = modes
 
     def base_braking(self, t: float, driver_torque: tuple[float, ...]) -> None:
         """ABS off: the valves fall back to their rest state, inlet open, outlet closed."""
@@ -181,23 +214,31 @@ class HydraulicActuator(Actuator):
                 self.modes[i] = wanted
                 self._last_switch[i] = t
                 self.switches += 1
-        self._modes = tuple(self.modes)
+        self._modes[:] = self.modes
 
     def advance(self, t: float, h: float) -> tuple[float, ...]:
         pending = self._pending
         if (pending and pending[0][0] <= t) or self._wanted != self.modes:
             self._switch_valves(t)
-        return hy.modulator_step(
-            self.pressure,
-            self.accumulator_cm3,
-            self.torque,
-            self._modes,
-            self.master_bar,
-            self.gain,
-            self.compliance,
-            *self._constants,
-            h,
-        )
+        return hy.modulator_step(self._state, self._modes, self._params, h)
+
+    def advance_steps(self, t: float, h: float, n: int) -> float:
+        """``n`` steps of h [s] from t, exactly as ``n`` calls of ``advance`` would make them,
+        with the steps between two possible valve switches in one compiled call (for a
+        model whose applied torque is not needed step by step); returns the time after."""
+        while n > 0:
+            pending = self._pending
+            if (pending and pending[0][0] <= t) or self._wanted != self.modes:
+                self._switch_valves(t)
+            k, t_next = 1, t + h
+            if self._wanted == self.modes:  # only a request coming due can switch a valve
+                due = pending[0][0] if pending else math.inf
+                while k < n and t_next < due:
+                    k += 1
+                    t_next += h
+            hy.modulator_steps(self._state, self._modes, self._params, h, k)
+            t, n = t_next, n - k
+        return t
 
 
 ACTUATORS: dict[str, type[Actuator]] = {cls.name: cls for cls in (IdealActuator, LagActuator, HydraulicActuator)}

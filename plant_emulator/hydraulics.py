@@ -56,44 +56,48 @@ def master_pressure(driver_torque_nm: float, brake_gain_nm_per_bar: float) -> fl
 CIRCUIT = (0, 1, 1, 0)
 
 
+#: The modulator's state vector: caliper pressure [bar] FL..RR, brake torque [N m] FL..RR,
+#: accumulator volume [cm^3] per circuit. One array, so that the compiled step takes few
+#: arguments: numba's dispatch costs about 0.1 us per argument, more than the step itself.
+PRESSURE, TORQUE, ACCUMULATOR, STATE_SIZE = 0, 4, 8, 10
+#: Its parameter vector: master cylinder pressure [bar], brake gain [N m/bar] and caliper
+#: compliance [cm^3/bar] per wheel, then inlet and outlet flow coefficients
+#: [cm^3/(s sqrt(bar))], accumulator capacity [cm^3], preload [bar] and stiffness
+#: [bar/cm^3], return pump flow [cm^3/s] and the caliper's torque limit [N m].
+MASTER, GAIN, COMPLIANCE = 0, 4, 8
+INLET, OUTLET, ACC_CAPACITY, ACC_PRELOAD, ACC_STIFFNESS, PUMP_FLOW, MAX_TORQUE = range(12, 19)
+PARAMS_SIZE = 19
+
+
 @compiled
-def modulator_step(
-    pressure: np.ndarray,
-    accumulator: np.ndarray,
-    torque: np.ndarray,
-    modes: tuple[int, int, int, int],
-    master_bar: tuple[float, float, float, float],
-    gain: tuple[float, float, float, float],
-    compliance: tuple[float, float, float, float],
-    inlet_coeff: float,
-    outlet_coeff: float,
-    accumulator_capacity_cm3: float,
-    accumulator_preload_bar: float,
-    accumulator_stiffness_bar_per_cm3: float,
-    pump_flow_cm3_per_s: float,
-    max_torque_nm: float,
-    h: float,
-) -> tuple[float, float, float, float]:
-    """One step h [s] of the four calipers and two accumulators under the given valve modes,
-    in place (pressure [bar], accumulator [cm^3], torque = gain x pressure clipped to
-    [0, max_torque] [N m]); returns the torque applied over the step (trapezoid)."""
+def modulator_step(state: np.ndarray, modes: np.ndarray, params: np.ndarray, h: float) -> tuple[float, ...]:
+    """One step h [s] of the four calipers and two accumulators under the valve modes (an
+    integer array), in place on ``state`` (torque = gain x pressure clipped to
+    [0, max_torque]); returns the torque applied over the step (trapezoid) [N m]."""
     applied = np.empty(4)
     for i in range(4):
-        c, pc, before = compliance[i], pressure[i], torque[i]
+        c, pc, before = params[COMPLIANCE + i], state[PRESSURE + i], state[TORQUE + i]
         if modes[i] == APPLY:
-            pc = pressure_through_orifice(pc, master_bar[i], inlet_coeff, c, h)
+            pc = pressure_through_orifice(pc, params[MASTER + i], params[INLET], c, h)
         elif modes[i] == DUMP:
-            k = CIRCUIT[i]
-            room = accumulator_capacity_cm3 - accumulator[k]
-            p_acc = accumulator_pressure(accumulator[k], accumulator_preload_bar, accumulator_stiffness_bar_per_cm3)
+            k = ACCUMULATOR + CIRCUIT[i]
+            room = params[ACC_CAPACITY] - state[k]
+            p_acc = accumulator_pressure(state[k], params[ACC_PRELOAD], params[ACC_STIFFNESS])
             if pc > p_acc and room > 0.0:
-                new = pressure_through_orifice(pc, p_acc, outlet_coeff, c, h)
+                new = pressure_through_orifice(pc, p_acc, params[OUTLET], c, h)
                 new = max(new, pc - room / c)  # a full accumulator takes no more
-                accumulator[k] += c * (pc - new)
+                state[k] += c * (pc - new)
                 pc = new
-        pressure[i] = pc
-        torque[i] = min(max(gain[i] * pc, 0.0), max_torque_nm)
-        applied[i] = 0.5 * (before + torque[i])
-    for k in range(2):
-        accumulator[k] = max(0.0, accumulator[k] - pump_flow_cm3_per_s * h)
+        state[PRESSURE + i] = pc
+        state[TORQUE + i] = min(max(params[GAIN + i] * pc, 0.0), params[MAX_TORQUE])
+        applied[i] = 0.5 * (before + state[TORQUE + i])
+    for k in range(ACCUMULATOR, ACCUMULATOR + 2):
+        state[k] = max(0.0, state[k] - params[PUMP_FLOW] * h)
     return applied[0], applied[1], applied[2], applied[3]
+
+
+@compiled
+def modulator_steps(state: np.ndarray, modes: np.ndarray, params: np.ndarray, h: float, n: int) -> None:
+    """``n`` steps of ``modulator_step`` under the same valve modes, in one call."""
+    for _ in range(n):
+        modulator_step(state, modes, params, h)

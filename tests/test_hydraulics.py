@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import math
+import random
 import threading
 from pathlib import Path
 
@@ -109,6 +110,27 @@ def test_switching_delay_and_minimum_on_time() -> None:
     advance(a, t2, 0.004)
     assert a.modes == [hy.APPLY] * 4
     assert a.switches == 8
+
+
+@pytest.mark.parametrize("n", [2, 7])
+def test_steps_in_one_call_are_the_steps_one_by_one(n: int) -> None:
+    rng = random.Random(n)
+    one_by_one, batched = actuator(), actuator()
+    t_one = t_batched = 0.0
+    h = 0.001 / n
+    for cycle in range(1500):  # 1.5 s of random requests, one per 1 ms cycle, often repeated
+        if cycle % rng.choice((1, 3, 9)) == 0:
+            modes = tuple(rng.choice((hy.APPLY, hy.HOLD, hy.DUMP)) for _ in range(4))
+        one_by_one.command_valves(t_one, modes)
+        batched.command_valves(t_batched, modes)
+        for _ in range(n):
+            one_by_one.advance(t_one, h)
+            t_one += h
+        t_batched = batched.advance_steps(t_batched, h, n)
+        assert t_batched == t_one and batched.modes == one_by_one.modes
+        assert batched.pressure.tolist() == one_by_one.pressure.tolist()
+    assert batched.switches == one_by_one.switches > 100
+    assert batched.accumulator_cm3.tolist() == one_by_one.accumulator_cm3.tolist()
 
 
 def test_a_torque_command_to_the_hydraulic_actuator_is_refused() -> None:

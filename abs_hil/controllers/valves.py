@@ -38,9 +38,7 @@ class PressureEstimate:
             self._driver_torque = driver_torque
         model.command_valves(self._t, modes)
         n = max(1, round(dt_s / MODEL_STEP_S))
-        for _ in range(n):
-            model.advance(self._t, dt_s / n)
-            self._t += dt_s / n
+        self._t = model.advance_steps(self._t, dt_s / n, n)
 
     @property
     def pressure(self) -> tuple[float, ...]:
@@ -86,5 +84,6 @@ class ValveOutput(Controller):
             self._since[i] += c.control_period_s
         self.modes = tuple(modes)
         self.estimate.advance(self.modes, m.driver_torque, c.control_period_s)
-        self.inner.applied(self.estimate.torque)  # its observer must see what the valves deliver
-        return BrakeCommand(self.estimate.torque, self.modes)  # type: ignore[arg-type]
+        torque = self.estimate.torque
+        self.inner.applied(torque)  # its observer must see what the valves deliver
+        return BrakeCommand(torque, self.modes)
