@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from abs_hil.controllers import make_controller
-from abs_hil.controllers.rule_based import load_rule_params, valve_rule
+from abs_hil.controllers.rule_based import load_rule_params, rule_vector, valve_rule
 from abs_hil.runner import run_in_threads
 from abs_hil.service import ServiceConfig
 from abs_hil.simulation import RunConfig, controller_config, default_gains, simulate
@@ -165,9 +165,12 @@ def test_the_valve_output_estimate_tracks_the_plant_it_never_reads() -> None:
 def test_rule_parameters_come_from_one_yaml_and_bad_ones_are_one_line(tmp_path: Path) -> None:
     params = load_rule_params()
     assert 0.0 < params.slip_hold < params.slip_dump < 0.3
-    assert valve_rule(params.slip_dump + 0.01, 0.0, params) == hy.DUMP
-    assert valve_rule((params.slip_hold + params.slip_dump) / 2, 0.0, params) == hy.HOLD
-    assert valve_rule(0.02, 0.0, params) == hy.APPLY
+    rules = rule_vector(params, controller_config(load_scenario("high_mu"), RunConfig(), (0.0, 0.0)))
+    assert valve_rule(params.slip_dump + 0.01, 0.0, rules) == hy.DUMP
+    assert valve_rule((params.slip_hold + params.slip_dump) / 2, 0.0, rules) == hy.HOLD
+    assert valve_rule(0.02, 0.0, rules) == hy.APPLY
+    assert valve_rule(params.slip_hold + 0.01, params.decel_threshold_mps2 - 1.0, rules) == hy.DUMP  # -a
+    assert valve_rule(0.02, params.accel_threshold_mps2 + 1.0, rules) == hy.HOLD  # +a
     bad = tmp_path / "bad.yaml"
     bad.write_text("slip_hold: 0.1\nslip_dmp: 0.2\n")
     with pytest.raises(ValueError, match="slip_dmp: unknown key") as exc:

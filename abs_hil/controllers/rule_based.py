@@ -14,12 +14,14 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from abs_hil.controllers.axles import front_allowance_nm
-from abs_hil.controllers.base import BrakeCommand, Controller, Measurement
+from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
 from abs_hil.controllers.valves import PressureEstimate
 from plant_emulator import hydraulics as hy
+from plant_emulator.compiled import compiled
 
 DEFAULT_PARAMS = Path(__file__).with_name("rule_based.yaml")
 
@@ -56,21 +58,101 @@ def load_rule_params(path: str | Path | None = None) -> RuleParams:
     return RuleParams(**{k: float(v) for k, v in raw.items()})
 
 
+#: The rule vector the compiled logic takes: RuleParams' thresholds and timing in field
+#: order, then the acceleration filter's gain per period, r_eff [m] and the period [s].
+SLIP_HOLD, SLIP_DUMP, DECEL, ACCEL, REAPPLY_FRACTION, REAPPLY_APPLY, REAPPLY_HOLD, FILTER_GAIN, R_EFF, DT = range(10)
+#: ... and the axle coordination's: yaw moment limitation and select-low on (1) or off (0),
+#: the valve deadband [bar].
+YAW_LIMIT, SELECT_LOW, DEADBAND = range(10, 13)
+#: Per-wheel memory, one row a wheel: the filtered wheel acceleration [m/s^2], the last
+#: wheel speed [rad/s] (nan before the first), time into the stepped re-apply [s], the
+#: pressure where the last dump began [bar] (nan: none yet), the mode commanded last.
+ACCEL_FILTERED, OMEGA_PREV, PULSE_T, LOCK_BAR, MODE = range(5)
+
+
+def rule_vector(p: RuleParams, config: ControllerConfig) -> np.ndarray:
+    """The parameters as the compiled logic takes them (one array: few arguments to pass)."""
+    c = config
+    filter_gain = -math.expm1(-c.control_period_s / p.derivative_filter_s)  # first-order filter, exact per period
+    thresholds = dataclasses.astuple(p)[: REAPPLY_HOLD + 1]
+    axles = (float(c.yaw_moment_limit), float(c.select_low_rear), c.valve_deadband_bar)
+    return np.array([*thresholds, filter_gain, c.r_eff_m, c.control_period_s, *axles], dtype=float)
+
+
+@compiled
 def wheel_deceleration(omega: float, omega_prev: float, r_eff_m: float, dt_s: float) -> float:
     """Circumferential wheel acceleration r dw/dt [m/s^2] (negative when braking). The logic
     uses it relative to the vehicle's deceleration, so that one threshold serves every mu."""
     return r_eff_m * (omega - omega_prev) / dt_s
 
 
-def valve_rule(slip: float, accel: float, p: RuleParams) -> int:
+@compiled
+def valve_rule(slip: float, accel: float, rules: np.ndarray) -> int:
     """The threshold rules, in order (slip positive here: 0.1 = 10 %; accel relative to the
     vehicle): dump beyond the dump slip, or on -a above the hold slip; hold while the wheel
     re-accelerates beyond +a, or above the hold slip; apply otherwise."""
-    if slip > p.slip_dump or (accel < p.decel_threshold_mps2 and slip > p.slip_hold):
+    if slip > rules[SLIP_DUMP] or (accel < rules[DECEL] and slip > rules[SLIP_HOLD]):
         return hy.DUMP
-    if accel > p.accel_threshold_mps2 or slip > p.slip_hold:
+    if accel > rules[ACCEL] or slip > rules[SLIP_HOLD]:
         return hy.HOLD
     return hy.APPLY
+
+
+@compiled
+def coordinate_axle_modes(modes: np.ndarray, pressure: np.ndarray, allowance_bar: float, rules: np.ndarray) -> None:
+    """Axle coordination in valve modes (see controllers/axles.py), in place: the high-mu
+    front wheel may not build pressure past the low one's plus the allowance (hold, or dump
+    beyond the deadband); with select-low the rear wheel nearer to locking sets both
+    (dump > hold > apply)."""
+    if rules[YAW_LIMIT]:
+        cap = min(pressure[0], pressure[1]) + allowance_bar
+        for i in range(2):
+            if pressure[i] > cap:
+                modes[i] = max(modes[i], hy.HOLD if pressure[i] < cap + rules[DEADBAND] else hy.DUMP)
+    if rules[SELECT_LOW]:
+        modes[2] = modes[3] = max(modes[2], modes[3])
+
+
+@compiled
+def rule_modes(
+    memory: np.ndarray,
+    omega: tuple[float, ...],
+    v_ref: float,
+    a_ref: float,
+    pressure: np.ndarray,
+    allowance_bar: float,
+    rules: np.ndarray,
+) -> tuple[int, int, int, int]:
+    """One period of the logic: the valve mode of each wheel from its slip and filtered
+    acceleration; with pressure memory, a dump remembers where it began, and re-apply near
+    that pressure goes in steps; then the axles are coordinated. Updates ``memory``."""
+    dt, r_eff = rules[DT], rules[R_EFF]
+    omega_v = v_ref / r_eff
+    modes = np.empty(4, dtype=np.int64)
+    for i in range(4):
+        row = memory[i]
+        if not math.isnan(row[OMEGA_PREV]):
+            raw = wheel_deceleration(omega[i], row[OMEGA_PREV], r_eff, dt) - a_ref
+            row[ACCEL_FILTERED] += (raw - row[ACCEL_FILTERED]) * rules[FILTER_GAIN]
+        row[OMEGA_PREV] = omega[i]
+        slip = (omega_v - omega[i]) / omega_v if omega_v > 0.0 else 0.0
+        mode = valve_rule(slip, row[ACCEL_FILTERED], rules)
+        if mode == hy.DUMP and row[MODE] != hy.DUMP:
+            row[LOCK_BAR] = pressure[i]
+        elif (
+            mode == hy.APPLY
+            and not math.isnan(row[LOCK_BAR])
+            and pressure[i] >= rules[REAPPLY_FRACTION] * row[LOCK_BAR]
+        ):
+            # near the remembered lock-up level: re-apply in steps
+            into = row[PULSE_T] % (rules[REAPPLY_APPLY] + rules[REAPPLY_HOLD])
+            mode = hy.APPLY if into < rules[REAPPLY_APPLY] - 1e-12 else hy.HOLD
+            row[PULSE_T] += dt
+        modes[i] = mode
+    coordinate_axle_modes(modes, pressure, allowance_bar, rules)
+    for i in range(4):
+        memory[i, MODE] = modes[i]
+    return modes[0], modes[1], modes[2], modes[3]
 
 
 class RuleBased(Controller):
@@ -81,47 +163,18 @@ class RuleBased(Controller):
     name = "rule-based"
 
     def reset(self) -> None:
-        self.params = load_rule_params(self.config.rule_params)
-        self.estimate = PressureEstimate(self.config)
-        self.modes = [hy.APPLY] * 4
-        self._accel = [0.0] * 4
-        self._omega_prev: list[float | None] = [None] * 4
-        self._pulse_t = [0.0] * 4  # s into the stepped re-apply pattern
-        self._lock_bar: list[float | None] = [None] * 4  # pressure memory: where the last dump began
+        c = self.config
+        self.params = load_rule_params(c.rule_params)
+        self._rules = rule_vector(self.params, c)
+        self.estimate = PressureEstimate(c)
+        self._memory = np.zeros((4, 5))
+        self._memory[:, OMEGA_PREV] = self._memory[:, LOCK_BAR] = math.nan
+        self._memory[:, MODE] = hy.APPLY
 
     def step(self, m: Measurement) -> BrakeCommand:
-        c, p = self.config, self.params
-        dt = c.control_period_s
-        filt = -math.expm1(-dt / p.derivative_filter_s)
-        omega_v = m.v_ref / c.r_eff_m
-        pressure = self.estimate.pressure
-        modes = []
-        for i in range(4):
-            prev = self._omega_prev[i]
-            if prev is not None:
-                raw = wheel_deceleration(m.omega[i], prev, c.r_eff_m, dt) - m.a_ref
-                self._accel[i] += (raw - self._accel[i]) * filt
-            self._omega_prev[i] = m.omega[i]
-            slip = (omega_v - m.omega[i]) / omega_v if omega_v > 0.0 else 0.0
-            mode = valve_rule(slip, self._accel[i], p)
-            memory = self._lock_bar[i]
-            if mode == hy.DUMP and self.modes[i] != hy.DUMP:
-                self._lock_bar[i] = pressure[i]
-            elif mode == hy.APPLY and memory is not None and pressure[i] >= p.reapply_fast_fraction * memory:
-                # near the remembered lock-up level: re-apply in steps
-                into = self._pulse_t[i] % (p.reapply_apply_s + p.reapply_hold_s)
-                mode = hy.APPLY if into < p.reapply_apply_s - 1e-12 else hy.HOLD
-                self._pulse_t[i] += dt
-            modes.append(mode)
-        if c.yaw_moment_limit:  # the high-mu front wheel may not build pressure past the allowance
-            gain = self.estimate.gain[0]
-            cap = min(pressure[0], pressure[1]) + front_allowance_nm(m.t, c) / gain
-            for i in (0, 1):
-                if pressure[i] > cap:
-                    modes[i] = max(modes[i], hy.HOLD if pressure[i] < cap + c.valve_deadband_bar else hy.DUMP)
-        if c.select_low_rear:  # the rear wheel nearer to locking sets both: dump > hold > apply
-            modes[2] = modes[3] = max(modes[2], modes[3])
-        self.modes = modes
-        out = tuple(modes)
-        self.estimate.advance(out, m.driver_torque, dt)
-        return BrakeCommand(self.estimate.torque, out)  # type: ignore[arg-type]
+        c = self.config
+        allowance_bar = front_allowance_nm(m.t, c) / self.estimate.gain[0]
+        pressure = self.estimate.model.pressure
+        modes = rule_modes(self._memory, m.omega, m.v_ref, m.a_ref, pressure, allowance_bar, self._rules)
+        self.estimate.advance(modes, m.driver_torque, c.control_period_s)
+        return BrakeCommand(self.estimate.torque, modes)  # type: ignore[arg-type]
