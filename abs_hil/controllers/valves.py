@@ -12,9 +12,12 @@ full and zero pressure in turn, which no valve-driven caliper can follow.
 
 from __future__ import annotations
 
+import numpy as np
+
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
 from plant_emulator import hydraulics as hy
 from plant_emulator.actuators import HydraulicActuator
+from plant_emulator.compiled import compiled
 
 #: The estimate is integrated at this step within a control period.
 MODEL_STEP_S = 0.0005
@@ -49,10 +52,37 @@ class PressureEstimate:
         return tuple(self.model.torque.tolist())  # type: ignore[return-value]
 
 
+#: The valve output's parameter vector: brake gain per wheel [N m/bar], the deadband [bar],
+#: the minimum time in a mode [s] and the control period [s].
+GAIN, DEADBAND, MIN_MODE, PERIOD = 0, 4, 5, 6
+#: Its memory, one row each: per wheel the time in the current mode [s], and that mode.
+SINCE, MODE = 0, 1
+
+
+@compiled
 def valve_mode(pressure_demand_bar: float, pressure_estimate_bar: float, deadband_bar: float) -> int:
     """Apply, hold or dump to bring the estimate to the demand, holding within the deadband."""
     error = pressure_demand_bar - pressure_estimate_bar
     return hy.APPLY if error > deadband_bar else (hy.DUMP if error < -deadband_bar else hy.HOLD)
+
+
+@compiled
+def valve_output_modes(
+    demand_nm: tuple[float, ...], pressure_bar: np.ndarray, memory: np.ndarray, params: np.ndarray
+) -> tuple[int, int, int, int]:
+    """Each wheel's mode for the torque demand against the pressure estimate; a mode is
+    kept until it has lasted the minimum time. Updates ``memory``."""
+    modes = np.empty(4, dtype=np.int64)
+    for i in range(4):
+        wanted = valve_mode(demand_nm[i] / params[GAIN + i], pressure_bar[i], params[DEADBAND])
+        if wanted != memory[MODE, i] and memory[SINCE, i] >= params[MIN_MODE] - 1e-12:
+            memory[SINCE, i] = 0.0
+        else:
+            wanted = int(memory[MODE, i])
+        modes[i] = wanted
+        memory[MODE, i] = wanted
+        memory[SINCE, i] += params[PERIOD]
+    return modes[0], modes[1], modes[2], modes[3]
 
 
 class ValveOutput(Controller):
@@ -64,26 +94,18 @@ class ValveOutput(Controller):
         super().__init__(config)
 
     def reset(self) -> None:
+        c = self.config
         self.inner.reset()
-        self.estimate = PressureEstimate(self.config)
-        self.modes = (hy.APPLY,) * 4
-        self._since = [0.0] * 4  # s in the current mode
+        self.estimate = PressureEstimate(c)
+        self._params = np.array([*self.estimate.gain, c.valve_deadband_bar, c.valve_min_mode_s, c.control_period_s])
+        self._memory = np.zeros((2, 4))
+        self._memory[MODE] = hy.APPLY
 
     def step(self, m: Measurement) -> BrakeCommand:
         c = self.config
         demand = self.inner.step(m).brake_torque
-        p_hat = self.estimate.pressure
-        modes = []
-        for i in range(4):
-            wanted = valve_mode(demand[i] / self.estimate.gain[i], p_hat[i], c.valve_deadband_bar)
-            if wanted != self.modes[i] and self._since[i] >= c.valve_min_mode_s - 1e-12:
-                self._since[i] = 0.0
-            else:
-                wanted = self.modes[i]
-            modes.append(wanted)
-            self._since[i] += c.control_period_s
-        self.modes = tuple(modes)
-        self.estimate.advance(self.modes, m.driver_torque, c.control_period_s)
+        modes = valve_output_modes(demand, self.estimate.model.pressure, self._memory, self._params)
+        self.estimate.advance(modes, m.driver_torque, c.control_period_s)
         torque = self.estimate.torque
         self.inner.applied(torque)  # its observer must see what the valves deliver
-        return BrakeCommand(torque, self.modes)
+        return BrakeCommand(torque, modes)
