@@ -17,6 +17,10 @@ no valid command for ``command_timeout_s`` it falls back to base braking (the dr
 torque, no ABS), as a car with ABS off does, says so in PlantStatus and in its summary,
 and resumes ABS once valid commands have come ``resume_cycles`` cycles in a row: a loop
 that only now and then answers in time is not handed the brakes one cycle at a time.
+Each further fallback in a stop doubles the cycles a resume needs, up to
+``resume_backoff_s`` of them: a loop that keeps failing hands the brakes to ABS and takes
+them back, and every such swap costs braking (the controller must first release a locked
+wheel), so it must prove itself longer each time.
 """
 
 from __future__ import annotations
@@ -55,6 +59,7 @@ class PlantNodeConfig:
     command_timeout_s: float = 0.01  # realtime: no valid command this long -> base braking
     max_command_age: int | None = 0  # realtime: discard a command answering a cycle older than this
     resume_cycles: int = 3  # after a fallback: consecutive cycles with a valid command before ABS resumes
+    resume_backoff_s: float = 0.1  # each further fallback doubles resume_cycles, up to this long; 0: never
     spin_s: float = 0.0  # realtime: poll, not sleep, this long after publishing (the command is due); 0: never
     command_deadline: float | None = 0.8  # realtime: a command must arrive within this part of the cycle
     lockstep_timeout_s: float = 1.0  # lockstep: wait this long for a cycle's command
@@ -207,11 +212,19 @@ class PlantNode:
             if frame is not None:
                 self._handle(frame, None)
 
+    def _resume_needed(self) -> int:
+        """Cycles in a row with a valid command before ABS resumes: ``resume_cycles`` after the
+        stop's first fallback, doubled after each further one, up to ``resume_backoff_s``
+        (a debounce that heals slower than it trips, as an ECU's fault debouncing does)."""
+        first = self.cfg.resume_cycles
+        cap = max(first, round(self.cfg.resume_backoff_s / self.period))
+        return min(first << min(max(self.fallback_episodes - 1, 0), 30), cap)
+
     def _apply(self, sim_t: float) -> None:
         """Choose the torque for the coming period: the latest valid command, or base braking."""
         if self._fresh:
             self._fresh_in_a_row += 1
-            if self.base_braking and self._fresh_in_a_row >= self.cfg.resume_cycles:
+            if self.base_braking and self._fresh_in_a_row >= self._resume_needed():
                 self.base_braking = False
                 if self.abs_regained_at_s is None:
                     self.abs_regained_at_s = round(sim_t, 4)  # the first recovery, after the first loss

@@ -248,31 +248,53 @@ def test_one_service_serves_run_after_run() -> None:
     assert results[0].kpis.ise == results[1].kpis.ise
 
 
+def _cycle(node: PlantNode, codec: c.Codec, answered: bool) -> bool:
+    """One realtime cycle by hand: publish, maybe receive its command, choose the torque;
+    True if ABS has the brakes."""
+    node._counter = (node._counter + 1) % 16
+    node._published_at = time.time()
+    if answered:
+        assert node._handle(c.torque_command_frame(codec, node._counter, BrakeCommand((900.0,) * 4)), None)
+    node._apply(0.0)
+    return not node.base_braking
+
+
+def _fall_back(node: PlantNode, codec: c.Codec) -> None:
+    time.sleep(0.02)  # longer than the 10 ms command timeout
+    assert not _cycle(node, codec, False)
+
+
 def test_after_a_fallback_abs_resumes_only_on_valid_commands_three_cycles_in_a_row() -> None:
     """A loop that answers in time only now and then (jitter at the cycle boundary) is not
     handed the brakes for one cycle at a time."""
     bus = open_bus(BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}"))
     node = PlantNode(bus, scenario("high_mu"), PlantNodeConfig(mode="realtime", rate_hz=200.0))
     codec = c.Codec()
-
-    def cycle(answered: bool) -> bool:
-        """One cycle: publish, maybe receive its command, choose the torque; True if ABS."""
-        node._counter = (node._counter + 1) % 16
-        node._published_at = time.time()
-        if answered:
-            assert node._handle(c.torque_command_frame(codec, node._counter, BrakeCommand((900.0,) * 4)), None)
-        node._apply(0.0)
-        return not node.base_braking
-
     try:
-        assert cycle(True)
-        time.sleep(0.02)  # longer than the 10 ms command timeout
-        assert not cycle(False) and node.fallback_episodes == 1
-        assert [cycle(a) for a in (True, True, False, True, True, False)] == [False] * 6
-        assert [cycle(True) for _ in range(4)] == [False, False, True, True]
+        assert _cycle(node, codec, True)
+        _fall_back(node, codec)
+        assert node.fallback_episodes == 1
+        assert [_cycle(node, codec, a) for a in (True, True, False, True, True, False)] == [False] * 6
+        assert [_cycle(node, codec, True) for _ in range(4)] == [False, False, True, True]
         assert node._command == (900.0,) * 4 and node.fallback_episodes == 1
     finally:
         bus.shutdown()
+
+
+def test_each_further_fallback_in_a_stop_doubles_the_cycles_a_resume_needs() -> None:
+    """3, 6, 12, then capped at --resume-backoff (0.1 s: 20 cycles at 200 Hz); 0 turns it off."""
+    codec = c.Codec()
+    for backoff_s, needed in ((0.1, [3, 6, 12, 20, 20]), (0.0, [3, 3, 3])):
+        bus = open_bus(BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}"))
+        cfg = PlantNodeConfig(mode="realtime", rate_hz=200.0, resume_backoff_s=backoff_s)
+        node = PlantNode(bus, scenario("high_mu"), cfg)
+        try:
+            for episode, cycles in enumerate(needed, start=1):
+                _fall_back(node, codec)
+                resumed = [_cycle(node, codec, True) for _ in range(cycles)]
+                assert node.fallback_episodes == episode and resumed == [False] * (cycles - 1) + [True]
+        finally:
+            bus.shutdown()
 
 
 def test_a_stall_slips_the_realtime_schedule_instead_of_bursting_steps() -> None:

@@ -91,6 +91,7 @@ def plant_config(
         command_timeout_s=args.command_timeout,
         max_command_age=args.max_command_age,
         resume_cycles=args.resume_cycles,
+        resume_backoff_s=args.resume_backoff,
         command_deadline=args.command_deadline,
         spin_s=args.spin * 1e-6,
         wait_controller_s=args.wait_controller,
@@ -131,7 +132,7 @@ def cycle_fraction(text: str) -> float | None:
 
 
 def add_plant_node_arguments(parser: argparse.ArgumentParser) -> None:
-    from abs_hil.cli.common import positive_float, positive_int
+    from abs_hil.cli.common import non_negative_float, positive_float, positive_int
 
     parser.add_argument(
         "--mode",
@@ -169,6 +170,14 @@ def add_plant_node_arguments(parser: argparse.ArgumentParser) -> None:
         default=3,
         metavar="N",
         help="after a fallback to base braking, resume ABS once N cycles in a row brought a valid command (default 3)",
+    )
+    parser.add_argument(
+        "--resume-backoff",
+        type=non_negative_float,
+        default=0.1,
+        metavar="S",
+        help="each further fallback in a stop doubles --resume-cycles, up to S seconds of cycles (default 0.1; "
+        "0: never)",
     )
     parser.add_argument(
         "--wait-controller",

@@ -174,7 +174,7 @@ class RuleBased(Controller):
     def step(self, m: Measurement) -> BrakeCommand:
         c = self.config
         allowance_bar = front_allowance_nm(m.t, c) / self.estimate.gain[0]
-        pressure = self.estimate.model.pressure
+        pressure = self.estimate.pressure
         modes = rule_modes(self._memory, m.omega, m.v_ref, m.a_ref, pressure, allowance_bar, self._rules)
         self.estimate.advance(modes, m.driver_torque, c.control_period_s)
         return BrakeCommand(self.estimate.torque, modes)  # type: ignore[arg-type]

@@ -44,8 +44,9 @@ class PressureEstimate:
         self._t = model.advance_steps(self._t, dt_s / n, n)
 
     @property
-    def pressure(self) -> tuple[float, ...]:
-        return tuple(self.model.pressure.tolist())
+    def pressure(self) -> np.ndarray:
+        """The estimated caliper pressures [bar] (the model's own array: read, do not write)."""
+        return self.model.pressure
 
     @property
     def torque(self) -> tuple[float, float, float, float]:
@@ -104,7 +105,7 @@ class ValveOutput(Controller):
     def step(self, m: Measurement) -> BrakeCommand:
         c = self.config
         demand = self.inner.step(m).brake_torque
-        modes = valve_output_modes(demand, self.estimate.model.pressure, self._memory, self._params)
+        modes = valve_output_modes(demand, self.estimate.pressure, self._memory, self._params)
         self.estimate.advance(modes, m.driver_torque, c.control_period_s)
         torque = self.estimate.torque
         self.inner.applied(torque)  # its observer must see what the valves deliver
