@@ -9,7 +9,10 @@ the high-mu side harder and yaw the car towards it.
 
 from __future__ import annotations
 
+import numpy as np
+
 from abs_hil.controllers.base import ControllerConfig
+from plant_emulator.compiled import compiled
 
 
 def front_allowance_nm(t_s: float, config: ControllerConfig) -> float:
@@ -17,12 +20,12 @@ def front_allowance_nm(t_s: float, config: ControllerConfig) -> float:
     return config.yaw_diff_start_nm + config.yaw_diff_rate_nm_per_s * t_s
 
 
-def coordinate_axles(torque: list[float], t_s: float, config: ControllerConfig) -> list[float]:
-    """The torques with the front difference limited and, if chosen, select-low at the rear."""
-    out = list(torque)
-    if config.yaw_moment_limit:
-        cap = min(out[0], out[1]) + front_allowance_nm(t_s, config)
-        out[0], out[1] = min(out[0], cap), min(out[1], cap)
-    if config.select_low_rear:
-        out[2] = out[3] = min(out[2], out[3])
-    return out
+@compiled
+def coordinate_axle_torques(torque_nm: np.ndarray, allowance_nm: float, yaw_limit: bool, select_low: bool) -> None:
+    """The torques, in place, with the front difference limited to the allowance and, if
+    chosen, select-low at the rear."""
+    if yaw_limit:
+        cap = min(torque_nm[0], torque_nm[1]) + allowance_nm
+        torque_nm[0], torque_nm[1] = min(torque_nm[0], cap), min(torque_nm[1], cap)
+    if select_low:
+        torque_nm[2] = torque_nm[3] = min(torque_nm[2], torque_nm[3])

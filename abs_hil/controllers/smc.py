@@ -8,8 +8,8 @@ import math
 
 import numpy as np
 
-from abs_hil.controllers.axles import coordinate_axles
-from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
+from abs_hil.controllers.axles import coordinate_axle_torques, front_allowance_nm
+from abs_hil.controllers.base import BrakeCommand, Controller, Measurement
 from plant_emulator.compiled import compiled
 from plant_emulator.tire import reference_slip_eq38, tire_force_x
 
@@ -72,24 +72,30 @@ def disturbance_torque(d_hat: float, omega_v: float, j: float) -> float:
 SLIP_REF_PREV, SLIP_PREV, TORQUE_PREV, D_HAT = range(4)
 
 
+#: The SMC parameter vector: wheel inertia J [kg m^2], r_eff [m], control period [s], the
+#: nominal tire's scale, the boundary layer [slip], the observer pole (< 0: no observer),
+#: the caliper's torque limit [N m], then yaw moment limitation and select-low (1 on, 0 off).
+J, R_EFF, TS, TIRE_SCALE, BOUNDARY_LAYER, OBSERVER_POLE, T_MAX, YAW_LIMIT, SELECT_LOW = range(9)
+
+
 @compiled
 def smc_wheels(
     memory: np.ndarray,
     omega: tuple[float, float, float, float],
     fz: tuple[float, float, float, float],
-    limit: tuple[float, float, float, float],
+    driver_torque: tuple[float, float, float, float],
     gains: np.ndarray,
     v_ref: float,
     a_ref: float,
-    j: float,
-    r_eff: float,
-    ts: float,
-    tire_scale: float,
-    boundary_layer: float,
-    observer_pole: float,
+    allowance_nm: float,
+    params: np.ndarray,
 ) -> tuple[float, float, float, float]:
-    """One control period of SMC (observer_pole < 0: without the NDOB) for the four wheels:
-    their brake torques in [0, limit] [N m]; ``memory`` (4 x 4, the columns above) is updated."""
+    """One control period of SMC (with the NDOB unless the pole is negative) for the four
+    wheels: their brake torques in [0, min(driver, T_max)] [N m], the axles coordinated
+    (front difference within ``allowance_nm``); ``memory`` (4 x 4, the columns above) is
+    updated."""
+    j, r_eff, ts, tire_scale = params[J], params[R_EFF], params[TS], params[TIRE_SCALE]
+    boundary_layer, observer_pole, t_max = params[BOUNDARY_LAYER], params[OBSERVER_POLE], params[T_MAX]
     omega_v = v_ref / r_eff
     domega_v = a_ref / r_eff
     out = np.empty(4)
@@ -109,11 +115,16 @@ def smc_wheels(
                 f_nominal = nominal_slip_rate(slip, omega_v, domega_v, memory[i, TORQUE_PREV], fx_nominal, j, r_eff)
                 memory[i, D_HAT] = observer_update(memory[i, D_HAT], (slip - last_slip) / ts, f_nominal, observer_pole)
             torque += disturbance_torque(memory[i, D_HAT], omega_v, j)
-        torque = 0.0 if torque < 0.0 else (limit[i] if torque > limit[i] else torque)
+        limit = driver_torque[i] if driver_torque[i] < t_max else t_max
+        torque = 0.0 if torque < 0.0 else (limit if torque > limit else torque)
         memory[i, SLIP_REF_PREV] = slip_ref
         memory[i, SLIP_PREV] = slip
         memory[i, TORQUE_PREV] = torque
         out[i] = torque
+    if params[YAW_LIMIT] or params[SELECT_LOW]:
+        coordinate_axle_torques(out, allowance_nm, params[YAW_LIMIT] != 0.0, params[SELECT_LOW] != 0.0)
+        for i in range(4):
+            memory[i, TORQUE_PREV] = out[i]
     return out[0], out[1], out[2], out[3]
 
 
@@ -126,7 +137,19 @@ class SlidingMode(Controller):
     def reset(self) -> None:
         c = self.config
         pole = math.exp(-2.0 * math.pi * c.observer_bandwidth_hz * c.control_period_s)
-        self._pole = pole if self.uses_observer else -1.0
+        self._params = np.array(
+            [
+                c.wheel_inertia_kgm2,
+                c.r_eff_m,
+                c.control_period_s,
+                c.tire_model_scale,
+                c.boundary_layer,
+                pole if self.uses_observer else -1.0,
+                c.max_torque_nm,
+                float(c.yaw_moment_limit),
+                float(c.select_low_rear),
+            ]
+        )
         self._gains = np.array((c.gains[0], c.gains[0], c.gains[1], c.gains[1]), dtype=float)
         self._memory = np.full((4, 4), math.nan)
         self._memory[:, D_HAT] = 0.0
@@ -141,27 +164,10 @@ class SlidingMode(Controller):
         return tuple(self._memory[:, D_HAT].tolist())
 
     def step(self, m: Measurement) -> BrakeCommand:
-        c: ControllerConfig = self.config
-        t_max = c.max_torque_nm
-        limit = tuple(d if d < t_max else t_max for d in m.driver_torque)
+        allowance_nm = front_allowance_nm(m.t, self.config)
         torque = smc_wheels(
-            self._memory,
-            m.omega,
-            m.fz,
-            limit,
-            self._gains,
-            m.v_ref,
-            m.a_ref,
-            c.wheel_inertia_kgm2,
-            c.r_eff_m,
-            c.control_period_s,
-            c.tire_model_scale,
-            c.boundary_layer,
-            self._pole,
+            self._memory, m.omega, m.fz, m.driver_torque, self._gains, m.v_ref, m.a_ref, allowance_nm, self._params
         )
-        if c.select_low_rear or c.yaw_moment_limit:
-            torque = tuple(coordinate_axles(list(torque), m.t, c))
-            self._memory[:, TORQUE_PREV] = torque
         return BrakeCommand(torque)
 
 
