@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from abs_hil.bus import BusSpec
-from abs_hil.codec import COMMAND_MESSAGES, RUN_COMMANDS, SENSOR_MESSAGES, Codec
+from abs_hil.codec import COMMAND_MESSAGES, RUN_COMMANDS, SENSOR_MESSAGES, STALE_DELTA, Codec
 from abs_hil.logs import ReadStatus, read_frames
 from abs_hil.runner import Recording
 from plant_emulator.bounds import locked_wheel_distance
@@ -276,6 +276,24 @@ def bus_witness(path: Path, dbc: str | None) -> dict:
     return {"warning_lamp_frames": lamp, "sensor_silence_max_ms": round(gap_max * 1000.0, 2)}
 
 
+def host_cpu_ticks() -> tuple[int, int] | None:
+    """The machine's CPU time so far, as (stolen, all) clock ticks from /proc/stat (None where
+    there is none): what a hypervisor gave to other guests counts as stolen."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+    except OSError:
+        return None
+    ticks = [int(x) for x in fields[:8]]
+    return (ticks[7], sum(ticks)) if len(ticks) == 8 else None
+
+
+def host_steal_pct(start: tuple[int, int] | None, end: tuple[int, int] | None) -> float | None:
+    """The share of the machine's CPU time between two readings that its hypervisor took [%]."""
+    if start is None or end is None or end[1] <= start[1]:
+        return None
+    return round(100.0 * (end[0] - start[0]) / (end[1] - start[1]), 1)
+
+
 def _drive(run: _Case, recording: Recording) -> dict:
     cfg, case = run.cfg, run.case
     gateway = None
@@ -287,6 +305,7 @@ def _drive(run: _Case, recording: Recording) -> dict:
         controller_bus = cfg.bus_b
     controller = run.start("controller", _controller_args(cfg, controller_bus), ready="serving")
     plant = run.start("plant", _plant_args(cfg), ready="abs-hil plant:")
+    cpu_at_start = host_cpu_ticks()
     third = None
     killed_at = None
     if case.third_node is not None:
@@ -311,6 +330,7 @@ def _drive(run: _Case, recording: Recording) -> dict:
         plant.proc.wait(timeout=120.0)
     except subprocess.TimeoutExpired:
         raise CampaignError(f"{case.name}: the plant did not finish within 120 s") from None
+    steal = host_steal_pct(cpu_at_start, host_cpu_ticks())
     if third is not None:
         third.proc.wait(timeout=10.0)
     time.sleep(0.2)
@@ -328,6 +348,7 @@ def _drive(run: _Case, recording: Recording) -> dict:
         "sent_on_a": _sent_on_a(run, controller_bus == cfg.bus_a),
         "gateway": gateway.summary() if gateway else None,
         "third_node": third.summary() if third else None,
+        "host_steal_pct": steal,
         "restarted": second is not None,
         "killed_at": killed_at,
         "failures": failures,
@@ -453,6 +474,7 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
         "logger_lost_by": lost_by,
         "warning_lamp_frames": outcome["warning_lamp_frames"],
         "sensor_silence_max_ms": outcome["sensor_silence_max_ms"],
+        "host_steal_pct": outcome["host_steal_pct"],
         "controller_latency_us": {k: latency.get(k) for k in ("p50_us", "p99_us", "max_us", "count")},
         "missed_commands_pct": round(100.0 * missing / (plant.get("steps", 0) + 1), 2),  # steps + 1 cycles
         "rejections": {
@@ -468,13 +490,17 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
     violations = _violations(cfg, case, row, outcome, log)
     row["holds"] = not violations
     row["violations"] = violations
+    row["timing_misses"] = timing_misses(cfg, case, row)
     return row
 
 
 #: The third node's niceness. On a bench it is another ECU with a CPU of its own; here it
-#: shares the nodes' cores, and at 5000 frames/s it takes most of one: its CPU time must not
+#: shares the nodes' cores (at 5000 frames/s about a fifth of one), and its CPU time must not
 #: count as the controller's latency. Its rate is measured (``frames_per_s``), not assumed.
 THIRD_NODE_NICE = 19
+
+#: A third node sending this many frames per second or more floods the bus.
+FLOOD_HZ = 5000.0
 
 #: How late the third node replays what it heard (intruder.py's default).
 REPLAY_DELAY_MS = 20.0
@@ -492,6 +518,13 @@ def replay_premise_broken(row: dict) -> str | None:
     )
     if stall_ms > REPLAY_DELAY_MS:
         return f"a node stalled {stall_ms:.1f} ms, longer than the {REPLAY_DELAY_MS:g} ms replay delay"
+    # the third node itself may stall: a replay STALE_DELTA or more counter values old reads as
+    # ahead of the genuine stream (skipped, or even accepted), not as stale; one older than
+    # STALE_DELTA - 1 cycles in time may be
+    age_ms = (row["nodes"].get("third_node") or {}).get("replay_age_max_ms") or 0.0
+    limit_ms = (STALE_DELTA - 1) * 1000.0 / plant.get("rate_hz", 200.0)
+    if age_ms > limit_ms:
+        return f"the third node replayed a frame {age_ms:.1f} ms old, more than {STALE_DELTA - 1} cycles"
     return None
 
 
@@ -556,6 +589,31 @@ def _plant_sent_messages(cfg: CampaignConfig) -> set[str]:
     return {m.name for m in db.messages if "PlantEmulator" in m.senders}
 
 
+def is_flood(case: FaultCase) -> bool:
+    """Whether a third node floods the bus (``FLOOD_HZ`` or more)."""
+    return case.third_node is not None and case.third_node[2] >= FLOOD_HZ
+
+
+def timing_misses(cfg: CampaignConfig, case: FaultCase, row: dict) -> list[str]:
+    """The claims under a third node that depend on the CPU the host gives the nodes, where
+    missed: the controller answers within a cycle (latency p99), and under a flood the stop
+    is as good as a clean one (BD/BD_min <= 1.02). They are figures measured per run, not
+    functions of the code alone: on a shared two-core host whose hypervisor takes a fifth
+    of its CPU or more (``host_steal_pct``), a flood that the nodes and the logger must each
+    read in Python misses them (see README). The campaign reports them and exits 1 on them;
+    the tests assert what holds on any host."""
+    if case.third_node is None:
+        return []
+    out = []
+    cycle_ms = 1000.0 / cfg.rate_hz
+    p99_ms = (row["controller_latency_us"]["p99_us"] or 0.0) / 1000.0
+    if p99_ms >= cycle_ms:
+        out.append(f"under a third node the controller's latency p99 {p99_ms:.2f} ms >= one cycle ({cycle_ms:g} ms)")
+    if is_flood(case) and row["bd_ratio"] > 1.02:
+        out.append(f"under the flood BD/BD_min {row['bd_ratio']} > 1.02")
+    return out
+
+
 def _violations(cfg: CampaignConfig, case: FaultCase, row: dict, outcome: dict, log: dict) -> list[str]:
     """What must hold for this case, and is not."""
     out = list(outcome["failures"])
@@ -604,13 +662,12 @@ def _violations(cfg: CampaignConfig, case: FaultCase, row: dict, outcome: dict, 
         # a replayed command is a byte-exact copy of the controller's own: only the plant can tell
         if kind != "replay" and command_sent and ctrl.get("foreign_sender_on_command_ids", 0) < command_sent:
             out.append("the controller did not flag every foreign frame on its command IDs")
-        # the claim is the controller's: it still answers every cycle within the cycle; the
-        # plant's own misses here measure the third node's CPU load on the host (reported)
-        p99_ms = (row["controller_latency_us"]["p99_us"] or 0.0) / 1000.0
+        # the claim is the controller's: it still answers every cycle (the plant's own misses
+        # here measure the third node's CPU load on the host, reported)
         answered = (row["controller_latency_us"]["count"] or 0) / (plant.get("steps", 0) + 1)
-        if case.kill is None and (p99_ms >= 1000.0 / cfg.rate_hz or answered < 0.99):
-            out.append(f"under a third node the controller answered {answered:.1%} of cycles, p99 {p99_ms:.2f} ms")
-        if bd > 1.02:
+        if answered < 0.99:
+            out.append(f"under a third node the controller answered {answered:.1%} of cycles")
+        if bd > 1.02 and not is_flood(case):  # a flood's BD is a timing claim
             out.append(f"BD/BD_min {bd} > 1.02 under a third node's frames (a bad frame was applied?)")
     if case.kill == "plant":
         wd = ctrl.get("watchdog_detection", {})

@@ -10,6 +10,10 @@ Kinds, each sent at a steady rate over the chosen messages in turn:
 - ``out-of-range``: a valid E2E frame with one signal above its DBC maximum;
 - ``replay``: every frame of the messages heard on the bus, sent again ``replay_delay_s``
   later with its valid CRC and its now stale alive counter.
+
+It never sends faster than a CAN wire of its bitrate could carry: a node that fell behind
+its rate (descheduled on a loaded host) catches up at wire speed, not in one burst that no
+bus could deliver.
 """
 
 from __future__ import annotations
@@ -21,11 +25,15 @@ from collections import Counter, deque
 
 import can
 
+from abs_hil.busload import frame_bits
 from abs_hil.codec import Codec
 
 KINDS = ("foreign", "bad-crc", "wrong-dlc", "out-of-range", "replay")
 #: Foreign IDs are taken from this range, skipping the contract's own.
 FOREIGN_IDS = range(0x300, 0x400)
+#: An idle wire lets the node send at most this much wire time of frames back to back [s]
+#: (its loop wakes about every millisecond).
+WIRE_BURST_S = 0.001
 
 
 def _raw_maximum(signal) -> float:  # cantools' Signal
@@ -55,6 +63,7 @@ class Intruder:
         rate_hz: float,
         seed: int = 0,
         replay_delay_s: float = 0.02,
+        bitrate: float = 1e6,
     ) -> None:
         if kind not in KINDS:
             raise ValueError(f"unknown kind {kind!r}; choose one of {', '.join(KINDS)}")
@@ -68,6 +77,8 @@ class Intruder:
         self.rate_hz = rate_hz
         self.replay_delay_s = replay_delay_s
         self.rng = random.Random(seed)
+        self.frame_time_s = frame_bits(8, False) / bitrate  # the shortest 8-byte frame on the wire
+        self._wire_free = -1.0  # perf_counter s when the wire is free for our next frame
         self._ranged = {n: out_of_range_signal(codec, n) for n in messages} if kind == "out-of-range" else {}
         contract = {m.frame_id for m in codec.db.messages}
         self._foreign_ids = [i for i in FOREIGN_IDS if i not in contract]
@@ -75,14 +86,24 @@ class Intruder:
         self.sent: Counter[str] = Counter()
         self.send_errors = 0
         self.seconds = 0.0
+        self.replay_age_max_s = 0.0  # the oldest frame replayed, from its arrival on the bus
         self._heard: deque[tuple[float, can.Message]] = deque()
         self._own: dict[bytes, float] = {}  # payload -> when we sent it (to skip our own looped-back frames)
+        self._numbered: dict[str, list[can.Message]] = {}  # per message, its frame for each counter value
 
     # --- frames ---------------------------------------------------------------------
     def _valid(self, name: str, **override: float) -> can.Message:
         msg = self.codec.db.get_message_by_name(name)
         values = {s.name: (s.minimum or 0.0) for s in msg.signals if s.name not in ("CRC", "Counter")}
         return self.codec.encode(name, {**values, **override}, checked=not override)
+
+    def _next_valid(self, name: str, **override: float) -> can.Message:
+        """The message's next valid frame, numbered in turn: its 16 frames (one per counter
+        value) are encoded once, so that the node's own cost does not limit its rate."""
+        frames = self._numbered.get(name)
+        if frames is None:
+            frames = self._numbered[name] = [self._valid(name, **override) for _ in range(16)]
+        return frames[self.sent[name] % 16]
 
     def next_frame(self) -> tuple[str, can.Message]:
         """The next frame to send (not for ``replay``, which sends what it heard)."""
@@ -94,8 +115,8 @@ class Intruder:
         name = self.messages[self._k % len(self.messages)]
         if self.kind == "out-of-range":
             sig = self.codec.db.get_message_by_name(name).get_signal_by_name(self._ranged[name])
-            return name, self._valid(name, **{sig.name: _raw_maximum(sig)})
-        frame = self._valid(name)
+            return name, self._next_valid(name, **{sig.name: _raw_maximum(sig)})
+        frame = self._next_valid(name)
         data = bytearray(frame.data)
         if self.kind == "bad-crc":
             data[0] ^= 1 + self.rng.randrange(255)  # any change of the CRC byte is a wrong CRC
@@ -118,12 +139,20 @@ class Intruder:
                 self._replay_due(now)
             else:
                 due = int((now - start) * self.rate_hz) - sum(self.sent.values()) - self.send_errors
-                for _ in range(max(0, due)):
-                    self._send(*self.next_frame())
+                self._send_paced(due, now)
             time.sleep(0.001)
         self.seconds = time.perf_counter() - start
         if listener is not None:
             listener.join(1.0)
+
+    def _send_paced(self, due: int, now: float) -> None:
+        """Send up to ``due`` frames, each taking a frame time of the wire; an idle wire banks
+        no more than ``WIRE_BURST_S`` of them."""
+        self._wire_free = max(self._wire_free, now - WIRE_BURST_S)
+        while due > 0 and self._wire_free <= now:
+            self._send(*self.next_frame())
+            self._wire_free += self.frame_time_s
+            due -= 1
 
     def _listen(self, stop: threading.Event) -> None:
         ids = {self.codec.frame_id(n): n for n in self.messages}
@@ -139,6 +168,8 @@ class Intruder:
     def _replay_due(self, now: float) -> None:
         while self._heard and self._heard[0][0] + self.replay_delay_s <= now:
             _, frame = self._heard.popleft()
+            if frame.timestamp:  # how old the replay is: a stalled node replays later than meant
+                self.replay_age_max_s = max(self.replay_age_max_s, time.time() - frame.timestamp)
             name = self.codec.name_of(frame.arbitration_id) or "foreign"
             self._send(name, can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False))
 
@@ -164,4 +195,4 @@ class Intruder:
             "send_errors": self.send_errors,
             "seconds": round(self.seconds, 3),
             "frames_per_s": round(total / self.seconds, 1) if self.seconds else 0.0,
-        }
+        } | ({"replay_age_max_ms": round(self.replay_age_max_s * 1000.0, 2)} if self.kind == "replay" else {})

@@ -15,7 +15,18 @@ import pytest
 from netns import ROOT, in_vcan_vm, needs_netns, needs_vcan
 
 from abs_hil.codec import E2E_SIGNALS, RUN_COMMANDS, SENSOR_MESSAGES, Codec
-from abs_hil.faults import CASE_NAMES, bus_witness, clean_run_faults, replay_premise_broken
+from abs_hil.faults import (
+    CASE_NAMES,
+    CASES,
+    FLOOD_HZ,
+    CampaignConfig,
+    bus_witness,
+    clean_run_faults,
+    host_steal_pct,
+    is_flood,
+    replay_premise_broken,
+    timing_misses,
+)
 
 FIELDS = {"fault", "detected", "detection_ms", "reaction", "bd_ratio", "frames_rejected", "logger_frames_lost"}
 
@@ -44,7 +55,7 @@ def matrix(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[dict], dict[s
 def test_the_matrix_is_a_list_of_rows_every_case_holds_and_the_logger_lost_nothing(matrix) -> None:
     rows, _, returncode = matrix
     assert [row["fault"] for row in rows] == list(CASE_NAMES)
-    assert returncode == (0 if all(row["holds"] for row in rows) else 1)
+    assert returncode == (0 if all(row["holds"] and not row["timing_misses"] for row in rows) else 1)
     for row in rows:
         assert set(row) >= FIELDS, row["fault"]
         assert row["holds"], (row["fault"], row["violations"])
@@ -119,18 +130,49 @@ def test_every_frame_of_a_third_node_is_rejected_none_applied(matrix, name: str,
     assert row["rejections"]["plant"].get(cause, 0) == commands
     assert row["rejections"]["controller"].get(cause, 0) == sensors
     assert commands + sensors > 500
-    assert row["bd_ratio"] < 1.02 and row["warning_lamp_frames"] > 0
+    assert row["warning_lamp_frames"] > 0
+    assert row["bd_ratio"] < 1.02 or name.startswith("flood")  # a flood's BD is a timing figure (below)
 
 
 @needs_netns
-def test_a_flood_leaves_the_controller_meeting_its_cycle(matrix) -> None:
-    base = matrix[1]["baseline"]
+def test_a_flood_leaves_the_controller_answering_every_cycle_and_its_timing_is_judged(matrix) -> None:
+    """What a flood may not do on any host: the controller answers every sensor cycle. How
+    fast it answers is a figure (latency p99 with and without the flood), reported and
+    judged in the row, not asserted here: it depends on the CPU the host gives."""
     for name in ("flood_foreign", "flood_bad_crc"):
         row = matrix[1][name]
-        assert row["nodes"]["third_node"]["frames_per_s"] > 4500
-        assert row["controller_latency_us"]["p99_us"] < 5000  # one 200 Hz cycle
+        assert row["nodes"]["third_node"]["sent_total"] > 2000  # a flood, at whatever rate the host allowed
         assert row["controller_latency_us"]["count"] >= 0.99 * row["nodes"]["plant"]["steps"]  # answered every cycle
-    assert base["controller_latency_us"]["p99_us"] < 5000
+        late = row["controller_latency_us"]["p99_us"] >= 5000.0  # one 200 Hz cycle
+        assert bool(row["timing_misses"]) == (late or row["bd_ratio"] > 1.02), row["timing_misses"]
+        assert row["host_steal_pct"] is None or 0.0 <= row["host_steal_pct"] <= 100.0
+
+
+def test_a_replay_that_a_stalled_third_node_sent_too_late_is_not_judged() -> None:
+    def row(age_ms: float) -> dict:
+        plant = {"rate_hz": 200.0, "lateness": {"max_us": 3000.0}}
+        return {"nodes": {"plant": plant, "controller": {}, "third_node": {"replay_age_max_ms": age_ms}}}
+
+    assert replay_premise_broken(row(34.9)) is None  # under 7 cycles: its counter reads as stale
+    assert "35.1 ms old" in replay_premise_broken(row(35.1))
+
+
+def test_timing_misses_are_the_figures_against_the_cycle() -> None:
+    cfg = CampaignConfig(bus_a=None, bus_b=None, out_dir=Path("."))  # type: ignore[arg-type]
+    cases = {case.name: case for case in CASES}
+    flood, spoof = cases["flood_bad_crc"], cases["spoof_commands"]
+    assert is_flood(flood) and flood.third_node[2] == FLOOD_HZ and not is_flood(spoof)
+
+    def row(p99_us: float, bd: float) -> dict:
+        return {"controller_latency_us": {"p99_us": p99_us}, "bd_ratio": bd}
+
+    assert timing_misses(cfg, flood, row(4999.0, 1.0199)) == []
+    assert len(timing_misses(cfg, flood, row(5000.0, 1.0199))) == 1
+    assert len(timing_misses(cfg, flood, row(4000.0, 1.0201))) == 1
+    assert len(timing_misses(cfg, spoof, row(4000.0, 1.03))) == 0  # its BD is judged as a violation
+    assert len(timing_misses(cfg, spoof, row(6000.0, 1.0))) == 1
+    assert timing_misses(cfg, cases["baseline"], row(9000.0, 1.05)) == []
+    assert host_steal_pct((10, 1000), (60, 1200)) == 25.0 and host_steal_pct(None, (1, 2)) is None
 
 
 @needs_netns

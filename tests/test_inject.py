@@ -14,7 +14,7 @@ from netns import ABS_HIL, in_netns, needs_netns
 from abs_hil import codec as c
 from abs_hil.codec import Codec
 from abs_hil.inject import FaultModel, FaultSpec
-from abs_hil.intruder import Intruder
+from abs_hil.intruder import WIRE_BURST_S, Intruder
 
 
 def frames(n: int) -> list[can.Message]:
@@ -155,4 +155,24 @@ def test_foreign_frames_and_replays() -> None:
         while (frame := rx.recv(timeout=0.05)) is not None:
             genuine += codec.decode(frame) is not None
     assert replay.summary()["sent_total"] == 20
+    assert replay.summary()["replay_age_max_ms"] >= 5.0  # each replayed at least its delay after it was sent
     assert codec.rejected >= 20 and genuine <= 20  # a stale frame is never accepted
+
+
+def test_a_third_node_behind_its_rate_catches_up_at_wire_speed_not_in_one_burst() -> None:
+    with can.Bus(interface="virtual", channel="wire") as tx, can.Bus(interface="virtual", channel="wire") as rx:
+        flood = Intruder(tx, Codec(), "foreign", (), rate_hz=5000.0, bitrate=500_000.0)
+        assert flood.frame_time_s == 111 / 500_000.0  # an 8-byte standard frame without stuffing
+        flood._send_paced(due=10_000, now=100.0)  # 2 s behind, on a wire idle for long
+        burst = sum(flood.sent.values())
+        assert burst == int(WIRE_BURST_S / flood.frame_time_s) + 1 == 5
+        flood._send_paced(due=10_000, now=100.0)  # the wire is busy until after now
+        assert sum(flood.sent.values()) == burst
+        for k in range(1, 101):  # then waking every millisecond for 0.1 s: the wire's rate
+            flood._send_paced(due=10_000, now=100.0 + k * 0.001)
+        caught_up = sum(flood.sent.values()) - burst
+        assert abs(caught_up - 0.1 / flood.frame_time_s) <= 1
+        received = 0
+        while rx.recv(timeout=0.0) is not None:
+            received += 1
+        assert received == sum(flood.sent.values())

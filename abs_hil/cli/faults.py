@@ -43,8 +43,10 @@ ROW_FIELDS = (
     "missed_commands_pct",
     "abs_lost_at_s",
     "abs_regained_at_s",
+    "host_steal_pct",
     "holds",
     "violations",
+    "timing_misses",
 )
 
 
@@ -138,21 +140,22 @@ def run(args: argparse.Namespace) -> int:
         print_json(table)
     else:
         print(format_text(table, cfg))
-    return 0 if all(row["holds"] for row in rows) else 1
+    return 0 if all(row["holds"] and not row["timing_misses"] for row in rows) else 1
 
 
 def format_text(rows: list[dict], cfg: CampaignConfig) -> str:
     lines = [
         f"fault matrix: {cfg.scenario}, {cfg.algo}, realtime at {cfg.rate_hz:g} Hz; logs in {cfg.out_dir}",
         f"  {'fault':18} {'detected':>10} {'BD/BDmin':>9} {'rejected':>9} {'log lost':>9} {'p99 us':>7} "
-        f"{'missed':>7}  holds",
+        f"{'missed':>7} {'steal':>6}  holds",
     ]
     for row in rows:
         detected = "no" if not row["detected"] else (f"{row['detection_ms']:.1f} ms" if row["detection_ms"] else "yes")
         lines.append(
             f"  {row['fault']:18} {detected:>10} {row['bd_ratio']:>9.4f} {row['frames_rejected']:>9} "
             f"{row['logger_frames_lost']:>9} {row['controller_latency_us']['p99_us'] or 0:>7.0f} "
-            f"{row['missed_commands_pct']:>6.1f}%  {'yes' if row['holds'] else 'NO'}"
+            f"{row['missed_commands_pct']:>6.1f}% {_pct(row['host_steal_pct']):>6}  "
+            f"{('yes' if row['holds'] else 'NO') + (', timing missed' if row['timing_misses'] else '')}"
         )
     for row in rows:
         lines += [
@@ -162,4 +165,9 @@ def format_text(rows: list[dict], cfg: CampaignConfig) -> str:
             f"  recovery   {row['recovery']}",
         ]
         lines += [f"  VIOLATED   {v}" for v in row["violations"]]
+        lines += [f"  TIMING     {v}" for v in row["timing_misses"]]
     return "\n".join(lines)
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f}%"

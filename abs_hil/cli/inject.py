@@ -8,6 +8,7 @@ import sys
 import threading
 
 from abs_hil.bus import BusError, BusSpec, open_bus, parse_option
+from abs_hil.busload import frame_bits
 from abs_hil.cli.common import CliError, positive_float, print_json
 from abs_hil.cli.nodes import load_codec, stop_on_signals
 from abs_hil.inject import FaultSpec, Gateway
@@ -78,6 +79,14 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--rate", type=positive_float, default=1000.0, metavar="HZ", help="third-node mode: frames per second"
+    )
+    parser.add_argument(
+        "--bitrate",
+        type=positive_float,
+        default=1_000_000.0,
+        metavar="BIT/S",
+        help="third-node mode: never send faster than a wire of this bitrate carries; a node that "
+        "fell behind its rate catches up at that speed (default 1000000)",
     )
     parser.add_argument(
         "--replay-delay", type=float, default=20.0, metavar="MS", help="replay: resend each frame this much later"
@@ -152,12 +161,17 @@ def run(args: argparse.Namespace) -> int:
 def run_intruder(args: argparse.Namespace) -> int:
     codec = load_codec(args.dbc)
     messages = tuple(n for n in args.messages.split(",") if n)
+    wire_max = args.bitrate / frame_bits(8, False)
+    if args.rate > wire_max:
+        raise CliError(f"--rate {args.rate:g} is more than a {args.bitrate:.0f} bit/s wire carries ({wire_max:.0f}/s)")
     try:
         bus = open_bus(args.on)
     except BusError as exc:
         raise CliError(str(exc)) from None
     try:
-        intruder = Intruder(bus, codec, args.send, messages, args.rate, args.seed, args.replay_delay / 1000.0)
+        intruder = Intruder(
+            bus, codec, args.send, messages, args.rate, args.seed, args.replay_delay / 1000.0, args.bitrate
+        )
     except ValueError as exc:
         bus.shutdown()
         raise CliError(str(exc)) from None
