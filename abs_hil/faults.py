@@ -532,8 +532,9 @@ def clean_run_faults(row: dict) -> list[str]:
     """What makes a clean run's row a fault. It rejects no frame. Its warning lamp may light
     only when the bus saw the plant silent for longer than the controller's watchdog, and
     the plant may fall back only when a node stalled for more than two cycles: a loaded host
-    can deschedule a node that long, and then detecting it is the watchdogs' job. The end of
-    a stop is no fault."""
+    can deschedule a node that long, and then detecting it is the watchdogs' job. A wheel
+    may lock only in a stop that fell back: base braking is the driver's torque, which locks
+    the wheels by design. The end of a stop is no fault."""
     out = []
     if row["frames_rejected"]:
         out.append(f"a clean run rejected {row['frames_rejected']} frames")
@@ -553,6 +554,8 @@ def clean_run_faults(row: dict) -> list[str]:
             f"a clean run fell back to base braking at t = {plant['abs_lost_at_s']} s, yet no node stalled "
             f"longer than {stall_ms:.1f} ms (two cycles: {two_cycles_ms:g} ms)"
         )
+    if row["wheel_lock"] and plant.get("abs_lost_at_s") is None:
+        out.append("a wheel locked in a clean run with ABS in control throughout")
     return out
 
 

@@ -66,10 +66,10 @@ def test_the_matrix_is_a_list_of_rows_every_case_holds_and_the_logger_lost_nothi
 def test_a_clean_run_through_the_campaign_is_clean(matrix) -> None:
     row = matrix[1]["baseline"]
     plant = row["nodes"]["plant"]
-    assert clean_run_faults(row) == []  # a lamp or a fallback only where the host stalled a node
+    assert clean_run_faults(row) == []  # a lamp, a fallback or its wheel lock only where the host stalled a node
     assert plant["stale_commands"] <= 0.01 * plant["steps"]  # a loaded host may make a command late
     assert row["sensor_silence_max_ms"] > 0.0
-    assert row["bd_ratio"] < 1.02 and not row["wheel_lock"]
+    assert row["bd_ratio"] < 1.02
 
 
 @needs_netns
@@ -216,9 +216,12 @@ def test_the_bus_witness_sees_the_plant_silent_within_a_run_only(tmp_path: Path)
     assert bus_witness(tmp_path / "short.blf", None)["sensor_silence_max_ms"] == pytest.approx(31.0, abs=0.01)
 
 
-def _clean_row(lamp: int = 0, silence_ms: float = 6.0, lost_at: float | None = None, stall_ms: float = 2.0) -> dict:
+def _clean_row(
+    lamp: int = 0, silence_ms: float = 6.0, lost_at: float | None = None, stall_ms: float = 2.0, lock: bool = False
+) -> dict:
     plant = {"rate_hz": 200.0, "abs_lost_at_s": lost_at, "lateness": {"max_us": 900.0}}
     return {
+        "wheel_lock": lock,
         "frames_rejected": 0,
         "warning_lamp_frames": lamp,
         "sensor_silence_max_ms": silence_ms,
@@ -227,7 +230,7 @@ def _clean_row(lamp: int = 0, silence_ms: float = 6.0, lost_at: float | None = N
     }
 
 
-def test_a_lamp_or_a_fallback_in_a_clean_run_needs_a_stalled_node() -> None:
+def test_a_lamp_a_fallback_or_a_lock_in_a_clean_run_needs_a_stalled_node() -> None:
     assert clean_run_faults(_clean_row()) == []
     assert clean_run_faults(_clean_row(lamp=2, silence_ms=31.0)) == []  # the bus saw the plant silent
     assert clean_run_faults(_clean_row(lost_at=0.7, stall_ms=17.4)) == []  # the controller stalled 3.5 cycles
@@ -236,6 +239,9 @@ def test_a_lamp_or_a_fallback_in_a_clean_run_needs_a_stalled_node() -> None:
     (fallback,) = clean_run_faults(_clean_row(lost_at=0.7, stall_ms=9.0))
     assert "0.7 s" in fallback and "10 ms" in fallback
     assert clean_run_faults(_clean_row() | {"frames_rejected": 3}) == ["a clean run rejected 3 frames"]
+    assert clean_run_faults(_clean_row(lost_at=0.7, stall_ms=22.0, lock=True)) == []  # base braking locked it
+    (lock,) = clean_run_faults(_clean_row(lock=True))
+    assert "locked" in lock
 
 
 def test_a_wrong_case_name_is_one_line_and_exit_2() -> None:
