@@ -37,7 +37,6 @@ class LogError(ValueError):
 def open_writer(path: str | Path) -> can.io.generic.MessageWriter:
     """python-can's writer for the path's suffix."""
     try:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
         return can.Logger(str(path))
     except ValueError as exc:
         raise LogError(f"{path}: {exc}") from None
@@ -52,6 +51,7 @@ class SequenceCheck:
     codec: Codec
     counts: Counter[str] = field(default_factory=Counter)
     lost: Counter[str] = field(default_factory=Counter)
+    repeated: Counter[str] = field(default_factory=Counter)  # the same counter again: a repeat, not a loss
     _last: dict[int, int] = field(default_factory=dict)
 
     def see(self, frame: can.Message) -> None:
@@ -65,7 +65,11 @@ class SequenceCheck:
         counter = frame.data[1] & 0x0F
         last = self._last.get(frame.arbitration_id)
         if last is not None:
-            self.lost[name] += (counter - last - 1) % 16
+            delta = (counter - last) % 16
+            if delta == 0:
+                self.repeated[name] += 1
+            else:
+                self.lost[name] += delta - 1
         self._last[frame.arbitration_id] = counter
 
 
@@ -87,14 +91,18 @@ class RecordStats:
             "per_message": dict(sorted(seq.counts.items())) if seq else {},
             "lost_by_counter": {k: v for k, v in sorted(seq.lost.items()) if v} if seq else {},
             "lost_total": sum(seq.lost.values()) if seq else 0,
+            "repeated_total": sum(seq.repeated.values()) if seq else 0,
             "write_errors": self.write_errors,
         }
 
 
 def _loggable(frame: can.Message) -> can.Message:
-    """BLF stores the channel as a 16-bit number taken from the channel name's trailing
-    digits; a name like 'abs-hil-12345678' would not fit, so such a frame is written
-    with the writer's default channel."""
+    """A frame as the logger saw it: received (udp_multicast hands on the sender's
+    ``is_rx=False``, which the candump and ASC formats would write as transmitted). BLF
+    stores the channel as a 16-bit number taken from the channel name's trailing digits;
+    a name like 'abs-hil-12345678' would not fit, so such a frame is written with the
+    writer's default channel."""
+    frame.is_rx = True
     number = can.util.channel2int(frame.channel)
     if number is not None and not 0 <= number < 0xFFFF:
         frame.channel = None
@@ -184,23 +192,52 @@ def read_frames(path: str | Path, status: ReadStatus) -> Iterator[can.Message]:
         raise LogError(f"{p}: no such log file")
     try:
         reader = can.LogReader(str(p))
-    except ValueError as exc:
-        raise LogError(f"{p}: {exc}") from None
     except OSError as exc:
         raise LogError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    except Exception as exc:  # an unknown suffix (ValueError), a damaged header (BLFParseError, struct.error, ...)
+        raise LogError(f"{p}: not a readable {log_kind(p)} log ({_reason(exc)})") from None
     try:
         iterator = iter(reader)
         while True:
             try:
                 frame = next(iterator)
             except StopIteration:
-                return
+                break
             except Exception as exc:  # the readers raise many types on damaged input
-                reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                status.error = f"stopped after frame {status.frames}: {type(exc).__name__}: {reason}"
-                return
+                status.error = f"stopped after frame {status.frames}: {type(exc).__name__}: {_reason(exc)}"
+                break
             status.frames += 1
             yield frame
+        if status.error is None:
+            status.error = _truncation(reader, p, status.frames)
     finally:
         with contextlib.suppress(Exception):  # closing a damaged file may fail again; the error is noted
             reader.stop()
+    if status.frames == 0 and p.stat().st_size > 0:
+        why = f" ({status.error.split(': ', 1)[1]})" if status.error else ""
+        raise LogError(f"{p}: no CAN frame in it: not a {log_kind(p)} log, or damaged from the start{why}")
+
+
+def log_kind(path: Path) -> str:
+    """The log format a path's suffix selects, as python-can reads it (``.blf``, ``.asc.gz``)."""
+    suffixes = [s.lower() for s in path.suffixes[-2:]]
+    return "".join(suffixes if suffixes[-1:] == [".gz"] else suffixes[-1:]) or "(no suffix)"
+
+
+def _reason(exc: BaseException) -> str:
+    return str(exc).splitlines()[0] if str(exc).strip() else type(exc).__name__
+
+
+def _truncation(reader: object, path: Path, frames: int) -> str | None:
+    """Why a BLF log that read to its end without an error is incomplete, from its header:
+    a closed BLF file states its size and object count (an unclosed one, from a killed
+    writer, states neither, and cannot be judged)."""
+    declared_size, declared_objects = getattr(reader, "file_size", 0), getattr(reader, "object_count", 0)
+    if not isinstance(reader, can.BLFReader) or not declared_objects:
+        return None
+    size = path.stat().st_size
+    if size < declared_size:
+        return f"stopped after frame {frames}: truncated ({size} of the {declared_size} bytes its header states)"
+    if frames < declared_objects:
+        return f"stopped after frame {frames}: its header states {declared_objects} objects"
+    return None

@@ -11,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from abs_hil.controllers import gains_label
 from plant_emulator.tire import tire_force_x
 from plant_emulator.vehicle import WHEELS
 
@@ -75,7 +76,7 @@ def plot_run(result, path: str | Path) -> None:
     """The four-panel figure of an offline run (a :class:`abs_hil.simulation.RunResult`)."""
     summary = result.summary()
     title = (
-        f"{summary['scenario']}: {summary['controller']} (K {summary['gains'][0]:g}/{summary['gains'][1]:g}), "
+        f"{summary['scenario']}: {summary['controller']}{gains_label(summary['gains'])}, "
         f"{summary['actuator']} actuator - BD {summary['bd_m']:.2f} m (bound {summary['bd_min_m']:.2f} m)"
     )
     plot_series(result.series, title, path, result.scenario.vehicle.r_eff_m, result.scenario.exit_speed_mps)

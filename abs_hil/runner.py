@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 from abs_hil.bus import BusSpec, open_bus
 from abs_hil.codec import Codec
+from abs_hil.controllers import gains_for
 from abs_hil.logs import RecordStats, open_writer, record
 from abs_hil.service import LISTEN as CONTROLLER_LISTEN
 from abs_hil.service import ControllerService, ServiceConfig
@@ -84,7 +85,7 @@ class RunOutcome:
 
 def _label(summary: dict, service_cfg: ServiceConfig) -> dict:
     summary["controller"] = service_cfg.algo
-    summary["gains"] = list(service_cfg.controller.gains)
+    summary["gains"] = gains_for(service_cfg.algo, list(service_cfg.controller.gains))
     summary["tire_model_error"] = round(service_cfg.controller.tire_model_scale - 1.0, 12)
     return summary
 

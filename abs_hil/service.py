@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import can
 
 from abs_hil import codec as c
-from abs_hil.controllers import Controller, ControllerConfig, make_controller
+from abs_hil.controllers import Controller, ControllerConfig, gains_for, make_controller
 from abs_hil.realtime import no_gc_pauses
 from abs_hil.stats import Histogram
 
@@ -254,7 +254,7 @@ class ControllerService:
             "node": "controller",
             "algo": self.cfg.algo,
             "output": self.cfg.output,
-            "gains": list(self.cfg.controller.gains),
+            "gains": gains_for(self.cfg.algo, list(self.cfg.controller.gains)),
             "cycles": self.cycles,
             "commands_sent": self.commands_sent,
             "runs_started": self.runs_started,

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from abs_hil.codec import Quantiser
-from abs_hil.controllers import VALVE_NATIVE, ControllerConfig, Measurement, make_controller
+from abs_hil.controllers import VALVE_NATIVE, ControllerConfig, Measurement, gains_for, make_controller
 from abs_hil.kpi import Kpis, compute_kpis
 from plant_emulator.bounds import bd_min
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
@@ -200,6 +200,7 @@ def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
         else:
             plant.command(command.brake_torque)
         plant.advance(cfg.control_period_s)
-    result = result_from(scenario, cfg, gains, recorder.series(), time.perf_counter() - start)
+    wall_s = time.perf_counter() - start
+    result = result_from(scenario, cfg, gains_for(cfg.controller, gains), recorder.series(), wall_s)
     result.extra["valve_switches_per_s"] = valve_switch_rate(plant, result.kpis.stop_time_s)
     return result

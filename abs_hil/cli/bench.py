@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from abs_hil.cli.common import print_json
+from abs_hil.cli.common import add_format_argument, print_json
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -23,7 +23,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--quick", action="store_true", help="a fast subset (under 60 s)")
     parser.add_argument("--soak", action="store_true", help="also a 10-minute realtime soak: memory of both nodes")
-    parser.add_argument("--format", choices=("text", "json"), default="text")
+    add_format_argument(parser)
     parser.set_defaults(func=run)
 
 

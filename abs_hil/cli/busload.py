@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from abs_hil.busload import bus_load
-from abs_hil.cli.common import positive_float, print_json
+from abs_hil.cli.common import add_format_argument, positive_float, print_json
 from abs_hil.cli.nodes import add_dbc_argument, load_codec
 
 
@@ -19,7 +19,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_dbc_argument(parser)
     parser.add_argument("--rate", type=positive_float, default=1000.0, metavar="HZ", help="control rate (default 1000)")
     parser.add_argument("--bitrate", type=positive_float, default=1_000_000.0, metavar="BIT/S")
-    parser.add_argument("--format", choices=("text", "json"), default="text")
+    add_format_argument(parser)
     parser.set_defaults(func=run)
 
 

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import tempfile
+from pathlib import Path
 
 from abs_hil.controllers import CONTROLLERS
 from plant_emulator.actuators import ACTUATORS
@@ -54,6 +57,55 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number of at least 1, got {text!r}")
     return value
+
+
+#: What matplotlib writes, by suffix (``plt.gcf().canvas.get_supported_filetypes()``).
+FIGURE_SUFFIXES = (".eps", ".jpeg", ".jpg", ".pdf", ".pgf", ".png", ".ps", ".raw", ".rgba", ".svg", ".svgz", ".tif")
+FIGURE_SUFFIXES += (".tiff", ".webp")
+
+
+def writable_file(text: str) -> str:
+    """An output file: in a directory that exists (a file you name is never given new
+    directories), not a directory itself, and writable now, before any work is done.
+    A file that was not there before the check is not left behind."""
+    path = Path(text)
+    parent = path.parent
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: is a directory, not a file")
+    if not parent.exists():
+        raise argparse.ArgumentTypeError(f"{text}: no directory {str(parent)!r} (create it first)")
+    if not parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: {str(parent)!r} is not a directory")
+    existed = path.exists()
+    try:
+        with open(path, "a"):
+            pass
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"{text}: cannot write: {exc.strerror or exc}") from None
+    if not existed:
+        path.unlink(missing_ok=True)
+    return text
+
+
+def figure_file(text: str) -> str:
+    """An output figure: a writable file whose suffix matplotlib writes."""
+    if Path(text).suffix.lower() not in FIGURE_SUFFIXES:
+        raise argparse.ArgumentTypeError(f"{text}: a figure's suffix is one of {' '.join(FIGURE_SUFFIXES)}")
+    return writable_file(text)
+
+
+def writable_dir(text: str) -> str:
+    """An output directory: created if missing (with its parents), and writable."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: is a file, not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"{text}: cannot write there: {exc.strerror or exc}") from None
+    return os.fspath(path)
 
 
 def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
@@ -118,6 +170,15 @@ def scenario_from(args: argparse.Namespace) -> Scenario:
         return load_scenario(args.scenario)
     except ScenarioError as exc:
         raise CliError(str(exc)) from None
+
+
+def add_format_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--format",
+        choices=("text", "json"),
+        default="text",
+        help="text for people (default) or json for programs",
+    )
 
 
 def print_json(obj: object) -> None:

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from abs_hil.bus import add_bus_arguments
-from abs_hil.cli.common import CliError, add_controller_arguments, print_json, scenario_from
+from abs_hil.cli.common import CliError, add_controller_arguments, add_format_argument, print_json, scenario_from
 from abs_hil.cli.nodes import (
     add_controller_node_arguments,
     add_dbc_argument,
@@ -18,6 +18,7 @@ from abs_hil.cli.nodes import (
     service_config,
     stop_on_signals,
 )
+from abs_hil.controllers import gains_label
 from abs_hil.service import LISTEN, ControllerService
 
 
@@ -38,7 +39,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_controller_node_arguments(parser)
     add_realtime_arguments(parser)
     add_dbc_argument(parser)
-    parser.add_argument("--format", choices=("text", "json"), default="text")
+    add_format_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -46,7 +47,7 @@ def format_text(summary: dict) -> str:
     lat = summary["latency"]
     rej = ", ".join(f"{k} {v}" for k, v in summary["rejections"].items() if v) or "none"
     lines = [
-        f"controller {summary['algo']} (K {summary['gains'][0]:g}/{summary['gains'][1]:g}): "
+        f"controller {summary['algo']}{gains_label(summary['gains'])}: "
         f"{summary['cycles']} cycles over {summary['runs_started']} run(s), state {summary['state']}",
         f"  rejected frames   {summary['rejected_total']} ({rej}); incomplete cycles "
         f"{summary['incomplete_cycles']}, held frames {summary['held_frames']}; "

@@ -8,7 +8,7 @@ import fnmatch
 import sys
 from contextlib import nullcontext
 
-from abs_hil.cli.common import CliError
+from abs_hil.cli.common import CliError, writable_file
 from abs_hil.cli.nodes import add_dbc_argument, load_codec
 from abs_hil.logs import LogError, ReadStatus, read_frames
 
@@ -30,7 +30,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         metavar="GLOB",
         help="only signals matching GLOB, e.g. 'Wheel*' or 'VehicleReference.*' (repeatable)",
     )
-    parser.add_argument("-o", "--output", metavar="CSV", help="write here instead of standard output")
+    parser.add_argument(
+        "-o", "--output", type=writable_file, metavar="CSV", help="write here instead of standard output"
+    )
     parser.add_argument("--strict", action="store_true", help="exit 1 if the log is damaged")
     add_dbc_argument(parser)
     parser.set_defaults(func=run)

@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from abs_hil.cli.common import CliError, positive_float, print_json
+from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json, writable_dir
 from abs_hil.cli.inject import bus_side
 from abs_hil.cli.nodes import command_age, load_codec
 from abs_hil.faults import CASE_NAMES, CASES, CampaignConfig, CampaignError, run_case
@@ -69,7 +69,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "--rate", type=positive_float, default=200.0, metavar="HZ", help="cycle rate (default 200: see README)"
     )
     parser.add_argument("--only", metavar="NAMES", help=f"comma-separated cases (of: {', '.join(CASE_NAMES)})")
-    parser.add_argument("--out", metavar="DIR", help="where the logs and node summaries go (default runs/faults-TIME)")
+    parser.add_argument(
+        "--out",
+        type=writable_dir,
+        metavar="DIR",
+        help="where the logs and node summaries go (default runs/faults-TIME)",
+    )
     parser.add_argument(
         "--max-command-age",
         type=command_age,
@@ -79,7 +84,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--dbc", metavar="PATH", help="bus contract (default: the shipped dbc/abs_hil.dbc)")
-    parser.add_argument("--format", choices=("text", "json"), default="text")
+    add_format_argument(parser)
     parser.set_defaults(func=run)
 
 

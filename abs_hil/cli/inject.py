@@ -9,7 +9,7 @@ import threading
 
 from abs_hil.bus import BusError, BusSpec, open_bus, parse_option
 from abs_hil.busload import frame_bits
-from abs_hil.cli.common import CliError, positive_float, print_json
+from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json
 from abs_hil.cli.nodes import load_codec, stop_on_signals
 from abs_hil.inject import FaultSpec, Gateway
 from abs_hil.intruder import KINDS, Intruder
@@ -93,7 +93,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--dbc", metavar="PATH", help="bus contract (default: the shipped dbc/abs_hil.dbc)")
     parser.add_argument("--duration", type=positive_float, metavar="S", help="stop after this many seconds")
-    parser.add_argument("--format", choices=("text", "json"), default="text")
+    add_format_argument(parser)
     parser.set_defaults(func=run)
 
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 import time
 
-from abs_hil.cli.common import CliError, positive_float, print_json, scenario_from
+from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json, scenario_from
 from abs_hil.cli.nodes import add_dbc_argument, load_codec
 from abs_hil.cli.simulate import format_text
 from abs_hil.fromlog import LogRun, load_run
@@ -82,7 +82,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     add_log_arguments(parser)
     parser.add_argument("--strict", action="store_true", help="exit 1 if the log is damaged")
-    parser.add_argument("--format", choices=("text", "json"), default="text")
+    add_format_argument(parser)
     parser.set_defaults(func=run)
 
 

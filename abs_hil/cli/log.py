@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from abs_hil.bus import BusError, add_bus_arguments, open_bus
-from abs_hil.cli.common import CliError, positive_float, print_json
+from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json, writable_file
 from abs_hil.cli.nodes import add_dbc_argument, bus_spec, load_codec, stop_on_signals
 from abs_hil.logs import LogError, RecordStats, open_writer, record
 
@@ -21,10 +21,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "lost by alive counter.",
     )
     add_bus_arguments(parser)
-    parser.add_argument("-o", "--output", required=True, metavar="PATH", help="log file to write")
+    parser.add_argument("-o", "--output", type=writable_file, required=True, metavar="PATH", help="log file to write")
     parser.add_argument("--duration", type=positive_float, metavar="S", help="stop after this many seconds")
     add_dbc_argument(parser)
-    parser.add_argument("--format", choices=("text", "json"), default="text")
+    add_format_argument(parser)
     parser.set_defaults(func=run)
 
 

@@ -9,7 +9,15 @@ import sys
 from dataclasses import replace
 
 from abs_hil.bus import add_bus_arguments
-from abs_hil.cli.common import CliError, add_plant_arguments, positive_int, print_json, scenario_from
+from abs_hil.cli.common import (
+    CliError,
+    add_format_argument,
+    add_plant_arguments,
+    positive_int,
+    print_json,
+    scenario_from,
+    writable_file,
+)
 from abs_hil.cli.nodes import (
     add_dbc_argument,
     add_plant_node_arguments,
@@ -38,7 +46,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_plant_node_arguments(parser)
     add_realtime_arguments(parser)
     add_dbc_argument(parser)
-    parser.add_argument("--out", metavar="CSV", help="write the time series (one row per cycle; one stop)")
+    parser.add_argument(
+        "--out", type=writable_file, metavar="CSV", help="write the time series (one row per cycle; one stop)"
+    )
     parser.add_argument(
         "--stops",
         type=positive_int,
@@ -47,7 +57,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         help="run N stops one after another, each a fresh vehicle and a RunControl start (default 1); "
         "with more than one, the output lists each stop and the spread of BD/BD_min",
     )
-    parser.add_argument("--format", choices=("text", "json"), default="text")
+    add_format_argument(parser)
     parser.set_defaults(func=run)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from abs_hil.cli.common import figure_file
 from abs_hil.cli.kpi import add_log_arguments, load_log_result
 
 
@@ -15,7 +16,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "normalised force vs slip, from a log's decoded signals.",
     )
     add_log_arguments(parser)
-    parser.add_argument("-o", "--output", required=True, metavar="PNG")
+    parser.add_argument(
+        "-o", "--output", type=figure_file, required=True, metavar="PNG", help="figure file (.png .pdf .svg ...)"
+    )
     parser.set_defaults(func=run)
 
 

@@ -10,7 +10,7 @@ import time
 import can
 
 from abs_hil.bus import BusError, add_bus_arguments, open_bus
-from abs_hil.cli.common import CliError, positive_float, print_json
+from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json
 from abs_hil.cli.nodes import add_dbc_argument, bus_spec, load_codec, stop_on_signals
 from abs_hil.logs import LogError, ReadStatus, read_frames
 from abs_hil.stats import Histogram
@@ -35,7 +35,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--start", type=float, default=0.0, metavar="S", help="from S seconds into the log")
     parser.add_argument("--end", type=float, metavar="S", help="up to S seconds into the log")
     add_dbc_argument(parser)
-    parser.add_argument("--format", choices=("text", "json"), default="text")
+    add_format_argument(parser)
     parser.set_defaults(func=run)
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from abs_hil.cli.common import writable_dir
+
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
@@ -14,7 +16,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "write a Markdown table beside the paper's numbers, and PNG figures; then every "
         "controller on every shipped scenario with every actuator (matrix.md, matrix.json).",
     )
-    parser.add_argument("--out", default="report", metavar="DIR", help="output folder (default ./report)")
+    parser.add_argument(
+        "--out", type=writable_dir, default="report", metavar="DIR", help="output folder (default ./report)"
+    )
     parser.add_argument("--only", choices=("paper", "matrix"), help="build only the paper's tables or only the matrix")
     parser.set_defaults(func=run)
 

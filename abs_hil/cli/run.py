@@ -5,9 +5,18 @@ from __future__ import annotations
 import argparse
 import time
 from dataclasses import replace
+from pathlib import Path
 
 from abs_hil.bus import BusError, add_bus_arguments
-from abs_hil.cli.common import CliError, add_controller_arguments, add_plant_arguments, print_json, scenario_from
+from abs_hil.cli.common import (
+    CliError,
+    add_controller_arguments,
+    add_format_argument,
+    add_plant_arguments,
+    print_json,
+    scenario_from,
+    writable_file,
+)
 from abs_hil.cli.controller import format_text as controller_text
 from abs_hil.cli.nodes import (
     add_controller_node_arguments,
@@ -22,6 +31,7 @@ from abs_hil.cli.nodes import (
 )
 from abs_hil.cli.plant import plant_text
 from abs_hil.cli.simulate import format_text
+from abs_hil.controllers import gains_for
 from abs_hil.logs import LogError
 from abs_hil.runner import NodeFailed, run_in_processes, run_in_threads
 
@@ -42,6 +52,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_dbc_argument(parser)
     parser.add_argument(
         "--log",
+        type=writable_file,
         metavar="PATH",
         help="record the run's bus here (.blf .asc .log .csv, .gz; default runs/SCENARIO_ALGO_TIME.blf)",
     )
@@ -63,11 +74,18 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="give up (and kill the nodes) after this many seconds (default 300)",
     )
-    parser.add_argument("--format", choices=("text", "json"), default="text")
+    add_format_argument(parser)
     parser.set_defaults(func=run)
 
 
 def default_log_path(scenario: str, algo: str) -> str:
+    """``runs/SCENARIO_ALGO_TIME.blf``; the default's own directory is made here."""
+    try:
+        Path("runs").mkdir(exist_ok=True)
+    except OSError as exc:
+        raise CliError(
+            f"runs: cannot make the default log directory: {exc.strerror or exc} (give --log or --no-log)"
+        ) from None
     return f"runs/{scenario}_{algo}_{time.strftime('%Y%m%d-%H%M%S')}.blf"
 
 
@@ -89,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     if args.actuator == "hydraulic" and args.output == "torque" and args.controller != "rule-based":
         raise CliError("the hydraulic actuator is driven by valve modes: use --output valve (the default for it)")
     service_cfg = service_config(args, scenario)
-    plant_cfg = plant_config(args, args.controller, service_cfg.controller.gains)
+    plant_cfg = plant_config(args, args.controller, gains_for(args.controller, service_cfg.controller.gains))
     if service_cfg.controller.control_period_s != 1.0 / args.rate:
         raise CliError("--control-period must equal 1/--rate on a bus: the plant sets the cycle")
     spec = bus_spec(args)

@@ -4,7 +4,17 @@ from __future__ import annotations
 
 import argparse
 
-from abs_hil.cli.common import CliError, add_controller_arguments, add_plant_arguments, print_json, scenario_from
+from abs_hil.cli.common import (
+    CliError,
+    add_controller_arguments,
+    add_format_argument,
+    add_plant_arguments,
+    figure_file,
+    print_json,
+    scenario_from,
+    writable_file,
+)
+from abs_hil.controllers import gains_label
 from abs_hil.series import write_csv
 from abs_hil.simulation import RunConfig, RunResult, simulate
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S
@@ -23,9 +33,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="pass measurements and commands through the DBC's encoding, as the bus does",
     )
-    parser.add_argument("--out", metavar="CSV", help="write the time series (one row per control period)")
-    parser.add_argument("--plot", metavar="PNG", help="write the paper-style figure of the run")
-    parser.add_argument("--format", choices=("text", "json"), default="text")
+    parser.add_argument(
+        "--out", type=writable_file, metavar="CSV", help="write the time series (one row per control period)"
+    )
+    parser.add_argument("--plot", type=figure_file, metavar="PNG", help="write the paper-style figure of the run")
+    add_format_argument(parser)
     parser.set_defaults(func=run)
 
 
@@ -47,8 +59,8 @@ def run_config(args: argparse.Namespace) -> RunConfig:
 def format_text(summary: dict) -> str:
     """A short human-readable summary of a run."""
     lines = [
-        f"scenario {summary['scenario']}, controller {summary['controller']} (K = {summary['gains'][0]:g}, "
-        f"{summary['gains'][1]:g} 1/s), actuator {summary['actuator']}",
+        f"scenario {summary['scenario']}, controller {summary['controller']}{gains_label(summary['gains'])}, "
+        f"actuator {summary['actuator']}",
         f"  braking distance  {summary['bd_m']:.3f} m  (bound {summary['bd_min_m']:.3f} m, "
         f"ratio {summary['bd_ratio']:.4f})",
         f"  stop time         {summary['stop_time_s']:.3f} s",

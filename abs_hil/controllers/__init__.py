@@ -16,6 +16,16 @@ VALVE_NATIVE = frozenset({"rule-based"})
 OUTPUTS = ("torque", "valve")
 
 
+def gains_for(name: str, gains: tuple[float, float]) -> tuple[float, float] | None:
+    """The gains a controller runs with, as reported: None for one that has none."""
+    return gains if CONTROLLERS[name].uses_gains else None
+
+
+def gains_label(gains: list[float] | tuple[float, ...] | None) -> str:
+    """`` (K 17/12 1/s)`` for a summary's gains, nothing for a controller without gains."""
+    return f" (K {gains[0]:g}/{gains[1]:g} 1/s)" if gains else ""
+
+
 def make_controller(name: str, config: ControllerConfig, output: str = "torque") -> Controller:
     """The controller called ``name`` (see ``CONTROLLERS``); ``output="valve"`` makes a
     torque controller command valves through its own pressure estimate."""
@@ -39,5 +49,7 @@ __all__ = [
     "Controller",
     "ControllerConfig",
     "Measurement",
+    "gains_for",
+    "gains_label",
     "make_controller",
 ]

@@ -62,6 +62,7 @@ class Controller(ABC):
     """An ABS controller: ``step`` once per control period, ``reset`` between runs."""
 
     name: ClassVar[str]
+    uses_gains: ClassVar[bool] = False  # the sliding-mode laws take K_front, K_rear (eq. 29)
 
     def __init__(self, config: ControllerConfig) -> None:
         self.config = config

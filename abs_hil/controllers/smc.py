@@ -132,6 +132,7 @@ class SlidingMode(Controller):
     """SMC per wheel: tracks lam_ref = -lambda*(Fz) of eq. 38 with a sign-function reaching law."""
 
     name = "smc"
+    uses_gains = True
     uses_observer = False
 
     def reset(self) -> None:
