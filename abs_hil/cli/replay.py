@@ -10,14 +10,22 @@ import time
 import can
 
 from abs_hil.bus import BusError, add_bus_arguments, open_bus
-from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json
+from abs_hil.cli.common import (
+    CliError,
+    add_format_argument,
+    non_negative_float,
+    positive_float,
+    positive_int,
+    print_json,
+)
 from abs_hil.cli.nodes import add_dbc_argument, bus_spec, load_codec, stop_on_signals
 from abs_hil.logs import LogError, ReadStatus, read_frames
 from abs_hil.stats import Histogram
 
 #: Spin (yielding the CPU) rather than sleep for the last stretch before each deadline.
 SPIN_S = 0.0001
-SENDERS = {"plant": "PlantEmulator", "controller": "AbsController"}
+#: The DBC senders a node stands for: the plant node also sends the test manager's RunControl.
+SENDERS = {"plant": ("PlantEmulator", "TestManager"), "controller": ("AbsController",)}
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -30,10 +38,24 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("log", help="log file (.blf .asc .log .csv, .gz)")
     add_bus_arguments(parser)
     parser.add_argument("--speed", type=positive_float, default=1.0, help="time scale: 2.0 plays twice as fast")
-    parser.add_argument("--loop", type=int, default=1, metavar="N", help="play the log N times")
-    parser.add_argument("--only", metavar="WHO", help="'plant', 'controller' (by DBC sender) or IDs like 0x100,0x101")
-    parser.add_argument("--start", type=float, default=0.0, metavar="S", help="from S seconds into the log")
-    parser.add_argument("--end", type=float, metavar="S", help="up to S seconds into the log")
+    parser.add_argument("--loop", type=positive_int, default=1, metavar="N", help="play the log N times")
+    parser.add_argument(
+        "--only",
+        metavar="WHO",
+        help="'plant' (its frames and RunControl), 'controller' (by DBC sender) or IDs like 0x100,0x101",
+    )
+    parser.add_argument(
+        "--start", type=non_negative_float, default=0.0, metavar="S", help="from S seconds into the log"
+    )
+    parser.add_argument("--end", type=non_negative_float, metavar="S", help="up to S seconds into the log")
+    parser.add_argument(
+        "--max-lag",
+        type=positive_float,
+        default=2.0,
+        metavar="MS",
+        help="exit 1 if the frames went out later than their time by more than this at the median (default 2 ms): "
+        "a replay that cannot keep up does not reproduce the log's timing",
+    )
     add_dbc_argument(parser)
     add_format_argument(parser)
     parser.set_defaults(func=run)
@@ -44,7 +66,7 @@ def id_filter(codec, only: str | None) -> set[int] | None:
     if not only:
         return None
     if only in SENDERS:
-        return {m.frame_id for m in codec.db.messages if SENDERS[only] in m.senders}
+        return {m.frame_id for m in codec.db.messages if set(SENDERS[only]) & set(m.senders)}
     try:
         return {int(part, 0) for part in only.split(",")}
     except ValueError:
@@ -52,8 +74,8 @@ def id_filter(codec, only: str | None) -> set[int] | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.loop < 1:
-        raise CliError("--loop must be at least 1")
+    if args.end is not None and args.end <= args.start:
+        raise CliError(f"--end {args.end:g} must be after --start {args.start:g}")
     codec = load_codec(args.dbc)
     ids = id_filter(codec, args.only)
     spec = bus_spec(args)
@@ -66,8 +88,9 @@ def run(args: argparse.Namespace) -> int:
     status = ReadStatus()
     try:
         with stop_on_signals() as stop:
-            t0 = time.perf_counter()
-            offset = 0.0
+            # each loop's clock starts at its first frame sent, not while skipping to --start;
+            # a loop begins a millisecond after the last one's last frame, or now if later
+            not_before = 0.0
             for _ in range(args.loop):
                 first = last = None
                 status = ReadStatus()
@@ -77,12 +100,14 @@ def run(args: argparse.Namespace) -> int:
                     if first is None:
                         first = frame.timestamp
                     rel = frame.timestamp - first
-                    if rel < args.start or (args.end is not None and rel > args.end):
+                    if args.end is not None and rel > args.end:
+                        break
+                    if rel < args.start or (ids is not None and frame.arbitration_id not in ids):
                         continue
-                    if ids is not None and frame.arbitration_id not in ids:
-                        continue
+                    if last is None:
+                        anchor, rel0 = max(time.perf_counter(), not_before), rel
                     last = rel
-                    deadline = t0 + (offset + rel - args.start) / args.speed
+                    deadline = anchor + (rel - rel0) / args.speed
                     while (remaining := deadline - time.perf_counter()) > SPIN_S:
                         time.sleep(remaining - SPIN_S)
                     while time.perf_counter() < deadline:
@@ -101,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
                         send_errors += 1
                     error.add(time.perf_counter() - deadline)
                 if last is not None:
-                    offset += last - args.start + 0.001
+                    not_before = anchor + (last - rel0 + 0.001) / args.speed
     except LogError as exc:
         raise CliError(str(exc)) from None
     finally:
@@ -115,6 +140,8 @@ def run(args: argparse.Namespace) -> int:
         "timing_error": error.summary_us(),
         "stopped_early": status.error,
     }
+    lag_ms = (summary["timing_error"].get("p50_us") or 0.0) / 1000.0
+    summary["fell_behind"] = lag_ms > args.max_lag
     if args.format == "json":
         print_json(summary)
     else:
@@ -125,4 +152,14 @@ def run(args: argparse.Namespace) -> int:
         print(text)
     if status.error:
         print(f"{args.log}: {status.error}", file=sys.stderr)
+    if not sent:
+        print(f"{args.log}: no frame sent: none within --start/--end and --only", file=sys.stderr)
+        return 1
+    if summary["fell_behind"]:
+        print(
+            f"{args.log}: the replay fell behind the log: its frames went out {lag_ms:.2f} ms late at the median "
+            f"(--max-lag {args.max_lag:g} ms); try a lower --speed, or a less loaded host",
+            file=sys.stderr,
+        )
+        return 1
     return 0
