@@ -17,6 +17,12 @@ from typing import Any
 import can
 
 VCAN_HELP = "create one with: modprobe vcan; ip link add dev {ch} type vcan; ip link set up {ch}"
+MULTICAST_HELP = (
+    "no route for IPv4 multicast here: in a private network namespace run "
+    "'ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo' first, "
+    "or start the command with 'abs-hil netns -- '"
+)
+NO_BUS = "no bus given: use --iface vcan0, --interface NAME --channel CH, or a python-can configuration file"
 
 
 class BusError(Exception):
@@ -96,22 +102,25 @@ def open_bus(spec: BusSpec, filters: Iterable[int] | None = None) -> can.BusABC:
         kwargs.setdefault("fd", False)
     if spec.interface == "virtual":
         kwargs.setdefault("preserve_timestamps", False)
+    if spec.interface is None:
+        try:
+            config = can.util.load_config(config={"channel": spec.channel} if spec.channel else None)
+        except (can.CanError, ValueError):  # python-can: 'Unknown interface type "None"'
+            config = {}
+        if not config.get("interface"):
+            raise BusError(NO_BUS)
     try:
-        if spec.interface is None and spec.channel is None:
-            config = can.util.load_config()
-            if not config.get("interface"):
-                raise BusError(
-                    "no bus given: use --iface vcan0, --interface NAME --channel CH, or a python-can configuration file"
-                )
         return can.Bus(interface=spec.interface, channel=spec.channel, **kwargs)
     except BusError:
         raise
     except OSError as exc:
         raise BusError(_os_error_message(spec, exc)) from None
     except (can.CanError, ValueError, ImportError, NotImplementedError) as exc:
-        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         if isinstance(exc.__cause__, OSError):
-            text = _os_error_message(spec, exc.__cause__)
+            raise BusError(_os_error_message(spec, exc.__cause__)) from None
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if spec.interface == "udp_multicast" and ("No such device" in text or "unreachable" in text):
+            text = MULTICAST_HELP
         elif spec.interface == "socketcan" and ("No such device" in text or "ENODEV" in text):
             text = f"no CAN interface {spec.channel!r}: " + VCAN_HELP.format(ch=spec.channel)
         raise BusError(f"cannot open {spec.describe()}: {text}") from None
@@ -119,6 +128,8 @@ def open_bus(spec: BusSpec, filters: Iterable[int] | None = None) -> can.BusABC:
 
 def _os_error_message(spec: BusSpec, exc: OSError) -> str:
     ch = spec.channel or "vcan0"
+    if spec.interface == "udp_multicast" and exc.errno in (errno.ENODEV, errno.ENETUNREACH, errno.EADDRNOTAVAIL):
+        return f"cannot open {spec.describe()}: {MULTICAST_HELP}"
     if exc.errno == errno.ENODEV:
         return f"no CAN interface {ch!r}: " + VCAN_HELP.format(ch=ch)
     if exc.errno == errno.EAFNOSUPPORT:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -24,8 +25,8 @@ def gains_pair(text: str) -> tuple[float, float]:
         kf, kr = (float(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected two numbers K_front,K_rear, got {text!r}") from None
-    if not (kf >= 0.0 and kr >= 0.0):
-        raise argparse.ArgumentTypeError("gains must be non-negative numbers")
+    if not (0.0 < kf < math.inf and 0.0 < kr < math.inf):
+        raise argparse.ArgumentTypeError(f"gains must be positive numbers (1/s), got {text!r}")
     return kf, kr
 
 
@@ -47,6 +48,32 @@ def non_negative_float(text: str) -> float:
     if not value >= 0.0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"expected a number of at least 0, got {text!r}")
     return value
+
+
+def model_error(text: str) -> float:
+    """--tire-model-error: a relative error above -1 (the nominal tire keeps a positive force)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not -1.0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"expected a fraction above -1 (e.g. 0.15 or -0.7), got {text!r}")
+    return value
+
+
+def int_in(low: int, high: int, why: str = ""):
+    """An argparse type: a whole number in [low, high]."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected a whole number in {low}-{high}{why}, got {text!r}")
+        return value
+
+    return parse
 
 
 def positive_int(text: str) -> int:
@@ -158,7 +185,7 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rule-params", metavar="YAML", help="rule-based: its parameters (default: the shipped ones)")
     parser.add_argument(
         "--tire-model-error",
-        type=float,
+        type=model_error,
         default=0.0,
         metavar="FRACTION",
         help="scale the controller's nominal tire model by 1+FRACTION (e.g. 0.15), a robustness study",

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from abs_hil.bus import add_bus_arguments
-from abs_hil.cli.common import CliError, add_controller_arguments, add_format_argument, print_json, scenario_from
+from abs_hil.cli.common import add_controller_arguments, add_format_argument, print_json, scenario_from
 from abs_hil.cli.nodes import (
     add_controller_node_arguments,
     add_dbc_argument,
@@ -63,10 +63,6 @@ def format_text(summary: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.watchdog_cycles < 1:
-        raise CliError("--watchdog-cycles must be at least 1")
-    if not 0 <= args.hold_cycles <= 7:
-        raise CliError("--hold-cycles must be in 0-7 (a held frame must not look like a new one)")
     cfg = service_config(args, scenario_from(args))
     spec = bus_spec(args)
     codec = load_codec(args.dbc)

@@ -189,16 +189,18 @@ def add_plant_node_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_controller_node_arguments(parser: argparse.ArgumentParser) -> None:
+    from abs_hil.cli.common import int_in, positive_int
+
     parser.add_argument(
         "--watchdog-cycles",
-        type=int,
+        type=positive_int,
         default=3,
         metavar="N",
         help="go passive after N control periods without a valid sensor cycle (default 3)",
     )
     parser.add_argument(
         "--hold-cycles",
-        type=int,
+        type=int_in(0, 7, " (a held frame must not look like a new one)"),
         default=1,
         metavar="N",
         help="replace a sensor frame missing from a cycle by its last value if at most N cycles old (default 1)",
