@@ -28,6 +28,7 @@ import can
 from abs_hil import codec as c
 from abs_hil.controllers import CONTROLLERS
 from abs_hil.controllers.base import BrakeCommand
+from abs_hil.netns import in_netns
 from abs_hil.simulation import RunConfig, simulate
 from plant_emulator.actuators import ACTUATORS
 from plant_emulator.scenario import load_scenario
@@ -36,7 +37,6 @@ from plant_emulator.scenario import load_scenario
 OFFLINE_TARGET_X = 50.0
 LATENCY_P99_TARGET_US = 250.0
 MISSED_TARGET_PCT = 0.1
-NETNS_SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
 VCAN_VM = Path(os.environ.get("VCAN_VM", Path(__file__).resolve().parents[2] / "shared/tools/vcan-vm/vcan-vm"))
 
 #: A high_mu ABS stop on a bus, in wall seconds with the pause between two stops (measured: 3.7 s
@@ -280,8 +280,7 @@ def closed_loop(cfg: BenchConfig, folder: Path, rate_hz: float, realtime: bool =
         f"--rate {rate_hz:g} --control-period {1.0 / rate_hz!r} --scenario {scenario} --no-log --format json "
         f"--timeout {cfg.loop_seconds + 60:g}{rt} | tr -d '\\n'; echo"
     )
-    unshare = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
-    run = _run_loop([*unshare, "sh", "-c", f"{NETNS_SETUP} && {inner}"], cfg.loop_seconds + 120)
+    run = _run_loop(in_netns(inner), cfg.loop_seconds + 120)
     figures = _loop_figures(run, rate_hz, "udp_multicast (namespace)")
     return {**figures, "sched_fifo_and_pinned": realtime}
 
@@ -320,9 +319,8 @@ def soak(cfg: BenchConfig, folder: Path) -> dict:
         "while kill -0 $P 2>/dev/null; do sleep 30; kill -0 $P 2>/dev/null && rss >&2; done; "
         "kill -INT $C; wait $C; wait $P"
     )
-    unshare = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
     p = subprocess.run(
-        [*unshare, "sh", "-c", f"{NETNS_SETUP} && {inner}"],
+        in_netns(inner),
         capture_output=True,
         text=True,
         timeout=cfg.soak_seconds * 2 + 300,

@@ -20,6 +20,7 @@ from abs_hil.cli import (
     kpi,
     log,
     monitor,
+    netns,
     plant,
     plot,
     replay,
@@ -45,6 +46,7 @@ SUBCOMMANDS = (
     faults,
     bench,
     busload,
+    netns,
 )
 
 

@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import shlex
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -15,12 +12,12 @@ from abs_hil.cli.common import CliError, add_format_argument, positive_float, pr
 from abs_hil.cli.inject import bus_side
 from abs_hil.cli.nodes import command_age, load_codec
 from abs_hil.faults import CASE_NAMES, CASES, CampaignConfig, CampaignError, run_case
+from abs_hil.netns import NetnsError, run_in_netns
 from plant_emulator.scenario import ScenarioError, load_scenario
 
 #: The buses of a campaign in its own network namespace (udp_multicast on a private loopback).
 NETNS_A = "udp_multicast:239.74.163.2"
 NETNS_B = "udp_multicast:239.74.163.3,port=43114"
-NETNS_SETUP = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
 #: The fields of a row that the JSON and the table carry (the nodes' summaries go to the files).
 ROW_FIELDS = (
     "fault",
@@ -90,16 +87,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def _in_own_netns(argv: list[str]) -> int:
     """Run this same command again inside a private network namespace, with its buses."""
-    unshare = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
-    inner = " ".join(shlex.quote(a) for a in [sys.executable, "-m", "abs_hil", *argv, "--a", NETNS_A, "--b", NETNS_B])
     try:
-        probe = subprocess.run([*unshare, "sh", "-c", NETNS_SETUP], capture_output=True, text=True)
-    except FileNotFoundError:
-        raise CliError("unshare (util-linux) is not installed; give the buses with --a and --b") from None
-    if probe.returncode != 0:
-        reason = (probe.stderr.strip().splitlines() or ["unknown error"])[-1]
-        raise CliError(f"cannot make a private network namespace ({reason}); run as root, or give --a and --b")
-    return subprocess.run([*unshare, "sh", "-c", f"{NETNS_SETUP} && exec {inner}"]).returncode
+        return run_in_netns([sys.executable, "-m", "abs_hil", *argv, "--a", NETNS_A, "--b", NETNS_B])
+    except NetnsError as exc:
+        raise CliError(f"{exc}, or give the buses with --a and --b") from None
 
 
 def run(args: argparse.Namespace) -> int:
