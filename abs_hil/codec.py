@@ -29,7 +29,7 @@ WHEEL_SUFFIX = ("FL", "FR", "RL", "RR")
 
 #: Messages and signals the code relies on; a DBC lacking one is refused at start-up.
 REQUIRED: dict[str, tuple[str, ...]] = {
-    "RunControl": ("Command", "RunId"),
+    "RunControl": ("Command", "RunId", "CyclePeriod"),
     "BrakeTorqueCommand": ("SensorCounter", *(f"BrakeTorque_{w}" for w in WHEEL_SUFFIX)),
     "ValveModeCommand": ("SensorCounter", *(f"ValveMode_{w}" for w in WHEEL_SUFFIX)),
     "WheelSpeedsFront": ("WheelSpeed_FL", "WheelSpeed_FR"),

@@ -25,6 +25,7 @@ from pathlib import Path
 from abs_hil.bus import BusSpec
 from abs_hil.codec import COMMAND_MESSAGES, RUN_COMMANDS, SENSOR_MESSAGES, STALE_DELTA, Codec
 from abs_hil.logs import ReadStatus, read_frames
+from abs_hil.realtime import host_cpu_ticks, host_steal_pct
 from abs_hil.runner import Recording
 from plant_emulator.bounds import locked_wheel_distance
 from plant_emulator.scenario import load_scenario
@@ -274,24 +275,6 @@ def bus_witness(path: Path, dbc: str | None) -> dict:
             elif command == stop:
                 last = {}
     return {"warning_lamp_frames": lamp, "sensor_silence_max_ms": round(gap_max * 1000.0, 2)}
-
-
-def host_cpu_ticks() -> tuple[int, int] | None:
-    """The machine's CPU time so far, as (stolen, all) clock ticks from /proc/stat (None where
-    there is none): what a hypervisor gave to other guests counts as stolen."""
-    try:
-        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
-    except OSError:
-        return None
-    ticks = [int(x) for x in fields[:8]]
-    return (ticks[7], sum(ticks)) if len(ticks) == 8 else None
-
-
-def host_steal_pct(start: tuple[int, int] | None, end: tuple[int, int] | None) -> float | None:
-    """The share of the machine's CPU time between two readings that its hypervisor took [%]."""
-    if start is None or end is None or end[1] <= start[1]:
-        return None
-    return round(100.0 * (end[0] - start[0]) / (end[1] - start[1]), 1)
 
 
 def _drive(run: _Case, recording: Recording) -> dict:

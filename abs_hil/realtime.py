@@ -7,6 +7,7 @@ import gc
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 
 @contextmanager
@@ -40,3 +41,21 @@ def realtime_setup(priority: int | None, cpu: int | None) -> list[str]:
         except (OSError, ValueError, AttributeError) as exc:
             notes.append(f"cannot use SCHED_FIFO {priority}: {getattr(exc, 'strerror', None) or exc}")
     return notes
+
+
+def host_cpu_ticks() -> tuple[int, int] | None:
+    """The machine's CPU time so far, as (stolen, all) clock ticks from /proc/stat (None where
+    there is none): what a hypervisor gave to other guests counts as stolen."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+    except OSError:
+        return None
+    ticks = [int(x) for x in fields[:8]]
+    return (ticks[7], sum(ticks)) if len(ticks) == 8 else None
+
+
+def host_steal_pct(start: tuple[int, int] | None, end: tuple[int, int] | None) -> float | None:
+    """The share of the machine's CPU time between two readings that its hypervisor took [%]."""
+    if start is None or end is None or end[1] <= start[1]:
+        return None
+    return round(100.0 * (end[0] - start[0]) / (end[1] - start[1]), 1)

@@ -177,7 +177,7 @@ def plant_args(spec: BusSpec, scenario_arg: str, cfg: PlantNodeConfig) -> list[s
         "--plant-step",
         repr(cfg.plant_step_s),
         "--command-timeout",
-        repr(cfg.command_timeout_s),
+        repr(cfg.command_timeout),
         "--max-command-age",
         str(cfg.max_command_age).lower(),
         "--wait-controller",

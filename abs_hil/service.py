@@ -9,6 +9,7 @@ start; and never acts on a rejected frame.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import math
 import os
@@ -55,8 +56,9 @@ class ControllerService:
         self.bus = bus
         self.cfg = cfg
         self.codec = codec or c.Codec(cfg.dbc)
+        self.control_period_s = cfg.controller.control_period_s  # until a RunControl states the plant's
         self.controller: Controller = make_controller(cfg.algo, cfg.controller, cfg.output)
-        self.assembler = c.SensorAssembler(cfg.controller.control_period_s, cfg.hold_cycles)
+        self.assembler = c.SensorAssembler(self.control_period_s, cfg.hold_cycles)
         self.state = "passive"
         self.run_id = 0
         self.cycles = 0
@@ -126,7 +128,7 @@ class ControllerService:
         against 12 us and 17 us polling), more than a whole cycle's work."""
         if self.cfg.spin_s <= 0.0 or self.plant_mode != "realtime":
             return math.inf
-        period = self.cfg.controller.control_period_s
+        period = self.control_period_s
         start = self._last_arrival + period - self.cfg.spin_s
         return max(0.0, start - now) if now <= start + self.cfg.spin_s + period else math.inf
 
@@ -153,7 +155,7 @@ class ControllerService:
                 self._flags_since_status |= c.FAULT_BY_CAUSE.get(self.codec.last_rejection, 0)
             return
         if d.name == "RunControl":
-            self._run_control(int(d.signals["Command"]), int(d.signals["RunId"]))
+            self._run_control(int(d.signals["Command"]), int(d.signals["RunId"]), int(d.signals["CyclePeriod"]))
             return
         if d.name == "PlantStatus":
             self.plant_mode = "lockstep" if int(d.signals["PlantMode"]) == 0 else "realtime"
@@ -195,13 +197,15 @@ class ControllerService:
     def watchdog_s(self) -> float:
         """Silence after which the controller goes passive: N control periods in realtime,
         N x LOCKSTEP_WATCHDOG_PERIOD_S when the plant runs in lockstep."""
-        period = self.cfg.controller.control_period_s
+        period = self.control_period_s
         if self.plant_mode == "lockstep":
             period = max(period, LOCKSTEP_WATCHDOG_PERIOD_S)
         return self.cfg.watchdog_cycles * period
 
-    def _run_control(self, command: int, run_id: int) -> None:
+    def _run_control(self, command: int, run_id: int, period_us: int = 0) -> None:
         if command in (c.RUN_COMMANDS["start"], c.RUN_COMMANDS["reset"]):
+            if period_us and period_us / 1e6 != self.control_period_s:
+                self._adopt_period(period_us / 1e6)
             self.controller.reset()
             self.assembler.reset()
             self.codec.resync()
@@ -216,6 +220,14 @@ class ControllerService:
             self.state = "passive"  # the run is over: idle, not a fault
             self.assembler.reset()
             gc.collect()  # between runs: the only time a GC pause cannot cost a cycle
+
+    def _adopt_period(self, period_s: float) -> None:
+        """Run at the plant's cycle: the control law (its observer's discretisation), the
+        sensor assembler and the watchdog all take the period."""
+        self.control_period_s = period_s
+        config = dataclasses.replace(self.cfg.controller, control_period_s=period_s)
+        self.controller = make_controller(self.cfg.algo, config, self.cfg.output)
+        self.assembler = c.SensorAssembler(period_s, self.cfg.hold_cycles)
 
     def _go_passive(self, silence_s: float) -> None:
         self.detection_delays.add(silence_s)
@@ -255,6 +267,7 @@ class ControllerService:
             "algo": self.cfg.algo,
             "output": self.cfg.output,
             "gains": gains_for(self.cfg.algo, list(self.cfg.controller.gains)),
+            "control_period_s": self.control_period_s,
             "cycles": self.cycles,
             "commands_sent": self.commands_sent,
             "runs_started": self.runs_started,

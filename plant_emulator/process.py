@@ -13,7 +13,7 @@ cycle and applies the latest valid brake command.
 A realtime command answering a sensor cycle more than ``max_command_age`` cycles old, or
 arriving later than ``command_deadline`` of the cycle after it, is discarded (counted as
 stale): a loop delay the controller was not designed for is a fault, not a command. With
-no valid command for ``command_timeout_s`` it falls back to base braking (the driver's
+no valid command for ``command_timeout`` it falls back to base braking (the driver's
 torque, no ABS), as a car with ABS off does, says so in PlantStatus and in its summary,
 and resumes ABS once valid commands have come ``resume_cycles`` cycles in a row: a loop
 that only now and then answers in time is not handed the brakes one cycle at a time.
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import can
 
 from abs_hil import codec as c
-from abs_hil.realtime import no_gc_pauses
+from abs_hil.realtime import host_cpu_ticks, host_steal_pct, no_gc_pauses
 from abs_hil.simulation import Recorder, RunConfig, RunResult, result_from, valve_switch_rate
 from abs_hil.stats import Histogram
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
@@ -48,6 +48,11 @@ MAX_FALLBACK_LOG = 50
 SPIN_S = 0.0002
 
 
+#: The realtime command timeout's default: this long, but at least this many cycles.
+DEFAULT_COMMAND_TIMEOUT_S = 0.01
+DEFAULT_TIMEOUT_CYCLES = 2
+
+
 @dataclass(frozen=True)
 class PlantNodeConfig:
     """How the plant node runs."""
@@ -56,7 +61,7 @@ class PlantNodeConfig:
     rate_hz: float = 1000.0
     actuator: str = "ideal"
     plant_step_s: float = DEFAULT_PLANT_STEP_S
-    command_timeout_s: float = 0.01  # realtime: no valid command this long -> base braking
+    command_timeout_s: float | None = None  # realtime: no valid command this long -> base braking (None: default)
     max_command_age: int | None = 0  # realtime: discard a command answering a cycle older than this
     resume_cycles: int = 3  # after a fallback: consecutive cycles with a valid command before ABS resumes
     resume_backoff_s: float = 0.1  # each further fallback doubles resume_cycles, up to this long; 0: never
@@ -70,6 +75,14 @@ class PlantNodeConfig:
     dbc: str | None = None
     controller_label: str = "external"
     gains_label: tuple[float, float] | None = None
+
+    @property
+    def command_timeout(self) -> float:
+        """The realtime fallback timeout [s]: as given, or 10 ms but at least two cycles (at 50 Hz
+        a fixed 10 ms would be under one cycle, and one missed command would mean base braking)."""
+        if self.command_timeout_s is not None:
+            return self.command_timeout_s
+        return max(DEFAULT_COMMAND_TIMEOUT_S, DEFAULT_TIMEOUT_CYCLES / self.rate_hz)
 
 
 class PlantNode:
@@ -118,6 +131,8 @@ class PlantNode:
         self._next_status = 0.0
         self._next_driver = 0.0
         self.failed: str | None = None
+        self.host_steal_pct: float | None = None  # the hypervisor's share of the machine's CPU during the stop
+        self._cpu_at_start: tuple[int, int] | None = None
 
     # --- frames ---------------------------------------------------------------------
     def _send(self, frame: can.Message) -> None:
@@ -128,7 +143,9 @@ class PlantNode:
             raise RuntimeError(f"cannot send on the bus: {exc}") from None
 
     def _run_control(self, command: str) -> None:
-        self._send(self.codec.encode("RunControl", {"Command": c.RUN_COMMANDS[command], "RunId": self.cfg.run_id}))
+        period_us = round(1e6 / self.cfg.rate_hz)  # the controller runs at the plant's cycle
+        signals = {"Command": c.RUN_COMMANDS[command], "RunId": self.cfg.run_id, "CyclePeriod": period_us}
+        self._send(self.codec.encode("RunControl", signals))
 
     def _status(self, now: float, final: bool = False) -> None:
         if not final and now < self._next_status:
@@ -257,14 +274,14 @@ class PlantNode:
             self._valves = None
 
     def _timeout(self) -> float:
-        return self.cfg.command_timeout_s if self.cfg.mode == "realtime" else self.cfg.lockstep_timeout_s
+        return self.cfg.command_timeout if self.cfg.mode == "realtime" else self.cfg.lockstep_timeout_s
 
     def run(self, stop: threading.Event | None = None) -> RunResult:
         """Drive one stop to the exit speed (or the time limit, or ``stop``); return its KPIs."""
         stop = stop or threading.Event()
         self.codec.warm_up()
         self._wait_for_controller(stop)
-        start = time.perf_counter()
+        start, self._cpu_at_start = time.perf_counter(), host_cpu_ticks()
         n_max = int(self.scenario.max_time_s * self.cfg.rate_hz)
         with no_gc_pauses():
             # after the collection that opens the block: the controller's watchdog runs from start
@@ -275,6 +292,7 @@ class PlantNode:
             # stop past the controller's watchdog
             self._status(time.monotonic(), final=True)
             self._run_control("stop")
+        self.host_steal_pct = host_steal_pct(self._cpu_at_start, host_cpu_ticks())
         return self.result(time.perf_counter() - start)
 
     def _loop(self, stop: threading.Event, n_max: int) -> None:
@@ -369,6 +387,7 @@ class PlantNode:
             "node": "plant",
             "mode": self.cfg.mode,
             "rate_hz": self.cfg.rate_hz,
+            "command_timeout_s": self.cfg.command_timeout,
             "steps": self.step,
             "controller_seen": self.controller_seen,
             "controller_algo": algo,
@@ -390,4 +409,5 @@ class PlantNode:
             "rejected_total": self.codec.rejected,
             "foreign_frames": self.codec.foreign,
             "frames_sent": self.frames_sent,
+            "host_steal_pct": self.host_steal_pct,
         }

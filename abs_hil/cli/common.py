@@ -61,6 +61,14 @@ def model_error(text: str) -> float:
     return value
 
 
+def cycle_rate(text: str) -> float:
+    """--rate of a plant's cycle [Hz]: 1 to 20000 (its period, in whole microseconds, goes in RunControl)."""
+    value = positive_float(text)
+    if not 1.0 <= value <= 20000.0:
+        raise argparse.ArgumentTypeError(f"expected a cycle rate in 1-20000 Hz, got {text!r}")
+    return value
+
+
 def int_in(low: int, high: int, why: str = ""):
     """An argparse type: a whole number in [low, high]."""
 
@@ -168,9 +176,9 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--control-period",
         type=positive_float,
-        default=0.001,
+        default=None,
         metavar="S",
-        help="control period in seconds (default 0.001)",
+        help="control period in seconds (default 0.001; on a bus the plant's cycle, which its RunControl states)",
     )
     parser.add_argument(
         "--output",

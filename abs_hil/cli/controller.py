@@ -48,7 +48,8 @@ def format_text(summary: dict) -> str:
     rej = ", ".join(f"{k} {v}" for k, v in summary["rejections"].items() if v) or "none"
     lines = [
         f"controller {summary['algo']}{gains_label(summary['gains'])}: "
-        f"{summary['cycles']} cycles over {summary['runs_started']} run(s), state {summary['state']}",
+        f"{summary['cycles']} cycles of {summary['control_period_s'] * 1000:g} ms over {summary['runs_started']} "
+        f"run(s), state {summary['state']}",
         f"  rejected frames   {summary['rejected_total']} ({rej}); incomplete cycles "
         f"{summary['incomplete_cycles']}, held frames {summary['held_frames']}; "
         f"foreign senders on our IDs {summary['foreign_sender_on_command_ids']}",

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json, writable_dir
+from abs_hil.cli.common import CliError, add_format_argument, cycle_rate, print_json, writable_dir
 from abs_hil.cli.inject import bus_side
 from abs_hil.cli.nodes import command_age, load_codec
 from abs_hil.faults import CASE_NAMES, CASES, CampaignConfig, CampaignError, run_case
@@ -63,7 +63,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--scenario", default="high_mu", help="scenario name or YAML path (default high_mu)")
     parser.add_argument("--algo", default="smc-ndob", help="controller algorithm (default smc-ndob)")
     parser.add_argument(
-        "--rate", type=positive_float, default=200.0, metavar="HZ", help="cycle rate (default 200: see README)"
+        "--rate", type=cycle_rate, default=200.0, metavar="HZ", help="cycle rate (default 200: see README)"
     )
     parser.add_argument("--only", metavar="NAMES", help=f"comma-separated cases (of: {', '.join(CASE_NAMES)})")
     parser.add_argument(

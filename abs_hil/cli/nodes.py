@@ -61,7 +61,7 @@ def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfi
         controller=args.controller,
         actuator=getattr(args, "actuator", "ideal"),  # abs-hil run knows the plant's actuator
         gains=gains,
-        control_period_s=args.control_period,
+        control_period_s=args.control_period or 1.0 / getattr(args, "rate", 1000.0),  # run knows the plant's rate
         tire_model_error=args.tire_model_error,
         output=args.output,
         select_low_rear=args.select_low,
@@ -132,7 +132,7 @@ def cycle_fraction(text: str) -> float | None:
 
 
 def add_plant_node_arguments(parser: argparse.ArgumentParser) -> None:
-    from abs_hil.cli.common import non_negative_float, positive_float, positive_int
+    from abs_hil.cli.common import cycle_rate, non_negative_float, positive_float, positive_int
 
     parser.add_argument(
         "--mode",
@@ -140,13 +140,14 @@ def add_plant_node_arguments(parser: argparse.ArgumentParser) -> None:
         default="lockstep",
         help="lockstep: wait for each cycle's command; realtime: step against the wall clock",
     )
-    parser.add_argument("--rate", type=positive_float, default=1000.0, metavar="HZ", help="cycle rate (default 1000)")
+    parser.add_argument("--rate", type=cycle_rate, default=1000.0, metavar="HZ", help="cycle rate (default 1000)")
     parser.add_argument(
         "--command-timeout",
         type=positive_float,
-        default=0.01,
+        default=None,
         metavar="S",
-        help="realtime: fall back to base braking after this long without a valid command",
+        help="realtime: fall back to base braking after this long without a valid command "
+        "(default 0.01, but at least two cycles: 0.04 at 50 Hz)",
     )
     parser.add_argument(
         "--max-command-age",

@@ -61,6 +61,26 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+#: A realtime stop that missed this share of its commands or more ends with a warning.
+MISSED_WARNING_PCT = 5.0
+
+
+def missed_warning(plant: dict) -> str | None:
+    """A realtime loop that missed many of its cycles says so, with the host's steal, and a lower rate to try."""
+    if plant["mode"] != "realtime" or not plant["steps"]:
+        return None
+    missed_pct = 100.0 * plant["missing_commands"] / plant["steps"]
+    if missed_pct < MISSED_WARNING_PCT:
+        return None
+    steal = plant.get("host_steal_pct")
+    stolen = f"; the hypervisor took {steal:g} % of the machine's CPU meanwhile" if steal is not None else ""
+    return (
+        f"  WARNING           {missed_pct:.1f} % of the cycles at {plant['rate_hz']:g} Hz had no command in time"
+        f"{stolen}: this host cannot hold the rate, so the stop is not the controller's own; "
+        f"try --rate {plant['rate_hz'] / 2:g}"
+    )
+
+
 def plant_text(plant: dict) -> str:
     lost = plant["abs_lost_at_s"]
     lines = [
@@ -75,6 +95,8 @@ def plant_text(plant: dict) -> str:
             f"  ABS LOST          at t = {lost:.3f} s (base braking for {plant['base_braking_cycles']} cycles"
             + (f", regained at t = {regained:.3f} s)" if regained is not None else ")")
         )
+    if (warning := missed_warning(plant)) is not None:
+        lines.append(warning)
     return "\n".join(lines)
 
 

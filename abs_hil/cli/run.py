@@ -108,8 +108,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("the hydraulic actuator is driven by valve modes: use --output valve (the default for it)")
     service_cfg = service_config(args, scenario)
     plant_cfg = plant_config(args, args.controller, gains_for(args.controller, service_cfg.controller.gains))
-    if service_cfg.controller.control_period_s != 1.0 / args.rate:
-        raise CliError("--control-period must equal 1/--rate on a bus: the plant sets the cycle")
+    if args.control_period is not None and args.control_period != 1.0 / args.rate:
+        raise CliError("--control-period must equal 1/--rate on a bus: the plant sets the cycle (leave it out)")
     spec = bus_spec(args)
     log_path = None if args.no_log else (args.log or default_log_path(scenario.name, args.controller))
     with stop_on_signals() as stop:

@@ -46,7 +46,7 @@ def run_config(args: argparse.Namespace) -> RunConfig:
         controller=args.controller,
         actuator=args.actuator,
         gains=args.gains,
-        control_period_s=args.control_period,
+        control_period_s=args.control_period or 0.001,
         plant_step_s=args.plant_step or DEFAULT_PLANT_STEP_S,
         tire_model_error=args.tire_model_error,
         quantise=args.quantise,
