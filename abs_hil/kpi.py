@@ -31,16 +31,16 @@ class Kpis:
     max_yaw_rate_dps: float = 0.0  # max |yaw rate| until the exit speed
 
 
-def exit_time(t: np.ndarray, vx: np.ndarray, v_exit: float) -> tuple[float, int, bool]:
+def exit_time(t: np.ndarray, speed: np.ndarray, v_exit: float) -> tuple[float, int, bool]:
     """Time the speed first reaches v_exit (linearly interpolated), the index of the last
     sample before it, and whether it was reached at all."""
-    below = np.flatnonzero(vx <= v_exit)
+    below = np.flatnonzero(speed <= v_exit)
     if below.size == 0:
         return float(t[-1]), len(t) - 1, False
     k = int(below[0])
     if k == 0:
         return float(t[0]), 0, True
-    frac = (vx[k - 1] - v_exit) / (vx[k - 1] - vx[k])
+    frac = (speed[k - 1] - v_exit) / (speed[k - 1] - speed[k])
     return float(t[k - 1] + frac * (t[k] - t[k - 1])), k - 1, True
 
 
@@ -54,10 +54,11 @@ def _clipped(t: np.ndarray, y: np.ndarray, k: int, t_end: float) -> tuple[np.nda
     return tt, yy
 
 
-def braking_distance(t: np.ndarray, vx: np.ndarray, v_exit: float) -> float:
-    """BD = integral of vx dt from brake onset to the exit speed [m] (eq. 35)."""
-    t_end, k, _ = exit_time(t, vx, v_exit)
-    tt, vv = _clipped(t, vx, k, t_end)
+def braking_distance(t: np.ndarray, speed: np.ndarray, v_exit: float) -> float:
+    """BD = integral of the speed over ground dt from brake onset to the exit speed [m] (eq. 35):
+    the path travelled (the definition writes vx: the same for a car that does not slide sideways)."""
+    t_end, k, _ = exit_time(t, speed, v_exit)
+    tt, vv = _clipped(t, speed, k, t_end)
     return float(np.trapezoid(vv, tt))
 
 
@@ -92,7 +93,7 @@ def longest_lock(t: np.ndarray, locked: np.ndarray) -> float:
 
 def compute_kpis(
     t: np.ndarray,
-    vx: np.ndarray,
+    speed: np.ndarray,
     slip: np.ndarray,
     slip_ref: np.ndarray,
     brake_torque: np.ndarray,
@@ -100,12 +101,14 @@ def compute_kpis(
     psi: np.ndarray | None = None,
     yaw_rate: np.ndarray | None = None,
 ) -> Kpis:
-    """All KPIs of one stop from its time series (wheel arrays shaped [n, 4])."""
-    t_end, k, reached = exit_time(t, vx, v_exit)
+    """All KPIs of one stop from its time series (wheel arrays shaped [n, 4]). ``speed`` is the
+    speed over ground: the distance is the path travelled, and the stop ends when the car,
+    not only its forward motion, has slowed to the exit speed."""
+    t_end, k, reached = exit_time(t, speed, v_exit)
     per_wheel = integral_squared_error(t, slip, slip_ref, t_end)
-    moving = vx[: k + 1] > v_exit
+    moving = speed[: k + 1] > v_exit
     return Kpis(
-        bd_m=braking_distance(t, vx, v_exit),
+        bd_m=braking_distance(t, speed, v_exit),
         stop_time_s=t_end - float(t[0]),
         iaca_nm=integral_absolute_control_action(t, brake_torque, t_end),
         ise=float(per_wheel.sum()),

@@ -14,6 +14,7 @@ UNITS = {
     "t": "s",
     "x": "m",
     "vx": "mps",
+    "speed": "mps",
     "ax": "mps2",
     "yaw_rate": "radps",
     "psi": "rad",

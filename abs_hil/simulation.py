@@ -22,7 +22,7 @@ from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
 from plant_emulator.scenario import Scenario
 
 WHEEL_SERIES = ("omega", "slip", "slip_ref", "brake_torque", "command", "fz", "mu")
-SCALAR_SERIES = ("t", "x", "vx", "ax", "yaw_rate", "psi")
+SCALAR_SERIES = ("t", "x", "vx", "speed", "ax", "yaw_rate", "psi")
 OUTPUT_WHEEL_SERIES = tuple(name for name in WHEEL_SERIES if name != "command")  # the plant's, per wheel
 _scalars_of = operator.attrgetter(*SCALAR_SERIES)
 _wheels_of = operator.attrgetter(*OUTPUT_WHEEL_SERIES)
@@ -83,6 +83,7 @@ class RunResult:
             "heading_deviation_deg": round(k.heading_deviation_deg, 3),
             "max_yaw_rate_dps": round(k.max_yaw_rate_dps, 3),
             "reached_exit": k.reached_exit,
+            "below_bound": k.bd_m < self.bd_min_m,
             "output": self.config.resolved_output,
             "control_period_s": self.config.control_period_s,
             "plant_step_s": self.config.plant_step_s,
@@ -151,7 +152,7 @@ def result_from(
     """KPIs of a recorded stop, the same whether it ran offline, over a bus, or from a log."""
     kpis = compute_kpis(
         series["t"],
-        series["vx"],
+        series["speed"],
         series["slip"],
         series["slip_ref"],
         series["brake_torque"],

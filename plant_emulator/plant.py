@@ -7,6 +7,7 @@ offline loop and the CAN plant process both drive it through ``command`` and ``a
 from __future__ import annotations
 
 import copy
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -25,7 +26,8 @@ class PlantOutputs(NamedTuple):
 
     t: float  # s
     x: float  # m, distance travelled
-    vx: float  # m/s
+    vx: float  # m/s, forward speed (body frame): what the controller's reference speed is
+    speed: float  # m/s, speed over ground: what braking distance and the stop's end are judged on
     ax: float  # m/s^2
     yaw_rate: float  # rad/s
     psi: float  # rad, heading
@@ -98,7 +100,7 @@ class Plant:
         self._applied = applied
 
     def outputs(self) -> PlantOutputs:
-        t, x, _, psi, vx, _, r, w0, w1, w2, w3, _, _, ax, path = self._state.tolist()
+        t, x, _, psi, vx, vy, r, w0, w1, w2, w3, _, _, ax, path = self._state.tolist()
         f0, f1, f2, f3, s0, s1, s2, s3, r0, r1, r2, r3 = vehicle.observe_vector(
             self._state, self._params, self.steer_rad
         )
@@ -106,6 +108,7 @@ class Plant:
             t=t,
             x=x,
             vx=vx,
+            speed=math.hypot(vx, vy),
             ax=ax,
             yaw_rate=r,
             psi=psi,
@@ -121,5 +124,6 @@ class Plant:
 
     @property
     def stopped(self) -> bool:
-        """True once the vehicle has slowed to the scenario's exit speed."""
-        return self._state.item(4) <= self.scenario.exit_speed_mps
+        """True once the vehicle's speed over ground has fallen to the scenario's exit speed (a car
+        that spun still slides while its forward speed is low)."""
+        return math.hypot(self._state.item(4), self._state.item(5)) <= self.scenario.exit_speed_mps

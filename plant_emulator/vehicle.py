@@ -23,6 +23,9 @@ from plant_emulator.compiled import compiled
 from plant_emulator.tire import pacejka_coefficients, reference_slip_eq38, tire_force_x_and_slope, tire_force_y
 
 GRAVITY = 9.81
+#: The slip's denominator never falls below this [rad/s] (0.035 m/s at the wheel): a wheel sliding
+#: straight sideways has no forward speed to divide by. Stops end at 1 km/h (0.8 rad/s) or more.
+OMEGA_V_MIN = 0.1
 WHEELS = ("FL", "FR", "RL", "RR")
 
 
@@ -108,9 +111,27 @@ def corner_kinematics(
 
 
 @compiled
+def slip_scale(omega_v_: float) -> float:
+    """The slip's denominator |omega_v| [rad/s]: with the magnitude, a wheel that travels
+    backwards (a car that spun) has positive slip when locked, so its force opposes its
+    motion, as a sliding tyre's does."""
+    return max(abs(omega_v_), OMEGA_V_MIN)
+
+
+@compiled
 def wheel_slip(omega: float, omega_v_: float) -> float:
-    """Longitudinal slip (omega - omega_v) / omega_v (eq. 1, 7; SPEC-NOTES sign)."""
-    return (omega - omega_v_) / omega_v_
+    """Longitudinal slip (omega - omega_v) / |omega_v| (eq. 1, 7; SPEC-NOTES sign: -1 locked
+    while rolling forwards)."""
+    return (omega - omega_v_) / slip_scale(omega_v_)
+
+
+@compiled
+def lateral_slip_angle(alpha: float) -> float:
+    """The slip angle the lateral force sees [rad], within +-90 deg: a wheel travelling
+    backwards at alpha is, to its tyre, one travelling forwards with its lateral velocity,
+    so the force keeps opposing the sideways motion."""
+    cos_alpha = math.cos(alpha)
+    return alpha if cos_alpha >= 0.0 else math.atan2(math.sin(alpha), -cos_alpha)
 
 
 @compiled
@@ -154,14 +175,14 @@ def corner_step(
     fx, dfx = tire_force_x_and_slope(wheel_slip(omega, wv), coeffs, mu)
     tb_rr = brake_torque + rolling_resistance_torque(params, fz, omega)
     accel = (-tb_rr - r_eff * fx) / j
-    z = -h * r_eff * dfx / (j * wv)  # h * d(accel)/dw, used only where it damps (z < 0)
+    z = -h * r_eff * dfx / (j * slip_scale(wv))  # h * d(accel)/dw, used only where it damps (z < 0)
     w_new = omega + h * accel * (math.expm1(z) / z if z < -1e-9 else 1.0)
     if w_new < 0.0:
         w_new = 0.0  # locked: the brake's static friction holds the wheel
         fx_eff = fx
     else:
         fx_eff = -(tb_rr + j * (w_new - omega) / h) / r_eff  # the impulse the wheel took from the road
-    fy = tire_force_y(alpha, fz, coeffs, mu, fx_eff)
+    fy = tire_force_y(lateral_slip_angle(alpha), fz, coeffs, mu, fx_eff)
     cs, sn = math.cos(steer), math.sin(steer)
     fxi, fyi = fx_eff * cs - fy * sn, fx_eff * sn + fy * cs
     return w_new, fxi, fyi, xi * fyi - yi * fxi

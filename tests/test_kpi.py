@@ -50,6 +50,6 @@ def test_offline_bd_matches_the_plants_own_distance() -> None:
 
     r = run("high_mu", "smc-ndob")
     s = r.series
-    t_end, _, _ = exit_time(s["t"], s["vx"], r.scenario.exit_speed_mps)
+    t_end, _, _ = exit_time(s["t"], s["speed"], r.scenario.exit_speed_mps)
     x_end = np.interp(t_end, s["t"], s["x"])
     assert r.kpis.bd_m == pytest.approx(x_end, rel=1e-4)

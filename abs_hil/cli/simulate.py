@@ -76,6 +76,11 @@ def format_text(summary: dict) -> str:
     ]
     if summary.get("valve_switches_per_s") is not None:
         lines.insert(-1, f"  valves            {summary['valve_switches_per_s']:.1f} switches/s per wheel")
+    if summary["bd_ratio"] < 1.0:
+        lines.append(
+            "  WARNING: the braking distance is below the physical bound (every tyre at its peak force): "
+            "this result cannot be right"
+        )
     if not summary["reached_exit"]:
         lines.append("  WARNING: the exit speed was not reached within the scenario's max_time_s")
     return "\n".join(lines)
