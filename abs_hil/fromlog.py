@@ -112,7 +112,7 @@ def _series(b: _Builder, r_eff_m: float, rate_hz: float, mu: float) -> dict[str,
         "t": t,
         "x": x,
         "vx": vx,
-        "speed": vx,  # the bus carries the forward speed only: a log's BD is exact for a car that does not slide sideways
+        "speed": vx,  # the bus carries the forward speed only: exact for a car that does not slide sideways
         "ax": np.array([r[3] for r in b.rows], dtype=float),
         "omega": omega,
         "slip": slip,
