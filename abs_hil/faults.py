@@ -532,10 +532,13 @@ def clean_run_faults(row: dict) -> list[str]:
     stall_ms = (
         max((plant.get("lateness") or {}).get("max_us") or 0.0, row["controller_latency_us"]["max_us"] or 0.0) / 1000.0
     )
-    if plant.get("abs_lost_at_s") is not None and stall_ms <= two_cycles_ms:
+    timeout_ms = (plant.get("command_timeout_s") or 2.0 / plant["rate_hz"]) * 1000.0
+    silence_ms = row["sensor_silence_max_ms"]
+    if plant.get("abs_lost_at_s") is not None and stall_ms <= two_cycles_ms and silence_ms < timeout_ms:
         out.append(
             f"a clean run fell back to base braking at t = {plant['abs_lost_at_s']} s, yet no node stalled "
-            f"longer than {stall_ms:.1f} ms (two cycles: {two_cycles_ms:g} ms)"
+            f"longer than {stall_ms:.1f} ms (two cycles: {two_cycles_ms:g} ms) and the bus saw the plant silent "
+            f"at most {silence_ms:g} ms (command timeout {timeout_ms:g} ms)"
         )
     if row["wheel_lock"] and plant.get("abs_lost_at_s") is None:
         out.append("a wheel locked in a clean run with ABS in control throughout")
@@ -580,6 +583,12 @@ def is_flood(case: FaultCase) -> bool:
     return case.third_node is not None and case.third_node[2] >= FLOOD_HZ
 
 
+def watchdog_limit_ms(cfg: CampaignConfig, ctrl: dict) -> float:
+    """How soon the controller must go passive once the plant is silent: its watchdog, one
+    cycle for the last frame to be due, and 5 ms for the wake-up."""
+    return ctrl.get("watchdog_s", 0) * 1000.0 + 1000.0 / cfg.rate_hz + 5.0
+
+
 def timing_misses(cfg: CampaignConfig, case: FaultCase, row: dict) -> list[str]:
     """The claims under a third node that depend on the CPU the host gives the nodes, where
     missed: the controller answers within a cycle (latency p99), and under a flood the stop
@@ -588,9 +597,16 @@ def timing_misses(cfg: CampaignConfig, case: FaultCase, row: dict) -> list[str]:
     of its CPU or more (``host_steal_pct``), a flood that the nodes and the logger must each
     read in Python misses them (see README). The campaign reports them and exits 1 on them;
     the tests assert what holds on any host."""
-    if case.third_node is None:
-        return []
     out = []
+    if case.kill == "plant":
+        ctrl = row["nodes"].get("controller") or {}
+        raw_ms = ((ctrl.get("watchdog_detection") or {}).get("max_us") or 0.0) / 1000.0
+        if raw_ms > (limit_ms := watchdog_limit_ms(cfg, ctrl)):
+            out.append(
+                f"the controller went passive {raw_ms:.1f} ms after the plant's last frame (> {limit_ms:.0f} ms)"
+            )
+    if case.third_node is None:
+        return out
     cycle_ms = 1000.0 / cfg.rate_hz
     p99_ms = (row["controller_latency_us"]["p99_us"] or 0.0) / 1000.0
     if p99_ms >= cycle_ms:
@@ -656,10 +672,11 @@ def _violations(cfg: CampaignConfig, case: FaultCase, row: dict, outcome: dict, 
         if bd > 1.02 and not is_flood(case):  # a flood's BD is a timing claim
             out.append(f"BD/BD_min {bd} > 1.02 under a third node's frames (a bad frame was applied?)")
     if case.kill == "plant":
-        wd = ctrl.get("watchdog_detection", {})
-        limit_ms = ctrl.get("watchdog_s", 0) * 1000.0 + 1000.0 / cfg.rate_hz + 5.0
-        if ctrl.get("passive_episodes", 0) < 1 or wd["max_us"] / 1000.0 > limit_ms:
-            out.append(f"the controller did not go passive within {limit_ms:.0f} ms")
+        # judged less the host's part (a descheduled controller wakes late; its raw figure is a timing claim)
+        own_ms = ((ctrl.get("watchdog_detection_own") or {}).get("max_us") or 0.0) / 1000.0
+        limit_ms = watchdog_limit_ms(cfg, ctrl)
+        if ctrl.get("passive_episodes", 0) < 1 or own_ms > limit_ms:
+            out.append(f"the controller did not go passive within {limit_ms:.0f} ms of its own time")
         if not row["warning_lamp_frames"]:
             out.append("the controller's status frames never showed the fault")
         if ctrl.get("runs_started") != 2 or row["missed_commands_pct"] > 50.0:

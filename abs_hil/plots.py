@@ -26,8 +26,31 @@ def normalised_force(slip: np.ndarray, fz: np.ndarray, mu: np.ndarray) -> np.nda
 
 def _trim(series: dict[str, np.ndarray], v_exit: float) -> dict[str, np.ndarray]:
     """The series up to the exit speed."""
-    k = int(np.argmax(series["vx"] <= v_exit)) or len(series["vx"])
+    speed = series.get("speed", series["vx"])
+    k = int(np.argmax(speed <= v_exit)) or len(speed)
     return {key: v[: k + 1] for key, v in series.items()}
+
+
+#: The torque panel's smoothed line: a moving mean over this long [s] (chattering is faster).
+SMOOTHING_S = 0.02
+
+
+def moving_mean(t: np.ndarray, y: np.ndarray, window_s: float = SMOOTHING_S) -> np.ndarray:
+    """y averaged over a centred window of ``window_s`` (per column), same length as y."""
+    if len(t) < 2:
+        return y.astype(float)
+    n = max(1, round(window_s / float(np.median(np.diff(t)))))
+    kernel = np.ones(n) / n
+    padded = np.pad(y, [(n // 2, n - 1 - n // 2)] + [(0, 0)] * (y.ndim - 1), mode="edge")
+    return np.apply_along_axis(lambda col: np.convolve(col, kernel, mode="valid"), 0, padded)
+
+
+def slip_limits(slip: np.ndarray, slip_ref: np.ndarray) -> tuple[float, float]:
+    """The slip axis: down to the deepest slip the wheels really reach (0.5 % of samples may go
+    deeper: a spike does not squash the rest) or the reference, with a margin; -1.05 at most."""
+    finite = slip[np.isfinite(slip)]
+    deepest = min(float(np.percentile(finite, 0.5)) if finite.size else 0.0, float(np.nanmin(slip_ref)))
+    return max(-1.05, 1.25 * deepest - 0.01), 0.02
 
 
 def plot_series(series: dict[str, np.ndarray], title: str, path: str | Path, r_eff_m: float, v_exit: float) -> None:
@@ -43,14 +66,22 @@ def plot_series(series: dict[str, np.ndarray], title: str, path: str | Path, r_e
     ax.legend(fontsize=8)
     ax = axes[0, 1]
     for w, name in enumerate(WHEELS):
-        ax.plot(t, s["slip"][:, w], color=_COLORS[w], lw=0.7, label=name)
-        ax.plot(t, s["slip_ref"][:, w], color=_COLORS[w], lw=1.2, ls="--")
-    ax.set(xlabel="time [s]", ylabel="slip [-]", title="slip (dashed: reference, eq. 38)", ylim=(-1.05, 0.05))
+        ax.plot(t, s["slip"][:, w], color=_COLORS[w], lw=0.6, alpha=0.5, label=name)
+    for w in range(len(WHEELS)):  # drawn over the data in black, so the reference is never hidden
+        ax.plot(t, s["slip_ref"][:, w], color="k", lw=1.6, ls="--", zorder=5, label="reference" if w == 0 else None)
+    ax.set(
+        xlabel="time [s]",
+        ylabel="slip [-]",
+        title="slip (dashed: reference, eq. 38)",
+        ylim=slip_limits(s["slip"], s["slip_ref"]),
+    )
     ax.legend(fontsize=8)
     ax = axes[1, 0]
+    smooth = moving_mean(t, s["brake_torque"])
     for w, name in enumerate(WHEELS):
-        ax.plot(t, s["brake_torque"][:, w], color=_COLORS[w], lw=0.5, label=name)
-    ax.set(xlabel="time [s]", ylabel="brake torque [N m]", title="applied brake torque")
+        ax.plot(t, s["brake_torque"][:, w], color=_COLORS[w], lw=0.4, alpha=0.25)
+        ax.plot(t, smooth[:, w], color=_COLORS[w], lw=1.6, label=f"{name} ({SMOOTHING_S * 1000:g} ms mean)")
+    ax.set(xlabel="time [s]", ylabel="brake torque [N m]", title="applied brake torque (faint: every cycle)")
     ax.legend(fontsize=8)
     ax = axes[1, 1]
     grid = np.linspace(-1.0, 0.0, 400)

@@ -70,6 +70,9 @@ class ControllerService:
         self.frames_sent = 0
         self.latency = Histogram()
         self.detection_delays = Histogram(limit_s=1.0)  # last sensor cycle -> passive
+        # the same less the host's part: how much later than asked the wait before the trip returned
+        self.detection_own = Histogram(limit_s=1.0)
+        self._woke_late = 0.0
         self.faults_seen: Counter[str] = Counter()
         self._flags_since_status = 0
         self._last_sensor = -1.0  # monotonic s when the last sensor cycle was processed
@@ -106,7 +109,10 @@ class ControllerService:
             watching = self.in_run and not self._timed_out  # active, or started and awaiting a cycle
             if watching:
                 wait = min(wait, self._last_sensor + watchdog - now, self._until_polling(now))
-            frame = self.bus.recv(timeout=max(0.0, min(wait, 0.05)))
+            timeout = max(0.0, min(wait, 0.05))
+            frame = self.bus.recv(timeout=timeout)
+            # a descheduled process returns from its wait late: the host's delay, not the watchdog's
+            self._woke_late = 0.0 if frame is not None else max(0.0, time.monotonic() - now - timeout)
             if frame is not None:
                 self.handle(frame)
             elif wait <= 0.0:
@@ -231,6 +237,7 @@ class ControllerService:
 
     def _go_passive(self, silence_s: float) -> None:
         self.detection_delays.add(silence_s)
+        self.detection_own.add(max(silence_s - self._woke_late, 0.0))
         self.state = "passive"
         self._timed_out = True
         self.passive_episodes += 1
@@ -275,6 +282,7 @@ class ControllerService:
             "watchdog_s": self.watchdog_s,
             "passive_episodes": self.passive_episodes,
             "watchdog_detection": self.detection_delays.summary_us((50.0,)),
+            "watchdog_detection_own": self.detection_own.summary_us((50.0,)),
             "incomplete_cycles": self.assembler.incomplete,
             "held_frames": self.assembler.held,
             "rejections": {cause: self.codec.rejections.get(cause, 0) for cause in c.REJECTION_CAUSES},
