@@ -50,6 +50,8 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     "PlantStatus": ("PlantState", "PlantMode", "SimTime", "StepCounter"),
 }
 E2E_SIGNALS = ("CRC", "Counter")
+#: Signals a sender may leave out, and the value they then carry (0: "not stated").
+OPTIONAL_SIGNALS: dict[str, dict[str, int]] = {"RunControl": {"CyclePeriod": 0}}
 
 #: The frames of one sensor cycle, in the order the plant sends them; the last completes it.
 SENSOR_MESSAGES = ("WheelLoads", "WheelSpeedsFront", "WheelSpeedsRear", "VehicleReference")
@@ -248,7 +250,7 @@ class Codec:
         if counter is None:
             counter = self._tx_counter[name] % 16
             self._tx_counter[name] += 1
-        data = msg.encode({**signals, "CRC": 0, "Counter": counter}, strict=checked)
+        data = msg.encode({**OPTIONAL_SIGNALS.get(name, {}), **signals, "CRC": 0, "Counter": counter}, strict=checked)
         if protect:
             data = apply_profile2_crc(data, self._data_ids[name][counter])
         return can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False)

@@ -18,7 +18,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     add_dbc_argument(parser)
     parser.add_argument("--rate", type=positive_float, default=1000.0, metavar="HZ", help="control rate (default 1000)")
-    parser.add_argument("--bitrate", type=positive_float, default=1_000_000.0, metavar="BIT/S")
+    parser.add_argument(
+        "--bitrate",
+        type=positive_float,
+        default=1_000_000.0,
+        metavar="BIT/S",
+        help="classic CAN bit rate (default 1000000)",
+    )
     add_format_argument(parser)
     parser.set_defaults(func=run)
 

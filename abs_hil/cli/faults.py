@@ -79,7 +79,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="the plant discards commands answering a cycle more than N cycles old (default 0; none: off)",
     )
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--seed", type=int, default=0, help="the gateway's random seed, so a campaign repeats (default 0)"
+    )
     parser.add_argument("--dbc", metavar="PATH", help="bus contract (default: the shipped dbc/abs_hil.dbc)")
     add_format_argument(parser)
     parser.set_defaults(func=run)

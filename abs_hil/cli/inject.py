@@ -68,7 +68,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--reorder", type=float, default=0.0, metavar="P", help="swap a frame with the next one")
     parser.add_argument("--corrupt", type=float, default=0.0, metavar="P", help="flip one bit of a frame")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--seed", type=int, default=0, help="random seed: the same seed does the same to the same traffic (default 0)"
+    )
     parser.add_argument("--on", type=bus_side, metavar="BUS", help="third-node mode: the bus to send bad frames on")
     parser.add_argument("--send", choices=KINDS, help="third-node mode: what to send")
     parser.add_argument(

@@ -23,7 +23,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--refresh", type=positive_float, default=0.1, metavar="S", help="redraw period (0.1 s)")
     parser.add_argument("--duration", type=positive_float, metavar="S", help="stop after this many seconds")
     parser.add_argument("--scenario", default="high_mu", help="for the wheel radius in the slip (default high_mu)")
-    parser.add_argument("--bitrate", type=positive_float, default=1e6, metavar="BIT/S")
+    parser.add_argument(
+        "--bitrate",
+        type=positive_float,
+        default=1e6,
+        metavar="BIT/S",
+        help="the bus's bit rate, for its load (default 1000000)",
+    )
     add_dbc_argument(parser)
     parser.set_defaults(func=run)
 

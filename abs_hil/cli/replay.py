@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 import time
+from collections.abc import Callable, Iterable, Iterator
 
 import can
 
@@ -73,6 +74,32 @@ def id_filter(codec, only: str | None) -> set[int] | None:
         raise CliError(f"--only expects plant, controller or IDs like 0x100,0x101, not {only!r}") from None
 
 
+def schedule(
+    frames: Iterable[can.Message],
+    start_s: float,
+    end_s: float | None,
+    speed: float,
+    ids: set[int] | None,
+    not_before: float,
+    clock: Callable[[], float] = time.perf_counter,
+) -> Iterator[tuple[can.Message, float]]:
+    """One pass over a log: each frame to send, with its deadline on ``clock``. The pass's clock
+    starts at its first frame to send (not while frames before ``start_s`` are read, which
+    would send the first ones late, in a burst), and never before ``not_before``."""
+    first = anchor = rel0 = None
+    for frame in frames:
+        if first is None:
+            first = frame.timestamp
+        rel = frame.timestamp - first
+        if end_s is not None and rel > end_s:
+            return
+        if rel < start_s or (ids is not None and frame.arbitration_id not in ids):
+            continue
+        if anchor is None:
+            anchor, rel0 = max(clock(), not_before), rel
+        yield frame, anchor + (rel - rel0) / speed
+
+
 def run(args: argparse.Namespace) -> int:
     if args.end is not None and args.end <= args.start:
         raise CliError(f"--end {args.end:g} must be after --start {args.start:g}")
@@ -88,26 +115,13 @@ def run(args: argparse.Namespace) -> int:
     status = ReadStatus()
     try:
         with stop_on_signals() as stop:
-            # each loop's clock starts at its first frame sent, not while skipping to --start;
-            # a loop begins a millisecond after the last one's last frame, or now if later
-            not_before = 0.0
+            not_before = 0.0  # a loop begins a millisecond after the last one's last frame
             for _ in range(args.loop):
-                first = last = None
                 status = ReadStatus()
-                for frame in read_frames(args.log, status):
+                frames = read_frames(args.log, status)
+                for frame, deadline in schedule(frames, args.start, args.end, args.speed, ids, not_before):
                     if stop.is_set():
                         break
-                    if first is None:
-                        first = frame.timestamp
-                    rel = frame.timestamp - first
-                    if args.end is not None and rel > args.end:
-                        break
-                    if rel < args.start or (ids is not None and frame.arbitration_id not in ids):
-                        continue
-                    if last is None:
-                        anchor, rel0 = max(time.perf_counter(), not_before), rel
-                    last = rel
-                    deadline = anchor + (rel - rel0) / args.speed
                     while (remaining := deadline - time.perf_counter()) > SPIN_S:
                         time.sleep(remaining - SPIN_S)
                     while time.perf_counter() < deadline:
@@ -125,8 +139,7 @@ def run(args: argparse.Namespace) -> int:
                     except can.CanError:
                         send_errors += 1
                     error.add(time.perf_counter() - deadline)
-                if last is not None:
-                    not_before = anchor + (last - rel0 + 0.001) / args.speed
+                    not_before = deadline + 0.001 / args.speed
     except LogError as exc:
         raise CliError(str(exc)) from None
     finally:
