@@ -176,3 +176,30 @@ def test_a_third_node_behind_its_rate_catches_up_at_wire_speed_not_in_one_burst(
         while rx.recv(timeout=0.0) is not None:
             received += 1
         assert received == sum(flood.sent.values())
+
+
+@needs_netns
+def test_the_readme_gateway_example_gives_a_controller_at_the_plants_cycle(tmp_path: Path) -> None:
+    """The README's recipe as written (controller at its defaults, a gateway with losses,
+    corruption and jitter, a 200 Hz plant): the controller takes the plant's 5 ms cycle from
+    RunControl, so its watchdog does not trip between cycles (it went passive in 771 of 774
+    cycles when it kept its own 1 ms)."""
+    a = "--interface udp_multicast --channel 239.74.163.2"
+    b = "--interface udp_multicast --channel 239.74.163.3 --bus-option port=43114"
+    wait = 'w() { for _ in $(seq 600); do grep -q "$1" "$2" 2>/dev/null && return; sleep 0.05; done; }'
+    p = in_netns(
+        f"cd {tmp_path}; {wait}; "
+        f"{ABS_HIL} controller {b} --format json > c.json 2> c.err & C=$!; "
+        f"{ABS_HIL} inject --a udp_multicast:239.74.163.2 --b udp_multicast:239.74.163.3,port=43114 "
+        "--corrupt 0.02 --drop 0.01 --jitter 2 --format json > i.json 2> i.err & I=$!; "
+        "w serving c.err; w injecting i.err; "
+        f"{ABS_HIL} plant {a} --scenario high_mu --mode realtime --rate 200 --format json > p.json; "
+        "sleep 0.3; kill -INT $C; wait $C; kill -INT $I; wait $I"
+    )
+    assert p.returncode == 0, p.stderr
+    ctrl = json.loads((tmp_path / "c.json").read_text())
+    plant = json.loads((tmp_path / "p.json").read_text())
+    assert ctrl["control_period_s"] == 0.005 and ctrl["watchdog_s"] == pytest.approx(0.015)
+    assert ctrl["runs_started"] == 1 and ctrl["cycles"] >= 0.5 * plant["plant"]["steps"]
+    assert ctrl["passive_episodes"] < 0.1 * ctrl["cycles"]
+    assert not plant["wheel_lock"] or plant["plant"]["abs_lost_at_s"] is not None

@@ -93,7 +93,8 @@ def test_replay_feeds_a_recorded_plant_stream_to_a_new_controller(tmp_path: Path
     per = run["log"]["per_message"]
     from abs_hil.codec import load_database
 
-    plant_messages = [m.name for m in load_database().messages if "PlantEmulator" in m.senders]
+    # the plant node's frames: its own and the test manager's RunControl, which it sends
+    plant_messages = [m.name for m in load_database().messages if {"PlantEmulator", "TestManager"} & set(m.senders)]
     assert set(plant_messages) >= {"WheelLoads", "VehicleReference", "DriverBrakeDemand"}
     plant_frames = sum(per.get(m, 0) for m in plant_messages)
     assert replay["frames_sent"] == plant_frames and replay["send_errors"] == 0
@@ -101,3 +102,4 @@ def test_replay_feeds_a_recorded_plant_stream_to_a_new_controller(tmp_path: Path
     # every cycle answered, unless the loaded host let the controller's socket overflow:
     # then a burst of frames is lost and counted, never a CRC error
     assert ctrl["cycles"] >= 0.97 * per["VehicleReference"] and ctrl["rejections"]["bad_crc"] == 0
+    assert ctrl["runs_started"] == 1  # the replayed RunControl started the run

@@ -4,6 +4,7 @@ inside a private network namespace (no traffic leaves it)."""
 from __future__ import annotations
 
 import json
+import sys
 
 import pytest
 from netns import ABS_HIL, GROUP, in_netns, needs_netns
@@ -73,14 +74,28 @@ def test_a_series_of_stops_is_fresh_each_stop() -> None:
     assert ctrl["rejected_total"] == 0 and sum(s["plant"]["rejected_total"] for s in series["each"]) == 0
 
 
-def test_run_exits_non_zero_when_a_node_fails() -> None:
-    """The controller child refuses its arguments; the plant completes on base braking; run says so."""
-    p = in_netns(
-        f"{ABS_HIL} run {BUS} --scenario low_mu --watchdog-cycles 0 --wait-controller 1 --no-log --format json"
-    )
-    assert p.returncode == 1, p.stderr
-    run = json.loads(p.stdout)
-    assert not run["nodes_ok"] and any("controller" in f for f in run["failures"])
+#: A run whose controller child refuses its arguments (the command line refuses them itself,
+#: so the runner is handed them directly).
+FAILING_RUN = f"""
+import json, threading
+from dataclasses import replace
+from abs_hil.bus import BusSpec
+from abs_hil.runner import run_in_processes
+from abs_hil.service import ServiceConfig
+from plant_emulator.process import PlantNodeConfig
+from plant_emulator.scenario import load_scenario
+outcome = run_in_processes(load_scenario("low_mu"), "low_mu", BusSpec("udp_multicast", "{GROUP}"),
+    ServiceConfig(watchdog_cycles=0), PlantNodeConfig(wait_controller_s=1.0), threading.Event(), 120.0)
+print(json.dumps({{"ok": outcome.ok, "failures": outcome.failures, **outcome.summary}}))
+"""
+
+
+def test_run_reports_a_node_that_failed() -> None:
+    """The controller child refuses its arguments; the plant completes on base braking; the run says so."""
+    p = in_netns(f"{sys.executable} -c '{FAILING_RUN}'")
+    assert p.returncode == 0, p.stderr
+    run = json.loads(p.stdout.strip().splitlines()[-1])
+    assert not run["ok"] and any("controller" in f for f in run["failures"])
     assert run["plant"]["abs_lost_at_s"] is not None and run["wheel_lock"]
 
 

@@ -19,7 +19,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         help="measure offline speed, batch throughput, the closed loop's timing, codec and log throughput",
         description="Print the performance figures, each with its ratio to the target where "
         "there is one. --quick stays under a minute (short loops, a 100k-frame log, no "
-        "vcan); the full run takes about 7 min; --soak adds a 10-minute realtime run.",
+        "vcan); the full run takes about 8 min; --soak adds a 10-minute realtime run.",
     )
     parser.add_argument("--quick", action="store_true", help="a fast subset (under 60 s)")
     parser.add_argument("--soak", action="store_true", help="also a 10-minute realtime soak: memory of both nodes")
