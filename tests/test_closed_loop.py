@@ -58,11 +58,11 @@ def test_smc_at_low_gains_locks_on_low_mu() -> None:
 
 
 def test_commands_stay_within_driver_demand_and_actuator() -> None:
+    sc = scenario("high_mu")
     for controller in ("smc", "smc-ndob"):
         s = run("high_mu", controller).series
         assert (s["command"] >= 0.0).all()
-        assert (s["command"] <= s["command"].max()).all()
-        sc = scenario("high_mu")
+        assert (s["command"] <= sc.actuator.max_torque_nm).all()  # T_b = clip(T_bc + T_dob, 0, T_max)
         for w in range(4):
             assert s["command"][:, w].max() <= sc.driver_torque_nm[w] + 1e-9
 
