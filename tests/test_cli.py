@@ -145,7 +145,7 @@ def test_report_writes_table_and_figures(tmp_path: Path) -> None:
         (("controller", "--interface", "nosuch"), "unknown interface 'nosuch'"),
         (("plant", "--iface", "vcan0", "--interface", "virtual"), "either --iface"),
         (("run", "--dbc", "/nonexistent.dbc"), "no such DBC file"),
-        (("run", "--rate", "500"), "--control-period must equal 1/--rate"),
+        (("run", "--rate", "500", "--control-period", "0.001"), "--control-period must equal 1/--rate"),
         (("controller", "--output", "pwm"), "invalid choice"),
         (("simulate", "--actuator", "hydraulic", "--output", "torque"), "driven by valve modes"),
         (("plant", "--stops", "2", "--out", "run.csv"), "use it with --stops 1"),
