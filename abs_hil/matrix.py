@@ -50,7 +50,8 @@ def build_matrix(out_dir: str | Path, workers: int | None = None) -> dict:
         "limitation are on for every controller but `none`. BD_min holds every tire at its peak on "
         "the mu under it (after a mu jump, the jump's own bound; on split mu it ignores the yaw "
         "moment that a stable stop must avoid). A wheel is locked when its slip is below -0.9 above "
-        "the exit speed. Torque controllers drive the hydraulic actuator through their valve output.",
+        "the exit speed. BD is the path over ground until the speed over ground reaches the exit speed. "
+        "Torque controllers drive the hydraulic actuator through their valve output.",
     ]
     for scenario in shipped_scenarios():
         sc = load_scenario(scenario)
@@ -59,6 +60,8 @@ def build_matrix(out_dir: str | Path, workers: int | None = None) -> dict:
         lines.append("| --- | --- |" + " --- |" * len(COLUMNS))
         for row in (r for r in rows if r["scenario"] == scenario):
             cells = " | ".join(_cell(row, key, fmt) for key, _, fmt in COLUMNS)
+            if row["below_bound"]:  # never silently: such a stop cannot be right
+                cells += " **below the physical bound**"
             lines.append(f"| {row['controller']} | {row['actuator']} | {cells} |")
     (out / "matrix.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     (out / "matrix.json").write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
