@@ -5,7 +5,7 @@ Prints a table; asserts nothing. ``.venv/bin/python benchmarks/quantisation_effe
 
 from __future__ import annotations
 
-from abs_hil.simulation import RunConfig, simulate
+from abs_hil.nodes.loop import RunConfig, simulate
 from plant_emulator.scenario import load_scenario
 
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+from abs_hil.core.tire import peak_force_x, tire_force_x
 from plant_emulator.scenario import Scenario
-from plant_emulator.tire import peak_force_x, tire_force_x
 from plant_emulator.vehicle import GRAVITY, VehicleParams, wheel_loads
 
 

@@ -12,8 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from abs_hil.core.actuators import make_actuator
 from plant_emulator import vehicle
-from plant_emulator.actuators import make_actuator
 from plant_emulator.driver import Driver
 from plant_emulator.scenario import Scenario
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import yaml
 
-from plant_emulator.actuators import ActuatorParams
+from abs_hil.core.actuators import ActuatorParams
 from plant_emulator.driver import STEERING, DriverParams
 from plant_emulator.road import Profile, Road
 from plant_emulator.vehicle import VehicleParams

@@ -19,8 +19,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from plant_emulator.compiled import compiled
-from plant_emulator.tire import pacejka_coefficients, reference_slip_eq38, tire_force_x_and_slope, tire_force_y
+from abs_hil.core.compiled import compiled
+from abs_hil.core.tire import pacejka_coefficients, reference_slip_eq38, tire_force_x_and_slope, tire_force_y
 
 GRAVITY = 9.81
 #: The slip's denominator never falls below this [rad/s] (0.035 m/s at the wheel): a wheel sliding

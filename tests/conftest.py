@@ -6,7 +6,7 @@ from functools import cache
 
 import pytest
 
-from abs_hil.simulation import RunConfig, RunResult, simulate
+from abs_hil.nodes.loop import RunConfig, RunResult, simulate
 from plant_emulator.scenario import Scenario, load_scenario
 
 

@@ -10,14 +10,14 @@ import uuid
 import can
 import pytest
 
-from abs_hil import codec as c
-from abs_hil.bus import BusSpec, open_bus
+from abs_hil.contract import codec as c
 from abs_hil.controllers.base import BrakeCommand, Measurement
-from abs_hil.runner import run_in_threads
-from abs_hil.service import LISTEN, ControllerService, ServiceConfig
-from abs_hil.simulation import RunConfig, controller_config, default_gains, simulate
+from abs_hil.nodes.bus import BusSpec, open_bus
+from abs_hil.nodes.controller_node import LISTEN, ControllerService, ServiceConfig
+from abs_hil.nodes.loop import RunConfig, controller_config, default_gains, simulate
+from abs_hil.nodes.plant_node import PlantNode, PlantNodeConfig
+from abs_hil.tools.runner import run_in_threads
 from conftest import scenario
-from plant_emulator.process import PlantNode, PlantNodeConfig
 
 
 def service_cfg(name: str, algo: str = "smc-ndob") -> ServiceConfig:

@@ -75,7 +75,7 @@ def test_lag_actuator_smc_iaca_is_the_papers_order() -> None:
 
 
 def test_run_is_deterministic() -> None:
-    from abs_hil.simulation import RunConfig, simulate
+    from abs_hil.nodes.loop import RunConfig, simulate
 
     a = simulate(scenario("high_mu"), RunConfig(controller="smc-ndob"))
     b = simulate(scenario("high_mu"), RunConfig(controller="smc-ndob"))

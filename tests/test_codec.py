@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from abs_hil import codec as c
-from abs_hil.busload import bus_load, frame_bits
+from abs_hil.contract import codec as c
+from abs_hil.contract.busload import bus_load, frame_bits
 from abs_hil.controllers.base import BrakeCommand, Measurement
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -14,8 +14,8 @@ import can
 import pytest
 from netns import ROOT, in_vcan_vm, needs_netns, needs_vcan
 
-from abs_hil.codec import E2E_SIGNALS, RUN_COMMANDS, SENSOR_MESSAGES, Codec
-from abs_hil.faults import (
+from abs_hil.contract.codec import E2E_SIGNALS, RUN_COMMANDS, SENSOR_MESSAGES, Codec
+from abs_hil.tools.faults import (
     CASE_NAMES,
     CASES,
     FLOOD_HZ,

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from test_bus import service_cfg
 
-from abs_hil.runner import run_in_threads
-from abs_hil.simulation import RunConfig, RunResult, simulate
+from abs_hil.nodes.loop import RunConfig, RunResult, simulate
+from abs_hil.nodes.plant_node import PlantNodeConfig
+from abs_hil.tools.runner import run_in_threads
 from conftest import scenario
-from plant_emulator.process import PlantNodeConfig
 
 GOLDEN = Path(__file__).with_name("golden.json")
 KPI_KEYS = ("bd_m", "bd_ratio", "ise", "ise_per_wheel", "iaca_nm", "stop_time_s", "wheel_lock", "max_lock_s")

@@ -13,13 +13,13 @@ import pytest
 
 from abs_hil.controllers import make_controller
 from abs_hil.controllers.rule_based import load_rule_params, rule_vector, valve_rule
-from abs_hil.runner import run_in_threads
-from abs_hil.service import ServiceConfig
-from abs_hil.simulation import RunConfig, controller_config, default_gains, simulate
-from plant_emulator import hydraulics as hy
-from plant_emulator.actuators import ActuatorParams, HydraulicActuator
+from abs_hil.core import hydraulics as hy
+from abs_hil.core.actuators import ActuatorParams, HydraulicActuator
+from abs_hil.nodes.controller_node import ServiceConfig
+from abs_hil.nodes.loop import RunConfig, controller_config, default_gains, simulate
+from abs_hil.nodes.plant_node import PlantNodeConfig
+from abs_hil.tools.runner import run_in_threads
 from plant_emulator.bounds import bd_min, peak_braking_force, speed_after
-from plant_emulator.process import PlantNodeConfig
 from plant_emulator.scenario import ScenarioError, load_scenario
 
 P = ActuatorParams()
@@ -149,7 +149,7 @@ def test_the_valve_output_estimate_tracks_the_plant_it_never_reads() -> None:
     ctrl = make_controller("smc-ndob", controller_config(sc, cfg, default_gains(sc, "smc-ndob")), "valve")
     plant = Plant(sc, "hydraulic")
     worst = 0.0
-    from abs_hil.simulation import measurement
+    from abs_hil.nodes.loop import measurement
 
     for _ in range(1500):
         out = plant.outputs()

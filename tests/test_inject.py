@@ -11,10 +11,10 @@ import can
 import pytest
 from netns import ABS_HIL, in_netns, needs_netns
 
-from abs_hil import codec as c
-from abs_hil.codec import Codec
-from abs_hil.inject import FaultModel, FaultSpec
-from abs_hil.intruder import WIRE_BURST_S, Intruder
+from abs_hil.contract import codec as c
+from abs_hil.contract.codec import Codec
+from abs_hil.tools.inject import FaultModel, FaultSpec
+from abs_hil.tools.intruder import WIRE_BURST_S, Intruder
 
 
 def frames(n: int) -> list[can.Message]:

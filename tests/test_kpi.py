@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from abs_hil.kpi import braking_distance, compute_kpis, exit_time, integral_absolute_control_action
+from abs_hil.core.kpi import braking_distance, compute_kpis, exit_time, integral_absolute_control_action
 
 
 def test_braking_distance_of_a_constant_deceleration() -> None:

@@ -12,9 +12,9 @@ import pytest
 from test_bus import service_cfg
 from test_cli import abs_hil
 
-from abs_hil.runner import run_in_threads
+from abs_hil.nodes.plant_node import PlantNodeConfig
+from abs_hil.tools.runner import run_in_threads
 from conftest import scenario
-from plant_emulator.process import PlantNodeConfig
 
 
 @cache
@@ -145,9 +145,9 @@ def test_run_records_its_bus_by_default(tmp_path: Path) -> None:
 
 
 def test_monitor_renders_the_bus(tmpdir_module: str) -> None:
-    from abs_hil.codec import Codec
-    from abs_hil.logs import ReadStatus, read_frames
-    from abs_hil.monitor import MonitorState
+    from abs_hil.contract.codec import Codec
+    from abs_hil.nodes.logs import ReadStatus, read_frames
+    from abs_hil.tools.monitor import MonitorState
 
     _, path = recorded(".blf", tmpdir_module)
     state = MonitorState(Codec())

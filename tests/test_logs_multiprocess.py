@@ -24,8 +24,8 @@ max_time_s: 60
 
 
 def count_frames(path: Path) -> dict[str, int]:
-    from abs_hil.codec import Codec
-    from abs_hil.logs import ReadStatus, SequenceCheck, read_frames
+    from abs_hil.contract.codec import Codec
+    from abs_hil.nodes.logs import ReadStatus, SequenceCheck, read_frames
 
     seq = SequenceCheck(Codec())
     status = ReadStatus()
@@ -91,7 +91,7 @@ def test_replay_feeds_a_recorded_plant_stream_to_a_new_controller(tmp_path: Path
     replay = json.loads((tmp_path / "replay.json").read_text())
     ctrl = json.loads((tmp_path / "ctrl.json").read_text())
     per = run["log"]["per_message"]
-    from abs_hil.codec import load_database
+    from abs_hil.contract.codec import load_database
 
     # the plant node's frames: its own and the test manager's RunControl, which it sends
     plant_messages = [m.name for m in load_database().messages if {"PlantEmulator", "TestManager"} & set(m.senders)]

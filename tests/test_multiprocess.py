@@ -9,7 +9,7 @@ import sys
 import pytest
 from netns import ABS_HIL, GROUP, in_netns, needs_netns
 
-from abs_hil.simulation import RunConfig, simulate
+from abs_hil.nodes.loop import RunConfig, simulate
 from conftest import scenario
 
 BUS = f"--interface udp_multicast --channel {GROUP}"
@@ -79,10 +79,10 @@ def test_a_series_of_stops_is_fresh_each_stop() -> None:
 FAILING_RUN = f"""
 import json, threading
 from dataclasses import replace
-from abs_hil.bus import BusSpec
-from abs_hil.runner import run_in_processes
-from abs_hil.service import ServiceConfig
-from plant_emulator.process import PlantNodeConfig
+from abs_hil.nodes.bus import BusSpec
+from abs_hil.tools.runner import run_in_processes
+from abs_hil.nodes.controller_node import ServiceConfig
+from abs_hil.nodes.plant_node import PlantNodeConfig
 from plant_emulator.scenario import load_scenario
 outcome = run_in_processes(load_scenario("low_mu"), "low_mu", BusSpec("udp_multicast", "{GROUP}"),
     ServiceConfig(watchdog_cycles=0), PlantNodeConfig(wait_controller_s=1.0), threading.Event(), 120.0)

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from plant_emulator.tire import (
+from abs_hil.core.tire import (
     pacejka_coefficients,
     peak_force_x,
     peak_slip,

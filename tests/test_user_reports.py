@@ -15,20 +15,20 @@ from test_bus import service_cfg
 from test_faults import _clean_row
 from test_logs import recorded
 
+from abs_hil.analysis.plots import moving_mean, slip_limits
 from abs_hil.cli import main
 from abs_hil.cli.controller import format_text as controller_text
 from abs_hil.cli.plant import missed_warning
 from abs_hil.cli.replay import id_filter, schedule
 from abs_hil.cli.simulate import format_text
-from abs_hil.codec import Codec
-from abs_hil.faults import CASES, CampaignConfig, clean_run_faults, timing_misses
-from abs_hil.kpi import compute_kpis
-from abs_hil.logs import SequenceCheck, _loggable
-from abs_hil.plots import moving_mean, slip_limits
-from abs_hil.runner import run_in_threads
-from abs_hil.simulation import RunConfig, simulate
+from abs_hil.contract.codec import Codec
+from abs_hil.core.kpi import compute_kpis
+from abs_hil.nodes.logs import SequenceCheck, _loggable
+from abs_hil.nodes.loop import RunConfig, simulate
+from abs_hil.nodes.plant_node import PlantNodeConfig
+from abs_hil.tools.faults import CASES, CampaignConfig, clean_run_faults, timing_misses
+from abs_hil.tools.runner import run_in_threads
 from conftest import run, scenario
-from plant_emulator.process import PlantNodeConfig
 from plant_emulator.scenario import shipped_scenarios
 
 

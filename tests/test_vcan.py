@@ -65,7 +65,7 @@ def vcan_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_run_over_vcan0_equals_the_quantised_offline_loop(vcan_run: Path) -> None:
-    from abs_hil.simulation import RunConfig, simulate
+    from abs_hil.nodes.loop import RunConfig, simulate
     from plant_emulator.scenario import load_scenario
 
     assert (vcan_run / "run.rc").read_text().strip() == "0", (vcan_run / "run.err").read_text()

@@ -50,7 +50,7 @@ def _cpu_model() -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from abs_hil import bench as b
+    from abs_hil.tools import bench as b
 
     cfg = b.BenchConfig.make(args.quick, args.soak)
     results: dict = {"machine": machine(), "quick": cfg.quick}
@@ -92,7 +92,7 @@ def _kv(d: dict) -> str:
 
 
 def format_text(r: dict) -> str:
-    from abs_hil.bench import OFFLINE_TARGET_X
+    from abs_hil.tools.bench import OFFLINE_TARGET_X
 
     m = r["machine"]
     lines = [f"abs-hil bench on {m['processor']}, {m['cpus']} CPUs, Python {m['python']} ({r['wall_s']} s)"]

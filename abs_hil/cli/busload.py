@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from abs_hil.busload import bus_load
 from abs_hil.cli.common import add_format_argument, positive_float, print_json
 from abs_hil.cli.nodes import add_dbc_argument, load_codec
+from abs_hil.contract.busload import bus_load
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

@@ -11,7 +11,7 @@ import tempfile
 from pathlib import Path
 
 from abs_hil.controllers import CONTROLLERS
-from plant_emulator.actuators import ACTUATORS
+from abs_hil.core.actuators import ACTUATORS
 from plant_emulator.scenario import Scenario, ScenarioError, load_scenario
 
 

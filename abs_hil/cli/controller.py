@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from abs_hil.bus import add_bus_arguments
 from abs_hil.cli.common import add_controller_arguments, add_format_argument, print_json, scenario_from
 from abs_hil.cli.nodes import (
     add_controller_node_arguments,
@@ -19,7 +18,8 @@ from abs_hil.cli.nodes import (
     stop_on_signals,
 )
 from abs_hil.controllers import gains_label
-from abs_hil.service import LISTEN, ControllerService
+from abs_hil.nodes.bus import add_bus_arguments
+from abs_hil.nodes.controller_node import LISTEN, ControllerService
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

@@ -10,7 +10,7 @@ from contextlib import nullcontext
 
 from abs_hil.cli.common import CliError, writable_file
 from abs_hil.cli.nodes import add_dbc_argument, load_codec
-from abs_hil.logs import LogError, ReadStatus, read_frames
+from abs_hil.nodes.logs import LogError, ReadStatus, read_frames
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

@@ -11,8 +11,8 @@ from pathlib import Path
 from abs_hil.cli.common import CliError, add_format_argument, cycle_rate, print_json, writable_dir
 from abs_hil.cli.inject import bus_side
 from abs_hil.cli.nodes import command_age, load_codec
-from abs_hil.faults import CASE_NAMES, CASES, CampaignConfig, CampaignError, run_case
-from abs_hil.netns import NetnsError, run_in_netns
+from abs_hil.tools.faults import CASE_NAMES, CASES, CampaignConfig, CampaignError, run_case
+from abs_hil.tools.netns import NetnsError, run_in_netns
 from plant_emulator.scenario import ScenarioError, load_scenario
 
 #: The buses of a campaign in its own network namespace (udp_multicast on a private loopback).

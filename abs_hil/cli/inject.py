@@ -7,12 +7,12 @@ import argparse
 import sys
 import threading
 
-from abs_hil.bus import BusError, BusSpec, open_bus, parse_option
-from abs_hil.busload import frame_bits
 from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json
 from abs_hil.cli.nodes import load_codec, stop_on_signals
-from abs_hil.inject import FaultSpec, Gateway
-from abs_hil.intruder import KINDS, Intruder
+from abs_hil.contract.busload import frame_bits
+from abs_hil.nodes.bus import BusError, BusSpec, open_bus, parse_option
+from abs_hil.tools.inject import FaultSpec, Gateway
+from abs_hil.tools.intruder import KINDS, Intruder
 
 
 def bus_side(text: str) -> BusSpec:

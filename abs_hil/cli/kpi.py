@@ -6,12 +6,12 @@ import argparse
 import sys
 import time
 
+from abs_hil.analysis.fromlog import LogRun, load_run
 from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json, scenario_from
 from abs_hil.cli.nodes import add_dbc_argument, load_codec
 from abs_hil.cli.simulate import format_text
-from abs_hil.fromlog import LogRun, load_run
-from abs_hil.logs import LogError
-from abs_hil.simulation import RunConfig, RunResult, result_from
+from abs_hil.nodes.logs import LogError
+from abs_hil.nodes.loop import RunConfig, RunResult, result_from
 
 
 def add_log_arguments(parser: argparse.ArgumentParser) -> None:

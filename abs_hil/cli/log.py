@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from abs_hil.bus import BusError, add_bus_arguments, open_bus
 from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json, writable_file
 from abs_hil.cli.nodes import add_dbc_argument, bus_spec, load_codec, stop_on_signals
-from abs_hil.logs import LogError, RecordStats, open_writer, record
+from abs_hil.nodes.bus import BusError, add_bus_arguments, open_bus
+from abs_hil.nodes.logs import LogError, RecordStats, open_writer, record
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

@@ -6,10 +6,10 @@ import argparse
 import sys
 import time
 
-from abs_hil.bus import BusError, add_bus_arguments, open_bus
 from abs_hil.cli.common import CliError, positive_float, scenario_from
 from abs_hil.cli.nodes import add_dbc_argument, bus_spec, load_codec, stop_on_signals
-from abs_hil.monitor import MonitorState
+from abs_hil.nodes.bus import BusError, add_bus_arguments, open_bus
+from abs_hil.tools.monitor import MonitorState
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

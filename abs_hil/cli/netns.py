@@ -7,7 +7,7 @@ import argparse
 import os
 
 from abs_hil.cli.common import CliError
-from abs_hil.netns import NetnsError, run_in_netns
+from abs_hil.tools.netns import NetnsError, run_in_netns
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

@@ -10,12 +10,12 @@ from contextlib import contextmanager
 
 import can
 
-from abs_hil.bus import BusError, BusSpec, open_bus
 from abs_hil.cli.common import CliError
-from abs_hil.codec import Codec, DbcError
-from abs_hil.service import ServiceConfig
-from abs_hil.simulation import RunConfig, controller_config, default_gains
-from plant_emulator.process import PlantNodeConfig
+from abs_hil.contract.codec import Codec, DbcError
+from abs_hil.nodes.bus import BusError, BusSpec, open_bus
+from abs_hil.nodes.controller_node import ServiceConfig
+from abs_hil.nodes.loop import RunConfig, controller_config, default_gains
+from abs_hil.nodes.plant_node import PlantNodeConfig
 from plant_emulator.scenario import Scenario
 
 
@@ -72,7 +72,7 @@ def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfi
         controller=controller_config(scenario, cfg, gains),
         watchdog_cycles=args.watchdog_cycles,
         hold_cycles=args.hold_cycles,
-        spin_s=args.spin * 1e-6,
+        spin_us=args.spin,
         output=cfg.resolved_output,
         dbc=args.dbc,
     )
@@ -93,7 +93,7 @@ def plant_config(
         resume_cycles=args.resume_cycles,
         resume_backoff_s=args.resume_backoff,
         command_deadline=args.command_deadline,
-        spin_s=args.spin * 1e-6,
+        spin_us=args.spin,
         wait_controller_s=args.wait_controller,
         dbc=args.dbc,
         controller_label=controller_label,
@@ -231,12 +231,12 @@ def spin_us(text: str) -> float:
 
 
 def add_spin_argument(parser: argparse.ArgumentParser) -> None:
-    import os
+    from abs_hil.nodes.realtime import default_spin_us
 
     parser.add_argument(
         "--spin",
         type=spin_us,
-        default=300.0 if (os.cpu_count() or 1) > 1 else 0.0,  # on one CPU a poller only delays its peer
+        default=default_spin_us(),
         metavar="US",
         help="realtime: poll the bus instead of sleeping for this many microseconds where the other "
         "node's frame is due (waking from a sleep costs 0.1-0.5 ms; default 300, 0 on a one-CPU machine: "
@@ -248,7 +248,7 @@ def apply_realtime(args: argparse.Namespace, name: str) -> None:
     """Apply --rt-priority and --cpu; say on stderr what could not be applied, and go on."""
     import sys
 
-    from abs_hil.realtime import realtime_setup
+    from abs_hil.nodes.realtime import realtime_setup
 
     if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
         raise CliError("--rt-priority must be in 1-99")

@@ -8,7 +8,7 @@ import statistics
 import sys
 from dataclasses import replace
 
-from abs_hil.bus import add_bus_arguments
+from abs_hil.analysis.series import write_csv
 from abs_hil.cli.common import (
     CliError,
     add_format_argument,
@@ -30,8 +30,8 @@ from abs_hil.cli.nodes import (
     stop_on_signals,
 )
 from abs_hil.cli.simulate import format_text
-from abs_hil.series import write_csv
-from plant_emulator.process import LISTEN, PlantNode
+from abs_hil.nodes.bus import add_bus_arguments
+from abs_hil.nodes.plant_node import LISTEN, PlantNode
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

@@ -23,7 +23,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from abs_hil.plots import plot_series
+    from abs_hil.analysis.plots import plot_series
 
     result, _ = load_log_result(args)
     s = result.summary()

@@ -10,7 +10,6 @@ from collections.abc import Callable, Iterable, Iterator
 
 import can
 
-from abs_hil.bus import BusError, add_bus_arguments, open_bus
 from abs_hil.cli.common import (
     CliError,
     add_format_argument,
@@ -20,8 +19,9 @@ from abs_hil.cli.common import (
     print_json,
 )
 from abs_hil.cli.nodes import add_dbc_argument, bus_spec, load_codec, stop_on_signals
-from abs_hil.logs import LogError, ReadStatus, read_frames
-from abs_hil.stats import Histogram
+from abs_hil.nodes.bus import BusError, add_bus_arguments, open_bus
+from abs_hil.nodes.logs import LogError, ReadStatus, read_frames
+from abs_hil.nodes.stats import Histogram
 
 #: Spin (yielding the CPU) rather than sleep for the last stretch before each deadline.
 SPIN_S = 0.0001

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from abs_hil.analysis.series import write_csv
 from abs_hil.cli.common import (
     CliError,
     add_controller_arguments,
@@ -15,8 +16,7 @@ from abs_hil.cli.common import (
     writable_file,
 )
 from abs_hil.controllers import gains_label
-from abs_hil.series import write_csv
-from abs_hil.simulation import RunConfig, RunResult, simulate
+from abs_hil.nodes.loop import RunConfig, RunResult, simulate
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S
 
 
@@ -91,7 +91,7 @@ def report_result(result: RunResult, args: argparse.Namespace) -> None:
     if args.out:
         write_csv(result.series, args.out)
     if args.plot:
-        from abs_hil.plots import plot_run
+        from abs_hil.analysis.plots import plot_run
 
         plot_run(result, args.plot)
     summary = result.summary()

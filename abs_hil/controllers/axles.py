@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from abs_hil.controllers.base import ControllerConfig
-from plant_emulator.compiled import compiled
+from abs_hil.core.compiled import compiled
 
 
 def front_allowance_nm(t_s: float, config: ControllerConfig) -> float:

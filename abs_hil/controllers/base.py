@@ -10,44 +10,27 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import ClassVar, NamedTuple
+from typing import ClassVar
 
-from plant_emulator.actuators import ActuatorParams
-
-
-class Measurement(NamedTuple):
-    """One control cycle's inputs, all floats (the compiled control laws are typed on them).
-    Wheels in FL, FR, RL, RR order."""
-
-    t: float  # s
-    omega: tuple[float, float, float, float]  # rad/s, wheel speeds
-    v_ref: float  # m/s, reference vehicle speed
-    a_ref: float  # m/s^2, reference vehicle acceleration (negative when braking)
-    fz: tuple[float, float, float, float]  # N, wheel loads
-    driver_torque: tuple[float, float, float, float]  # N m, the driver's brake demand per wheel
-
-
-class BrakeCommand(NamedTuple):
-    """One control cycle's output: brake torque per wheel [N m], >= 0, and, from a valve
-    output, the valve modes (0 apply, 1 hold, 2 dump) that should produce it."""
-
-    brake_torque: tuple[float, float, float, float]
-    valve_modes: tuple[int, int, int, int] | None = None
+from abs_hil.contract.messages import BrakeCommand, Measurement
+from abs_hil.core.actuators import ActuatorParams
 
 
 @dataclass(frozen=True)
 class ControllerConfig:
     """What a controller knows of the vehicle and how it is tuned."""
 
-    gains: tuple[float, float] = (17.0, 12.0)  # K_front, K_rear [1/s] (eq. 29)
-    control_period_s: float = 0.001
+    gains: tuple[float, float] = field(default=(17.0, 12.0), metadata={"flag": "--gains"})  # K_f, K_r [1/s], eq. 29
+    control_period_s: float = field(default=0.001, metadata={"flag": "--control-period"})
     wheel_inertia_kgm2: float = 0.6  # nominal J_w (Table 2)
     r_eff_m: float = 0.353  # nominal r_eff (Table 2)
     max_torque_nm: float = 4000.0  # T_max
     observer_bandwidth_hz: float = 100.0  # NDOB bandwidth (paper section 6.1)
-    tire_model_scale: float = 1.0  # nominal tire = scale * eq. 2 at mu 1; 1.15 = 15 % off
+    # the nominal tire's relative error: it is (1 + error) * eq. 2 at mu 1; 0.15 = 15 % off
+    tire_model_error: float = field(default=0.0, metadata={"flag": "--tire-model-error"})
     boundary_layer: float = 0.0  # SMC: 0 is the paper's sign function; > 0 a sat(s/phi) layer [slip]
-    select_low_rear: bool = False  # both rear wheels get the lower (more releasing) demand
+    # both rear wheels get the lower (more releasing) demand
+    select_low_rear: bool = field(default=False, metadata={"flag": "--select-low"})
     yaw_moment_limit: bool = True  # front axle: limit the torque difference (see controllers/axles.py)
     yaw_diff_start_nm: float = 0.0  # the front difference allowed at brake onset
     yaw_diff_rate_nm_per_s: float = 150.0  # and its growth [N m/s]
@@ -55,7 +38,13 @@ class ControllerConfig:
     valve_deadband_bar: float = 3.0  # valve output: hold while the pressure estimate is this close
     valve_min_mode_s: float = 0.004  # valve output: keep a mode at least this long (the valve's own minimum)
     valve_boundary_layer: float = 0.2  # valve output: the SMC's boundary layer [slip] (see smc_brake_torque)
-    rule_params: str | None = None  # rule-based: its YAML (default: the shipped rule_based.yaml)
+    # rule-based: its YAML (default: the shipped rule_based.yaml)
+    rule_params: str | None = field(default=None, metadata={"flag": "--rule-params"})
+
+    @property
+    def tire_model_scale(self) -> float:
+        """The nominal tire's scale on eq. 2."""
+        return 1.0 + self.tire_model_error
 
 
 class Controller(ABC):

@@ -20,8 +20,8 @@ import yaml
 from abs_hil.controllers.axles import front_allowance_nm
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
 from abs_hil.controllers.valves import PressureEstimate
-from plant_emulator import hydraulics as hy
-from plant_emulator.compiled import compiled
+from abs_hil.core import hydraulics as hy
+from abs_hil.core.compiled import compiled
 
 DEFAULT_PARAMS = Path(__file__).with_name("rule_based.yaml")
 

@@ -10,8 +10,8 @@ import numpy as np
 
 from abs_hil.controllers.axles import coordinate_axle_torques, front_allowance_nm
 from abs_hil.controllers.base import BrakeCommand, Controller, Measurement
-from plant_emulator.compiled import compiled
-from plant_emulator.tire import reference_slip_eq38, tire_force_x
+from abs_hil.core.compiled import compiled
+from abs_hil.core.tire import reference_slip_eq38, tire_force_x
 
 
 @compiled

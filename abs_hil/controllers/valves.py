@@ -15,9 +15,9 @@ from __future__ import annotations
 import numpy as np
 
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
-from plant_emulator import hydraulics as hy
-from plant_emulator.actuators import HydraulicActuator
-from plant_emulator.compiled import compiled
+from abs_hil.core import hydraulics as hy
+from abs_hil.core.actuators import HydraulicActuator
+from abs_hil.core.compiled import compiled
 
 #: The estimate is integrated at this step within a control period.
 MODEL_STEP_S = 0.0005

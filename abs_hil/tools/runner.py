@@ -17,14 +17,15 @@ import time
 import uuid
 from dataclasses import dataclass, field
 
-from abs_hil.bus import BusSpec, open_bus
-from abs_hil.codec import Codec
+from abs_hil.contract.codec import Codec
 from abs_hil.controllers import gains_for
-from abs_hil.logs import RecordStats, open_writer, record
-from abs_hil.service import LISTEN as CONTROLLER_LISTEN
-from abs_hil.service import ControllerService, ServiceConfig
-from plant_emulator.process import LISTEN as PLANT_LISTEN
-from plant_emulator.process import PlantNode, PlantNodeConfig
+from abs_hil.nodes.bus import BusSpec, open_bus
+from abs_hil.nodes.controller_node import LISTEN as CONTROLLER_LISTEN
+from abs_hil.nodes.controller_node import ControllerService, ServiceConfig
+from abs_hil.nodes.logs import RecordStats, open_writer, record
+from abs_hil.nodes.options import node_args
+from abs_hil.nodes.plant_node import LISTEN as PLANT_LISTEN
+from abs_hil.nodes.plant_node import PlantNode, PlantNodeConfig
 from plant_emulator.scenario import Scenario
 
 
@@ -86,7 +87,7 @@ class RunOutcome:
 def _label(summary: dict, service_cfg: ServiceConfig) -> dict:
     summary["controller"] = service_cfg.algo
     summary["gains"] = gains_for(service_cfg.algo, list(service_cfg.controller.gains))
-    summary["tire_model_error"] = round(service_cfg.controller.tire_model_scale - 1.0, 12)
+    summary["tire_model_error"] = service_cfg.controller.tire_model_error
     return summary
 
 
@@ -134,58 +135,13 @@ def _child_command(subcommand: str, args: list[str]) -> list[str]:
 
 
 def controller_args(spec: BusSpec, scenario_arg: str, cfg: ServiceConfig) -> list[str]:
-    c = cfg.controller
-    out = [
-        *spec.to_args(),
-        "--algo",
-        cfg.algo,
-        "--scenario",
-        scenario_arg,
-        "--gains",
-        f"{c.gains[0]},{c.gains[1]}",
-        "--control-period",
-        repr(c.control_period_s),
-        "--tire-model-error",
-        repr(c.tire_model_scale - 1.0),
-        "--watchdog-cycles",
-        str(cfg.watchdog_cycles),
-        "--hold-cycles",
-        str(cfg.hold_cycles),
-        "--output",
-        cfg.output,
-        "--format",
-        "json",
-    ]
-    if c.select_low_rear:
-        out.append("--select-low")
-    if c.rule_params:
-        out += ["--rule-params", c.rule_params]
-    return out + (["--dbc", cfg.dbc] if cfg.dbc else [])
+    """``abs-hil controller``'s arguments for this config (its nominal vehicle from the scenario)."""
+    return [*spec.to_args(), "--scenario", scenario_arg, *node_args(cfg), "--format", "json"]
 
 
 def plant_args(spec: BusSpec, scenario_arg: str, cfg: PlantNodeConfig) -> list[str]:
-    out = [
-        *spec.to_args(),
-        "--scenario",
-        scenario_arg,
-        "--mode",
-        cfg.mode,
-        "--rate",
-        repr(cfg.rate_hz),
-        "--actuator",
-        cfg.actuator,
-        "--plant-step",
-        repr(cfg.plant_step_s),
-        "--command-timeout",
-        repr(cfg.command_timeout),
-        "--max-command-age",
-        str(cfg.max_command_age).lower(),
-        "--wait-controller",
-        repr(cfg.wait_controller_s),
-        "--format",
-        "json",
-    ]
-    return out + (["--dbc", cfg.dbc] if cfg.dbc else [])
+    """``abs-hil plant``'s arguments for this config."""
+    return [*spec.to_args(), "--scenario", scenario_arg, *node_args(cfg), "--format", "json"]
 
 
 def _last_line(text: str) -> str:

@@ -21,10 +21,10 @@ from dataclasses import dataclass, field
 
 import can
 
-from abs_hil import codec as c
+from abs_hil.contract import codec as c
 from abs_hil.controllers import Controller, ControllerConfig, gains_for, make_controller
-from abs_hil.realtime import no_gc_pauses
-from abs_hil.stats import Histogram
+from abs_hil.nodes.realtime import no_gc_pauses
+from abs_hil.nodes.stats import Histogram
 
 #: In lockstep a cycle has no fixed wall-clock length: the watchdog counts cycles of this length.
 LOCKSTEP_WATCHDOG_PERIOD_S = 0.05
@@ -39,14 +39,21 @@ LISTEN = ("RunControl", *c.SENSOR_MESSAGES, "DriverBrakeDemand", "PlantStatus", 
 class ServiceConfig:
     """How the controller service runs."""
 
-    algo: str = "smc-ndob"
+    algo: str = field(default="smc-ndob", metadata={"flag": "--algo"})
     controller: ControllerConfig = field(default_factory=ControllerConfig)
-    watchdog_cycles: int = 3
-    hold_cycles: int = 1  # a sensor frame missing from a cycle may be replaced by one this many cycles old
-    output: str = "torque"  # or "valve": ValveModeCommand from the controller's pressure estimate
+    watchdog_cycles: int = field(default=3, metadata={"flag": "--watchdog-cycles"})
+    # a sensor frame missing from a cycle may be replaced by one this many cycles old
+    hold_cycles: int = field(default=1, metadata={"flag": "--hold-cycles"})
+    # or "valve": ValveModeCommand from the controller's pressure estimate
+    output: str = field(default="torque", metadata={"flag": "--output"})
     status_period_s: float = 0.02
-    spin_s: float = 0.0  # realtime plant: poll, not sleep, from this long before a sensor cycle is due
-    dbc: str | None = None
+    # realtime plant: poll, not sleep, from this long before a sensor cycle is due
+    spin_us: float = field(default=0.0, metadata={"flag": "--spin"})
+    dbc: str | None = field(default=None, metadata={"flag": "--dbc"})
+
+    @property
+    def spin_s(self) -> float:
+        return self.spin_us * 1e-6
 
 
 class ControllerService:

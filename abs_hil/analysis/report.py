@@ -6,7 +6,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from abs_hil.simulation import RunConfig, RunResult, simulate
+from abs_hil.nodes.loop import RunConfig, RunResult, simulate
 from plant_emulator.bounds import bd_min
 from plant_emulator.scenario import Scenario, load_scenario
 
@@ -110,7 +110,7 @@ def table(scenario: Scenario, block: list[tuple[Variant, RunResult]], with_paper
 
 def build_report(out_dir: str | Path) -> dict:
     """Run every block, write report.md, report.json and the figures into out_dir."""
-    from abs_hil import plots
+    from abs_hil.analysis import plots
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,5 +1,5 @@
 """A third node on one bus that sends frames no healthy node would: the faults and attacks a
-campaign needs besides a gateway's (:mod:`abs_hil.inject`).
+campaign needs besides a gateway's (:mod:`abs_hil.tools.inject`).
 
 Kinds, each sent at a steady rate over the chosen messages in turn:
 
@@ -25,8 +25,8 @@ from collections import Counter, deque
 
 import can
 
-from abs_hil.busload import frame_bits
-from abs_hil.codec import Codec
+from abs_hil.contract.busload import frame_bits
+from abs_hil.contract.codec import Codec
 
 KINDS = ("foreign", "bad-crc", "wrong-dlc", "out-of-range", "replay")
 #: Foreign IDs are taken from this range, skipping the contract's own.

@@ -5,7 +5,7 @@ caliper and a low-pressure accumulator, which a return pump empties.
 Valve modes: apply (inlet open, outlet closed), hold (both closed), dump (inlet closed,
 outlet open). Flow through an open valve is orifice flow, Q = c sqrt(dp); the caliper is a
 compliance, dV = C dp; the brake torque is the brake gain times the caliper pressure.
-Pure functions here; the actuator in :mod:`plant_emulator.actuators` holds the state.
+Pure functions here; the actuator in :mod:`abs_hil.core.actuators` holds the state.
 Pressures in bar, volumes in cm^3, flows in cm^3/s.
 """
 
@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from plant_emulator.compiled import compiled
+from abs_hil.core.compiled import compiled
 
 APPLY, HOLD, DUMP = 0, 1, 2  # the DBC's ValveMode values
 VALVE_MODES = {"apply": APPLY, "hold": HOLD, "dump": DUMP}

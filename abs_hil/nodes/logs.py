@@ -21,7 +21,7 @@ from pathlib import Path
 
 import can
 
-from abs_hil.codec import Codec
+from abs_hil.contract.codec import Codec
 
 #: Flush the writer this often so that a SIGKILL loses at most about this much.
 FLUSH_PERIOD_S = 0.5

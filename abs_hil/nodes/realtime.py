@@ -59,3 +59,9 @@ def host_steal_pct(start: tuple[int, int] | None, end: tuple[int, int] | None) -
     if start is None or end is None or end[1] <= start[1]:
         return None
     return round(100.0 * (end[0] - start[0]) / (end[1] - start[1]), 1)
+
+
+def default_spin_us() -> float:
+    """How long a realtime node polls where the other node's frame is due [us]: 300, and 0 on
+    a one-CPU machine, where a poller only delays its peer."""
+    return 300.0 if (os.cpu_count() or 1) > 1 else 0.0

@@ -9,8 +9,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from abs_hil.controllers import CONTROLLERS
-from abs_hil.simulation import RunConfig, simulate
-from plant_emulator.actuators import ACTUATORS
+from abs_hil.core.actuators import ACTUATORS
+from abs_hil.nodes.loop import RunConfig, simulate
 from plant_emulator.scenario import load_scenario, shipped_scenarios
 
 COLUMNS = (

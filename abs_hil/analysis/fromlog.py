@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from abs_hil import codec as c
-from abs_hil.logs import ReadStatus, read_frames
-from plant_emulator.tire import reference_slip_eq38
+from abs_hil.contract import codec as c
+from abs_hil.core.tire import reference_slip_eq38
+from abs_hil.nodes.logs import ReadStatus, read_frames
 
 ALGORITHM_NAMES = {v: k for k, v in c.ALGORITHMS.items()}
 

@@ -22,11 +22,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from abs_hil.bus import BusSpec
-from abs_hil.codec import COMMAND_MESSAGES, RUN_COMMANDS, SENSOR_MESSAGES, STALE_DELTA, Codec
-from abs_hil.logs import ReadStatus, read_frames
-from abs_hil.realtime import host_cpu_ticks, host_steal_pct
-from abs_hil.runner import Recording
+from abs_hil.contract.codec import COMMAND_MESSAGES, RUN_COMMANDS, SENSOR_MESSAGES, STALE_DELTA, Codec
+from abs_hil.nodes.bus import BusSpec
+from abs_hil.nodes.controller_node import ServiceConfig
+from abs_hil.nodes.logs import ReadStatus, read_frames
+from abs_hil.nodes.loop import RunConfig, controller_config, default_gains
+from abs_hil.nodes.plant_node import PlantNodeConfig
+from abs_hil.nodes.realtime import default_spin_us, host_cpu_ticks, host_steal_pct
+from abs_hil.tools.runner import Recording, controller_args, plant_args
 from plant_emulator.bounds import locked_wheel_distance
 from plant_emulator.scenario import load_scenario
 
@@ -193,42 +196,39 @@ def side_arg(spec: BusSpec) -> str:
     return ",".join([str(head), *(f"{k}={v}" for k, v in spec.options)])
 
 
+def campaign_service(cfg: CampaignConfig) -> ServiceConfig:
+    """The controller as the campaign runs it: the scenario's gains and nominal vehicle, at the
+    plant's cycle, polling where a frame is due (the command line's default)."""
+    scenario = load_scenario(cfg.scenario)
+    run = RunConfig(controller=cfg.algo, control_period_s=1.0 / cfg.rate_hz)
+    return ServiceConfig(
+        algo=cfg.algo,
+        controller=controller_config(scenario, run, default_gains(scenario, cfg.algo)),
+        watchdog_cycles=cfg.watchdog_cycles,
+        output=run.resolved_output,
+        spin_us=default_spin_us(),
+        dbc=cfg.dbc,
+    )
+
+
+def campaign_plant(cfg: CampaignConfig) -> PlantNodeConfig:
+    """The plant as the campaign runs it: realtime at the campaign's rate and timeouts."""
+    return PlantNodeConfig(
+        mode="realtime",
+        rate_hz=cfg.rate_hz,
+        command_timeout_s=cfg.timeout_cycles / cfg.rate_hz,
+        max_command_age=cfg.max_command_age,
+        spin_us=default_spin_us(),
+        dbc=cfg.dbc,
+    )
+
+
 def _controller_args(cfg: CampaignConfig, spec: BusSpec) -> list[str]:
-    return [
-        "controller",
-        *spec.to_args(),
-        "--scenario",
-        cfg.scenario,
-        "--algo",
-        cfg.algo,
-        "--control-period",
-        repr(1.0 / cfg.rate_hz),
-        "--watchdog-cycles",
-        str(cfg.watchdog_cycles),
-        "--format",
-        "json",
-        *(["--dbc", cfg.dbc] if cfg.dbc else []),
-    ]
+    return ["controller", *controller_args(spec, cfg.scenario, campaign_service(cfg))]
 
 
 def _plant_args(cfg: CampaignConfig) -> list[str]:
-    return [
-        "plant",
-        *cfg.bus_a.to_args(),
-        "--scenario",
-        cfg.scenario,
-        "--mode",
-        "realtime",
-        "--rate",
-        repr(cfg.rate_hz),
-        "--command-timeout",
-        repr(cfg.timeout_cycles / cfg.rate_hz),
-        "--max-command-age",
-        str(cfg.max_command_age).lower(),
-        "--format",
-        "json",
-        *(["--dbc", cfg.dbc] if cfg.dbc else []),
-    ]
+    return ["plant", *plant_args(cfg.bus_a, cfg.scenario, campaign_plant(cfg))]
 
 
 def run_case(cfg: CampaignConfig, case: FaultCase) -> dict:

@@ -25,12 +25,12 @@ from pathlib import Path
 
 import can
 
-from abs_hil import codec as c
+from abs_hil.contract import codec as c
 from abs_hil.controllers import CONTROLLERS
 from abs_hil.controllers.base import BrakeCommand
-from abs_hil.netns import in_netns
-from abs_hil.simulation import RunConfig, simulate
-from plant_emulator.actuators import ACTUATORS
+from abs_hil.core.actuators import ACTUATORS
+from abs_hil.nodes.loop import RunConfig, simulate
+from abs_hil.tools.netns import in_netns
 from plant_emulator.scenario import load_scenario
 
 #: Targets of the performance issue, printed beside the figures.

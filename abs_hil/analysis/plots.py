@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from abs_hil.controllers import gains_label
-from plant_emulator.tire import tire_force_x
+from abs_hil.core.tire import tire_force_x
 from plant_emulator.vehicle import WHEELS
 
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red")
@@ -104,7 +104,7 @@ def plot_series(series: dict[str, np.ndarray], title: str, path: str | Path, r_e
 
 
 def plot_run(result, path: str | Path) -> None:
-    """The four-panel figure of an offline run (a :class:`abs_hil.simulation.RunResult`)."""
+    """The four-panel figure of an offline run (a :class:`abs_hil.nodes.loop.RunResult`)."""
     summary = result.summary()
     title = (
         f"{summary['scenario']}: {summary['controller']}{gains_label(summary['gains'])}, "

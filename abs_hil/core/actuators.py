@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant_emulator import hydraulics as hy
-from plant_emulator.compiled import compiled
+from abs_hil.core import hydraulics as hy
+from abs_hil.core.compiled import compiled
 
 
 @dataclass(frozen=True)

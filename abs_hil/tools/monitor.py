@@ -6,8 +6,8 @@ from collections import Counter
 
 import can
 
-from abs_hil import codec as c
-from abs_hil.busload import frame_bits
+from abs_hil.contract import codec as c
+from abs_hil.contract.busload import frame_bits
 
 STATE_NAMES = {v: k for k, v in c.CONTROLLER_STATES.items()}
 PLANT_STATE_NAMES = {v: k for k, v in c.PLANT_STATES.items()}

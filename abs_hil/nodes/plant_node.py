@@ -28,14 +28,14 @@ from __future__ import annotations
 import os
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import can
 
-from abs_hil import codec as c
-from abs_hil.realtime import host_cpu_ticks, host_steal_pct, no_gc_pauses
-from abs_hil.simulation import Recorder, RunConfig, RunResult, result_from, valve_switch_rate
-from abs_hil.stats import Histogram
+from abs_hil.contract import codec as c
+from abs_hil.nodes.loop import Recorder, RunConfig, RunResult, result_from, valve_switch_rate
+from abs_hil.nodes.realtime import host_cpu_ticks, host_steal_pct, no_gc_pauses
+from abs_hil.nodes.stats import Histogram
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
 from plant_emulator.scenario import Scenario
 
@@ -57,24 +57,35 @@ DEFAULT_TIMEOUT_CYCLES = 2
 class PlantNodeConfig:
     """How the plant node runs."""
 
-    mode: str = "lockstep"  # or "realtime"
-    rate_hz: float = 1000.0
-    actuator: str = "ideal"
-    plant_step_s: float = DEFAULT_PLANT_STEP_S
-    command_timeout_s: float | None = None  # realtime: no valid command this long -> base braking (None: default)
-    max_command_age: int | None = 0  # realtime: discard a command answering a cycle older than this
-    resume_cycles: int = 3  # after a fallback: consecutive cycles with a valid command before ABS resumes
-    resume_backoff_s: float = 0.1  # each further fallback doubles resume_cycles, up to this long; 0: never
-    spin_s: float = 0.0  # realtime: poll, not sleep, this long after publishing (the command is due); 0: never
-    command_deadline: float | None = 0.8  # realtime: a command must arrive within this part of the cycle
+    mode: str = field(default="lockstep", metadata={"flag": "--mode"})  # or "realtime"
+    rate_hz: float = field(default=1000.0, metadata={"flag": "--rate"})
+    actuator: str = field(default="ideal", metadata={"flag": "--actuator"})
+    plant_step_s: float = field(default=DEFAULT_PLANT_STEP_S, metadata={"flag": "--plant-step"})
+    # realtime: no valid command this long -> base braking (None: the rate's default, see command_timeout)
+    command_timeout_s: float | None = field(default=None, metadata={"flag": "--command-timeout"})
+    # realtime: discard a command answering a cycle older than this (None: never)
+    max_command_age: int | None = field(default=0, metadata={"flag": "--max-command-age", "none": "none"})
+    # after a fallback: consecutive cycles with a valid command before ABS resumes
+    resume_cycles: int = field(default=3, metadata={"flag": "--resume-cycles"})
+    # each further fallback doubles resume_cycles, up to this long; 0: never
+    resume_backoff_s: float = field(default=0.1, metadata={"flag": "--resume-backoff"})
+    # realtime: poll, not sleep, this long after publishing (the command is due); 0: never
+    spin_us: float = field(default=0.0, metadata={"flag": "--spin"})
+    # realtime: a command must arrive within this part of the cycle (None: no deadline)
+    command_deadline: float | None = field(default=0.8, metadata={"flag": "--command-deadline", "none": "none"})
     lockstep_timeout_s: float = 1.0  # lockstep: wait this long for a cycle's command
-    wait_controller_s: float = 5.0  # before the run, wait this long for a ControllerStatus
+    # before the run, wait this long for a ControllerStatus
+    wait_controller_s: float = field(default=5.0, metadata={"flag": "--wait-controller"})
     status_period_s: float = 0.05
     driver_period_s: float = 0.02
     run_id: int = 1
-    dbc: str | None = None
+    dbc: str | None = field(default=None, metadata={"flag": "--dbc"})
     controller_label: str = "external"
     gains_label: tuple[float, float] | None = None
+
+    @property
+    def spin_s(self) -> float:
+        return self.spin_us * 1e-6
 
     @property
     def command_timeout(self) -> float:

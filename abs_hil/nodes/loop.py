@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from abs_hil.codec import Quantiser
+from abs_hil.contract.codec import Quantiser
 from abs_hil.controllers import VALVE_NATIVE, ControllerConfig, Measurement, gains_for, make_controller
-from abs_hil.kpi import Kpis, compute_kpis
+from abs_hil.core.kpi import Kpis, compute_kpis
 from plant_emulator.bounds import bd_min
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
 from plant_emulator.scenario import Scenario
@@ -112,7 +112,7 @@ def controller_config(scenario: Scenario, cfg: RunConfig, gains: tuple[float, fl
         wheel_inertia_kgm2=v.wheel_inertia_kgm2,
         r_eff_m=v.r_eff_m,
         max_torque_nm=scenario.actuator.max_torque_nm,
-        tire_model_scale=1.0 + cfg.tire_model_error,
+        tire_model_error=cfg.tire_model_error,
         select_low_rear=cfg.select_low_rear,
         hydraulics=scenario.actuator,  # the ECU is calibrated for this car's modulator
         rule_params=cfg.rule_params,

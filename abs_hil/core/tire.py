@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from plant_emulator.compiled import compiled
+from abs_hil.core.compiled import compiled
 
 #: Eq. 2 curvature factor E_x (S_hx = S_vx = 0).
 CURVATURE_E = 0.1

@@ -13,6 +13,7 @@ import math
 import os
 from collections import Counter
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
 
@@ -20,10 +21,10 @@ import can
 import cantools
 from fastcrc import crc8
 
-from abs_hil.controllers.base import BrakeCommand, Measurement
+from abs_hil.contract.messages import BrakeCommand, Measurement
 
 #: The bus contract shipped with abs-hil (override with --dbc or ABS_HIL_DBC).
-DEFAULT_DBC = Path(__file__).resolve().parent.parent / "dbc" / "abs_hil.dbc"
+DEFAULT_DBC = Path(str(resources.files("abs_hil.contract") / "abs_hil.dbc"))  # package data; dbc/ links to it
 
 WHEEL_SUFFIX = ("FL", "FR", "RL", "RR")
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import can
 
-from abs_hil.stats import Histogram
+from abs_hil.nodes.stats import Histogram
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from abs_hil.codec import COMMAND_MESSAGES
+from abs_hil.contract.codec import COMMAND_MESSAGES
 
 #: The control-cycle messages carry GenMsgCycleTime = this; they follow --rate.
 CONTROL_CYCLE_MS = 1

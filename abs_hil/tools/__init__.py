@@ -1,0 +1,2 @@
+"""Tools built on the nodes: the run orchestration, the fault campaign, the fault-injecting
+gateway and third node, the monitor, the benchmarks, private network namespaces."""
