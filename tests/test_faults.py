@@ -1,4 +1,4 @@
-"""The fault campaign, ``abs-hil faults``, as a user runs it: every line of the README's fault
+"""The fault campaign, ``abs-hil faults``, as a user runs it: every line of docs/faults.md's fault
 table, with the plant, the controller, the gateway and any third node as separate processes
 (udp_multicast in a private network namespace; the kill cases also over vcan in vcan-vm)."""
 

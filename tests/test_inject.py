@@ -180,7 +180,7 @@ def test_a_third_node_behind_its_rate_catches_up_at_wire_speed_not_in_one_burst(
 
 @needs_netns
 def test_the_readme_gateway_example_gives_a_controller_at_the_plants_cycle(tmp_path: Path) -> None:
-    """The README's recipe as written (controller at its defaults, a gateway with losses,
+    """The recipe in docs/faults.md as written (controller at its defaults, a gateway with losses,
     corruption and jitter, a 200 Hz plant): the controller takes the plant's 5 ms cycle from
     RunControl, so its watchdog does not trip between cycles (it went passive in 771 of 774
     cycles when it kept its own 1 ms)."""
