@@ -20,12 +20,10 @@ from typing import NamedTuple
 import numpy as np
 
 from abs_hil.core.compiled import compiled
+from abs_hil.core.slip import slip_scale, wheel_slip
 from abs_hil.core.tire import pacejka_coefficients, reference_slip_eq38, tire_force_x_and_slope, tire_force_y
 
 GRAVITY = 9.81
-#: The slip's denominator never falls below this [rad/s] (0.035 m/s at the wheel): a wheel sliding
-#: straight sideways has no forward speed to divide by. Stops end at 1 km/h (0.8 rad/s) or more.
-OMEGA_V_MIN = 0.1
 WHEELS = ("FL", "FR", "RL", "RR")
 
 
@@ -108,21 +106,6 @@ def corner_kinematics(
     vxi, vyi = vx - r * y_i, vy + r * x_i
     alpha = steer_rad - math.atan2(vyi, vxi)
     return alpha, math.hypot(vxi, vyi) * math.cos(alpha) / r_eff_m
-
-
-@compiled
-def slip_scale(omega_v_: float) -> float:
-    """The slip's denominator |omega_v| [rad/s]: with the magnitude, a wheel that travels
-    backwards (a car that spun) has positive slip when locked, so its force opposes its
-    motion, as a sliding tyre's does."""
-    return max(abs(omega_v_), OMEGA_V_MIN)
-
-
-@compiled
-def wheel_slip(omega: float, omega_v_: float) -> float:
-    """Longitudinal slip (omega - omega_v) / |omega_v| (eq. 1, 7; SPEC-NOTES sign: -1 locked
-    while rolling forwards)."""
-    return (omega - omega_v_) / slip_scale(omega_v_)
 
 
 @compiled

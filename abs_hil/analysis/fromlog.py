@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from abs_hil.contract import codec as c
+from abs_hil.core.slip import wheel_slip
 from abs_hil.core.tire import reference_slip_eq38
 from abs_hil.nodes.logs import ReadStatus, read_frames
 
@@ -105,8 +106,7 @@ def _series(b: _Builder, r_eff_m: float, rate_hz: float, mu: float) -> dict[str,
     applied = np.vstack([np.zeros((1, 4)), command[:-1]]) if n else command  # applied over the previous period
     t = (step - (step[0] if n else 0.0)) / rate_hz
     omega_v = vx / r_eff_m
-    with np.errstate(divide="ignore", invalid="ignore"):
-        slip = (omega - omega_v[:, None]) / omega_v[:, None]
+    slip = np.vectorize(wheel_slip, otypes=[float])(omega, omega_v[:, None]) if n else omega
     x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * np.diff(t))]) if n else vx
     return {
         "t": t,

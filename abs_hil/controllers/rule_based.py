@@ -22,6 +22,7 @@ from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig,
 from abs_hil.controllers.valves import PressureEstimate
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.compiled import compiled
+from abs_hil.core.slip import wheel_slip
 
 DEFAULT_PARAMS = Path(__file__).with_name("rule_based.yaml")
 
@@ -135,7 +136,7 @@ def rule_modes(
             raw = wheel_deceleration(omega[i], row[OMEGA_PREV], r_eff, dt) - a_ref
             row[ACCEL_FILTERED] += (raw - row[ACCEL_FILTERED]) * rules[FILTER_GAIN]
         row[OMEGA_PREV] = omega[i]
-        slip = (omega_v - omega[i]) / omega_v if omega_v > 0.0 else 0.0
+        slip = -wheel_slip(omega[i], omega_v)  # the rules read the slip's magnitude
         mode = valve_rule(slip, row[ACCEL_FILTERED], rules)
         if mode == hy.DUMP and row[MODE] != hy.DUMP:
             row[LOCK_BAR] = pressure[i]

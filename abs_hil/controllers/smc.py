@@ -1,5 +1,5 @@
 """Sliding mode control (eq. 27-34) and its nonlinear disturbance observer (eq. 23-26),
-per wheel, in the signs of SPEC-NOTES (slip negative when braking).
+per wheel, in the signs of docs/physics.md (slip negative when braking).
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import numpy as np
 from abs_hil.controllers.axles import coordinate_axle_torques, front_allowance_nm
 from abs_hil.controllers.base import BrakeCommand, Controller, Measurement
 from abs_hil.core.compiled import compiled
+from abs_hil.core.slip import wheel_slip
 from abs_hil.core.tire import reference_slip_eq38, tire_force_x
 
 
@@ -24,7 +25,7 @@ def sliding_surface(slip: float, slip_ref: float) -> float:
 def nominal_slip_rate(
     slip: float, omega_v: float, domega_v: float, brake_torque: float, force_x_nominal: float, j: float, r_eff: float
 ) -> float:
-    """f(lam, T_b): the slip dynamics the controller knows, eq. 18-21 without d (SPEC-NOTES)."""
+    """f(lam, T_b): the slip dynamics the controller knows, eq. 18-21 without d (docs/physics.md)."""
     return (-(1.0 + slip) * domega_v / omega_v) - (r_eff * force_x_nominal + brake_torque) / (j * omega_v)
 
 
@@ -41,7 +42,7 @@ def smc_brake_torque(
     r_eff: float,
     boundary_layer: float = 0.0,
 ) -> float:
-    """SMC brake torque T_bc (eq. 31-34, SPEC-NOTES signs; T_e = 0 while braking). With a
+    """SMC brake torque T_bc (eq. 31-34, docs/physics.md signs; T_e = 0 while braking). With a
     boundary layer phi > 0 the sign function becomes sat(s / phi), the standard remedy
     when an actuator (a valve-driven caliper) cannot follow the switching."""
     if boundary_layer > 0.0:
@@ -53,7 +54,7 @@ def smc_brake_torque(
 
 @compiled
 def observer_update(d_hat: float, slip_rate: float, f_nominal: float, pole: float) -> float:
-    """NDOB (eq. 23-25 as corrected in SPEC-NOTES): d_hat/d = L/(s+L), discretised exactly.
+    """NDOB (eq. 23-25 as read in docs/physics.md): d_hat/d = L/(s+L), discretised exactly.
 
     ``pole = exp(-L*Ts)`` keeps the 100 Hz bandwidth at the control period; the measured
     disturbance over the last period is the slip's rate minus the nominal model's.
@@ -63,7 +64,7 @@ def observer_update(d_hat: float, slip_rate: float, f_nominal: float, pole: floa
 
 @compiled
 def disturbance_torque(d_hat: float, omega_v: float, j: float) -> float:
-    """T_dob = J * omega_v * d_hat (eq. 26 with SPEC-NOTES' omega_v)."""
+    """T_dob = J * omega_v * d_hat (eq. 26 read with omega_v, docs/physics.md)."""
     return j * omega_v * d_hat
 
 
@@ -100,7 +101,7 @@ def smc_wheels(
     domega_v = a_ref / r_eff
     out = np.empty(4)
     for i in range(4):
-        slip = (omega[i] - omega_v) / omega_v
+        slip = wheel_slip(omega[i], omega_v)
         slip_ref = -reference_slip_eq38(fz[i])
         last_ref = memory[i, SLIP_REF_PREV]
         dslip_ref = 0.0 if math.isnan(last_ref) else (slip_ref - last_ref) / ts

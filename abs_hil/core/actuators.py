@@ -24,7 +24,7 @@ class ActuatorParams:
 
     max_torque_nm: float = 4000.0  # caliper capacity T_max
     lag_tau_s: float = 0.005  # lag: first-order time constant
-    slew_nm_per_s: float = 18000.0  # lag: slew-rate limit; the paper's IACA implies ~18 kN m/s (SPEC-NOTES)
+    slew_nm_per_s: float = 18000.0  # lag: slew-rate limit; the paper's IACA implies ~18 kN m/s (docs/physics.md)
     delay_s: float = 0.002  # lag: transport delay from command to caliper
     # hydraulic: an ABS modulator of a mid-size car (sources in the README, "Brake hydraulics")
     brake_gain_front_nm_per_bar: float = 20.0  # torque per caliper pressure, front

@@ -1,4 +1,4 @@
-"""Key performance indicators (eq. 35-37, as defined in SPEC-NOTES) of any braking time series.
+"""Key performance indicators (eq. 35-37, as defined in docs/physics.md) of any braking time series.
 
 Works on plain arrays, so the offline loop and recorded CAN logs share it. The window
 runs from brake onset (the first sample) until the vehicle speed first reaches the

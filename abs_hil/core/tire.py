@@ -1,9 +1,9 @@
 """Tire forces: the paper's Pacejka longitudinal model (eq. 2) and a lateral companion.
 
-Slip follows SPEC-NOTES: ``slip = (omega - omega_v) / omega_v``, negative when braking,
+Slip follows docs/physics.md: ``slip = (omega - omega_v) / |omega_v|``, negative when braking,
 -1 for a locked wheel. Eq. 2 is written for the slip magnitude; evaluated at the signed
 slip it is odd, so ``Fx < 0`` while braking. Eq. 2 has no road friction; the road scales
-it: ``Fx = mu * Fx_eq2(slip, Fz)`` (SPEC-NOTES).
+it: ``Fx = mu * Fx_eq2(slip, Fz)`` (docs/physics.md).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def peak_force_x(fz_n: float, mu: float = 1.0) -> float:
 def peak_slip(fz_n: float) -> float:
     """Slip magnitude at eq. 2's force peak, solved exactly: C*atan(B*Phi) = pi/2.
 
-    This is the true argmax that eq. 38 fits (SPEC-NOTES); Newton on Phi(slip), which is
+    This is the true argmax that eq. 38 fits (docs/physics.md); Newton on Phi(slip), which is
     monotone, converges in a few steps.
     """
     b, c, _ = pacejka_coefficients(fz_n)
@@ -80,7 +80,7 @@ def peak_slip(fz_n: float) -> float:
 
 @compiled
 def reference_slip_eq38(fz_n: float) -> float:
-    """Optimal slip magnitude lambda*(Fz) fitted by the paper (eq. 38); SPEC-NOTES: the
+    """Optimal slip magnitude lambda*(Fz) fitted by the paper (eq. 38); docs/physics.md: the
     controller's reference is its negative, ``lam_ref = -reference_slip_eq38(Fz)``."""
     return ((1.03e-12 * fz_n - 5.377e-9) * fz_n + 1.548e-5) * fz_n + 0.09355
 
