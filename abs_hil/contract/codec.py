@@ -9,6 +9,7 @@ from the DBC's ``E2E_DataIDList`` attribute.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections import Counter
@@ -22,6 +23,7 @@ import cantools
 from fastcrc import crc8
 
 from abs_hil.contract.messages import BrakeCommand, Measurement
+from abs_hil.core.hydraulics import VALVE_MODES
 
 #: The bus contract shipped with abs-hil (override with --dbc or ABS_HIL_DBC).
 DEFAULT_DBC = Path(str(resources.files("abs_hil.contract") / "abs_hil.dbc"))  # package data; dbc/ links to it
@@ -73,10 +75,25 @@ REJECTION_CAUSES = (CRC, REPEATED, STALE, SKIPPED, DLC, RANGE, MALFORMED)
 #: A counter up to this far ahead of the last (mod 16) is ahead; farther, it is behind (stale).
 STALE_DELTA = 8
 
-RUN_COMMANDS = {"none": 0, "start": 1, "stop": 2, "reset": 3}
-ALGORITHMS = {"none": 0, "smc": 1, "smc-ndob": 2, "rule-based": 3}
-CONTROLLER_STATES = {"passive": 0, "active": 1, "fault": 2}
-PLANT_STATES = {"idle": 0, "braking": 1, "stopped": 2, "base_braking": 3, "failed": 4}
+
+@functools.cache
+def _shipped() -> cantools.database.can.Database:
+    return cantools.database.load_file(DEFAULT_DBC, strict=True)
+
+
+def value_table(message: str, signal: str) -> dict[str, int]:
+    """A signal's value table in the shipped contract, name -> raw value (the DBC's VAL_)."""
+    choices = _shipped().get_message_by_name(message).get_signal_by_name(signal).choices or {}
+    return {str(name): int(raw) for raw, name in choices.items()}
+
+
+# The contract's enumerations, read from its value tables (algorithm names as the CLI spells them).
+RUN_COMMANDS = value_table("RunControl", "Command")
+ALGORITHMS = {name.replace("_", "-"): raw for name, raw in value_table("ControllerStatus", "Algorithm").items()}
+CONTROLLER_STATES = value_table("ControllerStatus", "ControllerState")
+OUTPUT_MODES = value_table("ControllerStatus", "OutputMode")
+PLANT_STATES = value_table("PlantStatus", "PlantState")
+PLANT_MODES = value_table("PlantStatus", "PlantMode")
 #: ControllerStatus.FaultFlags bits.
 FAULT_SENSOR_TIMEOUT, FAULT_CRC, FAULT_COUNTER, FAULT_DLC, FAULT_RANGE, FAULT_FOREIGN = (1, 2, 4, 8, 16, 32)
 FAULT_BY_CAUSE = {
@@ -146,6 +163,11 @@ def load_database(path: str | Path | None = None) -> cantools.database.can.Datab
             raise DbcError(f"{p}: message {name!r} must be 8 bytes, not {msg.length}")
         if len(_data_ids(msg, p)) != 16:
             raise DbcError(f"{p}: message {name!r}: E2E_DataIDList must list 16 data IDs")
+    for wheel in WHEEL_SUFFIX:  # the modulator's modes are physics (core); the contract must carry them
+        signal = db.get_message_by_name("ValveModeCommand").get_signal_by_name(f"ValveMode_{wheel}")
+        table = {str(name): int(raw) for raw, name in (signal.choices or {}).items()}
+        if table != VALVE_MODES:
+            raise DbcError(f"{p}: ValveMode_{wheel}'s value table must be {VALVE_MODES}, not {table}")
     return db
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from abs_hil.core.compiled import compiled
 
-APPLY, HOLD, DUMP = 0, 1, 2  # the DBC's ValveMode values
+APPLY, HOLD, DUMP = 0, 1, 2  # the modulator's modes; the contract's ValveMode tables must match (codec)
 VALVE_MODES = {"apply": APPLY, "hold": HOLD, "dump": DUMP}
 
 

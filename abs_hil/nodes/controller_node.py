@@ -171,7 +171,7 @@ class ControllerService:
             self._run_control(int(d.signals["Command"]), int(d.signals["RunId"]), int(d.signals["CyclePeriod"]))
             return
         if d.name == "PlantStatus":
-            self.plant_mode = "lockstep" if int(d.signals["PlantMode"]) == 0 else "realtime"
+            self.plant_mode = "lockstep" if int(d.signals["PlantMode"]) == c.PLANT_MODES["lockstep"] else "realtime"
             return
         complete = self.assembler.feed(d)
         if complete is None:
@@ -260,7 +260,7 @@ class ControllerService:
             {
                 "Algorithm": c.ALGORITHMS.get(self.cfg.algo, 0),
                 "ControllerState": c.CONTROLLER_STATES[self.state],
-                "OutputMode": 1 if self.cfg.output == "valve" else 0,
+                "OutputMode": c.OUTPUT_MODES[self.cfg.output],
                 "WarningLamp": 1 if flags else 0,
                 "FaultFlags": flags,
                 "RunId": self.run_id,

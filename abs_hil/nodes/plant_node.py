@@ -168,7 +168,7 @@ class PlantNode:
                 "PlantStatus",
                 {
                     "PlantState": c.PLANT_STATES[state],
-                    "PlantMode": 0 if self.cfg.mode == "lockstep" else 1,
+                    "PlantMode": c.PLANT_MODES[self.cfg.mode],
                     "SimTime": min(self.plant.t, 16777.215),
                     "StepCounter": self.step % 16777216,
                 },
