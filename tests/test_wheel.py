@@ -1,0 +1,62 @@
+"""The package carries its data: a wheel built from the checkout, installed non-editable into a
+fresh venv, runs the bus commands and the rule-based controller from outside the checkout."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.slow
+def test_a_wheel_installed_elsewhere_runs_the_main_commands(tmp_path: Path) -> None:
+    dist, venv, work = tmp_path / "dist", tmp_path / "venv", tmp_path / "elsewhere"
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "ABS_HIL_DBC")}
+    build = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(dist), str(ROOT)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
+    assert build.returncode == 0, build.stderr
+    (wheel,) = dist.glob("abs_hil-*.whl")
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
+    install = subprocess.run(
+        [str(venv / "bin" / "pip"), "install", "-q", str(wheel)], capture_output=True, text=True, env=env, timeout=900
+    )
+    assert install.returncode == 0, install.stderr
+    abs_hil = str(venv / "bin" / "abs-hil")
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([abs_hil, *args], capture_output=True, text=True, cwd=work, env=env, timeout=600)
+
+    where = subprocess.run(
+        [
+            str(venv / "bin" / "python"),
+            "-c",
+            "import abs_hil, abs_hil.contract.codec as c; print(abs_hil.__file__, c.DEFAULT_DBC)",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=work,
+        env=env,
+    )
+    assert str(venv) in where.stdout and str(ROOT) not in where.stdout, where.stdout
+    p = run("run", "--scenario", "low_mu", "--log", "run.blf", "--format", "json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["controller_node"]["cycles"] > 100
+    p = run("simulate", "--controller", "rule-based", "--format", "json")  # its YAML is package data
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["controller"] == "rule-based" and not json.loads(p.stdout)["wheel_lock"]
+    p = run("decode", "run.blf", "-o", "run.csv")
+    assert p.returncode == 0 and "E2E rejections: none" in p.stderr, p.stderr
+    p = run("busload")
+    assert p.returncode == 0 and "%" in p.stdout, p.stderr
