@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from abs_hil.controllers import ControllerConfig, make_controller
-from abs_hil.controllers.smc import OBSERVER_POLE, observer_update
+from abs_hil.controllers.smc import PARAMS, observer_update
 
 ROOT = Path(__file__).resolve().parents[1]
 BANDWIDTH_HZ = 100.0
@@ -22,7 +22,7 @@ BANDWIDTH_HZ = 100.0
 
 def pole(period_s: float) -> float:
     """The observer pole the SMC+NDOB controller uses at this control period."""
-    return float(make_controller("smc-ndob", ControllerConfig(control_period_s=period_s))._params[OBSERVER_POLE])
+    return float(make_controller("smc-ndob", ControllerConfig(control_period_s=period_s))._params[PARAMS.observer_pole])
 
 
 @pytest.mark.parametrize("period_s", [0.0005, 0.001, 0.005])

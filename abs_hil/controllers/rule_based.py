@@ -13,6 +13,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import yaml
@@ -22,6 +23,7 @@ from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig,
 from abs_hil.controllers.valves import PressureEstimate
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.compiled import compiled
+from abs_hil.core.layout import offsets, pack, size
 from abs_hil.core.slip import wheel_slip
 
 DEFAULT_PARAMS = Path(__file__).with_name("rule_based.yaml")
@@ -59,25 +61,57 @@ def load_rule_params(path: str | Path | None = None) -> RuleParams:
     return RuleParams(**{k: float(v) for k, v in raw.items()})
 
 
-#: The rule vector the compiled logic takes: RuleParams' thresholds and timing in field
-#: order, then the acceleration filter's gain per period, r_eff [m] and the period [s].
-SLIP_HOLD, SLIP_DUMP, DECEL, ACCEL, REAPPLY_FRACTION, REAPPLY_APPLY, REAPPLY_HOLD, FILTER_GAIN, R_EFF, DT = range(10)
-#: ... and the axle coordination's: yaw moment limitation and select-low on (1) or off (0),
-#: the valve deadband [bar].
-YAW_LIMIT, SELECT_LOW, DEADBAND = range(10, 13)
-#: Per-wheel memory, one row a wheel: the filtered wheel acceleration [m/s^2], the last
-#: wheel speed [rad/s] (nan before the first), time into the stepped re-apply [s], the
-#: pressure where the last dump began [bar] (nan: none yet), the mode commanded last.
-ACCEL_FILTERED, OMEGA_PREV, PULSE_T, LOCK_BAR, MODE = range(5)
+class RuleSlots(NamedTuple):
+    """The rule vector the compiled logic takes (slot widths; see core/layout.py)."""
+
+    slip_hold: int = 1  # RuleParams' thresholds and timing ...
+    slip_dump: int = 1
+    decel_threshold: int = 1
+    accel_threshold: int = 1
+    reapply_fast_fraction: int = 1
+    reapply_apply: int = 1
+    reapply_hold: int = 1
+    filter_gain: int = 1  # ... the acceleration filter's gain per period
+    r_eff: int = 1  # [m]
+    period: int = 1  # [s]
+    yaw_limit: int = 1  # the axle coordination: yaw moment limitation (1 on, 0 off)
+    select_low: int = 1  # select-low on the rear axle (1 on, 0 off)
+    deadband: int = 1  # the valve deadband [bar]
+
+
+class RuleMemory(NamedTuple):
+    """Per-wheel memory, one row a wheel."""
+
+    accel_filtered: int = 1  # the filtered wheel acceleration [m/s^2]
+    omega_prev: int = 1  # the last wheel speed [rad/s] (nan before the first)
+    pulse_t: int = 1  # time into the stepped re-apply [s]
+    lock_bar: int = 1  # the pressure where the last dump began [bar] (nan: none yet)
+    mode: int = 1  # the mode commanded last
+
+
+RULES, MEMORY = offsets(RuleSlots), offsets(RuleMemory)
 
 
 def rule_vector(p: RuleParams, config: ControllerConfig) -> np.ndarray:
     """The parameters as the compiled logic takes them (one array: few arguments to pass)."""
     c = config
     filter_gain = -math.expm1(-c.control_period_s / p.derivative_filter_s)  # first-order filter, exact per period
-    thresholds = dataclasses.astuple(p)[: REAPPLY_HOLD + 1]
-    axles = (float(c.yaw_moment_limit), float(c.select_low_rear), c.valve_deadband_bar)
-    return np.array([*thresholds, filter_gain, c.r_eff_m, c.control_period_s, *axles], dtype=float)
+    return pack(
+        RuleSlots,
+        slip_hold=p.slip_hold,
+        slip_dump=p.slip_dump,
+        decel_threshold=p.decel_threshold_mps2,
+        accel_threshold=p.accel_threshold_mps2,
+        reapply_fast_fraction=p.reapply_fast_fraction,
+        reapply_apply=p.reapply_apply_s,
+        reapply_hold=p.reapply_hold_s,
+        filter_gain=filter_gain,
+        r_eff=c.r_eff_m,
+        period=c.control_period_s,
+        yaw_limit=float(c.yaw_moment_limit),
+        select_low=float(c.select_low_rear),
+        deadband=c.valve_deadband_bar,
+    )
 
 
 @compiled
@@ -92,9 +126,9 @@ def valve_rule(slip: float, accel: float, rules: np.ndarray) -> int:
     """The threshold rules, in order (slip positive here: 0.1 = 10 %; accel relative to the
     vehicle): dump beyond the dump slip, or on -a above the hold slip; hold while the wheel
     re-accelerates beyond +a, or above the hold slip; apply otherwise."""
-    if slip > rules[SLIP_DUMP] or (accel < rules[DECEL] and slip > rules[SLIP_HOLD]):
+    if slip > rules[RULES.slip_dump] or (accel < rules[RULES.decel_threshold] and slip > rules[RULES.slip_hold]):
         return hy.DUMP
-    if accel > rules[ACCEL] or slip > rules[SLIP_HOLD]:
+    if accel > rules[RULES.accel_threshold] or slip > rules[RULES.slip_hold]:
         return hy.HOLD
     return hy.APPLY
 
@@ -105,12 +139,12 @@ def coordinate_axle_modes(modes: np.ndarray, pressure: np.ndarray, allowance_bar
     front wheel may not build pressure past the low one's plus the allowance (hold, or dump
     beyond the deadband); with select-low the rear wheel nearer to locking sets both
     (dump > hold > apply)."""
-    if rules[YAW_LIMIT]:
+    if rules[RULES.yaw_limit]:
         cap = min(pressure[0], pressure[1]) + allowance_bar
         for i in range(2):
             if pressure[i] > cap:
-                modes[i] = max(modes[i], hy.HOLD if pressure[i] < cap + rules[DEADBAND] else hy.DUMP)
-    if rules[SELECT_LOW]:
+                modes[i] = max(modes[i], hy.HOLD if pressure[i] < cap + rules[RULES.deadband] else hy.DUMP)
+    if rules[RULES.select_low]:
         modes[2] = modes[3] = max(modes[2], modes[3])
 
 
@@ -127,32 +161,32 @@ def rule_modes(
     """One period of the logic: the valve mode of each wheel from its slip and filtered
     acceleration; with pressure memory, a dump remembers where it began, and re-apply near
     that pressure goes in steps; then the axles are coordinated. Updates ``memory``."""
-    dt, r_eff = rules[DT], rules[R_EFF]
+    dt, r_eff = rules[RULES.period], rules[RULES.r_eff]
     omega_v = v_ref / r_eff
     modes = np.empty(4, dtype=np.int64)
     for i in range(4):
         row = memory[i]
-        if not math.isnan(row[OMEGA_PREV]):
-            raw = wheel_deceleration(omega[i], row[OMEGA_PREV], r_eff, dt) - a_ref
-            row[ACCEL_FILTERED] += (raw - row[ACCEL_FILTERED]) * rules[FILTER_GAIN]
-        row[OMEGA_PREV] = omega[i]
+        if not math.isnan(row[MEMORY.omega_prev]):
+            raw = wheel_deceleration(omega[i], row[MEMORY.omega_prev], r_eff, dt) - a_ref
+            row[MEMORY.accel_filtered] += (raw - row[MEMORY.accel_filtered]) * rules[RULES.filter_gain]
+        row[MEMORY.omega_prev] = omega[i]
         slip = -wheel_slip(omega[i], omega_v)  # the rules read the slip's magnitude
-        mode = valve_rule(slip, row[ACCEL_FILTERED], rules)
-        if mode == hy.DUMP and row[MODE] != hy.DUMP:
-            row[LOCK_BAR] = pressure[i]
+        mode = valve_rule(slip, row[MEMORY.accel_filtered], rules)
+        if mode == hy.DUMP and row[MEMORY.mode] != hy.DUMP:
+            row[MEMORY.lock_bar] = pressure[i]
         elif (
             mode == hy.APPLY
-            and not math.isnan(row[LOCK_BAR])
-            and pressure[i] >= rules[REAPPLY_FRACTION] * row[LOCK_BAR]
+            and not math.isnan(row[MEMORY.lock_bar])
+            and pressure[i] >= rules[RULES.reapply_fast_fraction] * row[MEMORY.lock_bar]
         ):
             # near the remembered lock-up level: re-apply in steps
-            into = row[PULSE_T] % (rules[REAPPLY_APPLY] + rules[REAPPLY_HOLD])
-            mode = hy.APPLY if into < rules[REAPPLY_APPLY] - 1e-12 else hy.HOLD
-            row[PULSE_T] += dt
+            into = row[MEMORY.pulse_t] % (rules[RULES.reapply_apply] + rules[RULES.reapply_hold])
+            mode = hy.APPLY if into < rules[RULES.reapply_apply] - 1e-12 else hy.HOLD
+            row[MEMORY.pulse_t] += dt
         modes[i] = mode
     coordinate_axle_modes(modes, pressure, allowance_bar, rules)
     for i in range(4):
-        memory[i, MODE] = modes[i]
+        memory[i, MEMORY.mode] = modes[i]
     return modes[0], modes[1], modes[2], modes[3]
 
 
@@ -168,9 +202,9 @@ class RuleBased(Controller):
         self.params = load_rule_params(c.rule_params)
         self._rules = rule_vector(self.params, c)
         self.estimate = PressureEstimate(c)
-        self._memory = np.zeros((4, 5))
-        self._memory[:, OMEGA_PREV] = self._memory[:, LOCK_BAR] = math.nan
-        self._memory[:, MODE] = hy.APPLY
+        self._memory = np.zeros((4, size(RuleMemory)))
+        self._memory[:, MEMORY.omega_prev] = self._memory[:, MEMORY.lock_bar] = math.nan
+        self._memory[:, MEMORY.mode] = hy.APPLY
 
     def step(self, m: Measurement) -> BrakeCommand:
         c = self.config

@@ -5,12 +5,14 @@ per wheel, in the signs of docs/physics.md (slip negative when braking).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from abs_hil.controllers.axles import coordinate_axle_torques, front_allowance_nm
 from abs_hil.controllers.base import BrakeCommand, Controller, Measurement
 from abs_hil.core.compiled import compiled
+from abs_hil.core.layout import offsets, pack, size
 from abs_hil.core.slip import wheel_slip
 from abs_hil.core.tire import reference_slip_eq38, tire_force_x
 
@@ -68,15 +70,31 @@ def disturbance_torque(d_hat: float, omega_v: float, j: float) -> float:
     return j * omega_v * d_hat
 
 
-#: Columns of the per-wheel controller memory: last slip reference, last slip, last torque
-#: [N m], observer estimate d_hat [1/s]; NaN where there is no last value yet.
-SLIP_REF_PREV, SLIP_PREV, TORQUE_PREV, D_HAT = range(4)
+class SmcMemory(NamedTuple):
+    """The columns of the per-wheel controller memory (one row a wheel); NaN where there is
+    no last value yet."""
+
+    slip_ref_prev: int = 1  # last slip reference
+    slip_prev: int = 1  # last slip
+    torque_prev: int = 1  # last torque [N m]
+    d_hat: int = 1  # the observer's estimate [1/s]
 
 
-#: The SMC parameter vector: wheel inertia J [kg m^2], r_eff [m], control period [s], the
-#: nominal tire's scale, the boundary layer [slip], the observer pole (< 0: no observer),
-#: the caliper's torque limit [N m], then yaw moment limitation and select-low (1 on, 0 off).
-J, R_EFF, TS, TIRE_SCALE, BOUNDARY_LAYER, OBSERVER_POLE, T_MAX, YAW_LIMIT, SELECT_LOW = range(9)
+class SmcParams(NamedTuple):
+    """The SMC parameter vector (slot widths; see core/layout.py)."""
+
+    wheel_inertia: int = 1  # J [kg m^2]
+    r_eff: int = 1  # [m]
+    period: int = 1  # the control period [s]
+    tire_scale: int = 1  # the nominal tire's scale
+    boundary_layer: int = 1  # [slip]
+    observer_pole: int = 1  # < 0: no observer
+    max_torque: int = 1  # the caliper's torque limit [N m]
+    yaw_limit: int = 1  # yaw moment limitation (1 on, 0 off)
+    select_low: int = 1  # select-low on the rear axle (1 on, 0 off)
+
+
+MEMORY, PARAMS = offsets(SmcMemory), offsets(SmcParams)
 
 
 @compiled
@@ -95,37 +113,42 @@ def smc_wheels(
     wheels: their brake torques in [0, min(driver, T_max)] [N m], the axles coordinated
     (front difference within ``allowance_nm``); ``memory`` (4 x 4, the columns above) is
     updated."""
-    j, r_eff, ts, tire_scale = params[J], params[R_EFF], params[TS], params[TIRE_SCALE]
-    boundary_layer, observer_pole, t_max = params[BOUNDARY_LAYER], params[OBSERVER_POLE], params[T_MAX]
+    j, r_eff, ts = params[PARAMS.wheel_inertia], params[PARAMS.r_eff], params[PARAMS.period]
+    tire_scale, boundary_layer = params[PARAMS.tire_scale], params[PARAMS.boundary_layer]
+    observer_pole, t_max = params[PARAMS.observer_pole], params[PARAMS.max_torque]
     omega_v = v_ref / r_eff
     domega_v = a_ref / r_eff
     out = np.empty(4)
     for i in range(4):
         slip = wheel_slip(omega[i], omega_v)
         slip_ref = -reference_slip_eq38(fz[i])
-        last_ref = memory[i, SLIP_REF_PREV]
+        last_ref = memory[i, MEMORY.slip_ref_prev]
         dslip_ref = 0.0 if math.isnan(last_ref) else (slip_ref - last_ref) / ts
         fx_nominal = tire_scale * tire_force_x(slip, fz[i], 1.0)
         s = sliding_surface(slip, slip_ref)
         torque = smc_brake_torque(slip, s, omega_v, domega_v, dslip_ref, fx_nominal, gains[i], j, r_eff, boundary_layer)
         if observer_pole >= 0.0:
-            last_slip = memory[i, SLIP_PREV]
+            last_slip = memory[i, MEMORY.slip_prev]
             if not math.isnan(last_slip):
                 # f at the period's end (backward Euler): at low speed the slip settles
                 # faster than the control period, so f at its start would be mostly error.
-                f_nominal = nominal_slip_rate(slip, omega_v, domega_v, memory[i, TORQUE_PREV], fx_nominal, j, r_eff)
-                memory[i, D_HAT] = observer_update(memory[i, D_HAT], (slip - last_slip) / ts, f_nominal, observer_pole)
-            torque += disturbance_torque(memory[i, D_HAT], omega_v, j)
+                f_nominal = nominal_slip_rate(
+                    slip, omega_v, domega_v, memory[i, MEMORY.torque_prev], fx_nominal, j, r_eff
+                )
+                memory[i, MEMORY.d_hat] = observer_update(
+                    memory[i, MEMORY.d_hat], (slip - last_slip) / ts, f_nominal, observer_pole
+                )
+            torque += disturbance_torque(memory[i, MEMORY.d_hat], omega_v, j)
         limit = driver_torque[i] if driver_torque[i] < t_max else t_max
         torque = 0.0 if torque < 0.0 else (limit if torque > limit else torque)
-        memory[i, SLIP_REF_PREV] = slip_ref
-        memory[i, SLIP_PREV] = slip
-        memory[i, TORQUE_PREV] = torque
+        memory[i, MEMORY.slip_ref_prev] = slip_ref
+        memory[i, MEMORY.slip_prev] = slip
+        memory[i, MEMORY.torque_prev] = torque
         out[i] = torque
-    if params[YAW_LIMIT] or params[SELECT_LOW]:
-        coordinate_axle_torques(out, allowance_nm, params[YAW_LIMIT] != 0.0, params[SELECT_LOW] != 0.0)
+    if params[PARAMS.yaw_limit] or params[PARAMS.select_low]:
+        coordinate_axle_torques(out, allowance_nm, params[PARAMS.yaw_limit] != 0.0, params[PARAMS.select_low] != 0.0)
         for i in range(4):
-            memory[i, TORQUE_PREV] = out[i]
+            memory[i, MEMORY.torque_prev] = out[i]
     return out[0], out[1], out[2], out[3]
 
 
@@ -139,31 +162,30 @@ class SlidingMode(Controller):
     def reset(self) -> None:
         c = self.config
         pole = math.exp(-2.0 * math.pi * c.observer_bandwidth_hz * c.control_period_s)
-        self._params = np.array(
-            [
-                c.wheel_inertia_kgm2,
-                c.r_eff_m,
-                c.control_period_s,
-                c.tire_model_scale,
-                c.boundary_layer,
-                pole if self.uses_observer else -1.0,
-                c.max_torque_nm,
-                float(c.yaw_moment_limit),
-                float(c.select_low_rear),
-            ]
+        self._params = pack(
+            SmcParams,
+            wheel_inertia=c.wheel_inertia_kgm2,
+            r_eff=c.r_eff_m,
+            period=c.control_period_s,
+            tire_scale=c.tire_model_scale,
+            boundary_layer=c.boundary_layer,
+            observer_pole=pole if self.uses_observer else -1.0,
+            max_torque=c.max_torque_nm,
+            yaw_limit=float(c.yaw_moment_limit),
+            select_low=float(c.select_low_rear),
         )
         self._gains = np.array((c.gains[0], c.gains[0], c.gains[1], c.gains[1]), dtype=float)
-        self._memory = np.full((4, 4), math.nan)
-        self._memory[:, D_HAT] = 0.0
-        self._memory[:, TORQUE_PREV] = 0.0
+        self._memory = np.full((4, size(SmcMemory)), math.nan)
+        self._memory[:, MEMORY.d_hat] = 0.0
+        self._memory[:, MEMORY.torque_prev] = 0.0
 
     def applied(self, brake_torque: tuple[float, ...]) -> None:
-        self._memory[:, TORQUE_PREV] = brake_torque
+        self._memory[:, MEMORY.torque_prev] = brake_torque
 
     @property
     def d_hat(self) -> tuple[float, ...]:
         """The observer's current disturbance estimates [1/s] (zero without the observer)."""
-        return tuple(self._memory[:, D_HAT].tolist())
+        return tuple(self._memory[:, MEMORY.d_hat].tolist())
 
     def step(self, m: Measurement) -> BrakeCommand:
         allowance_nm = front_allowance_nm(m.t, self.config)

@@ -12,12 +12,15 @@ full and zero pressure in turn, which no valve-driven caliper can follow.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.actuators import HydraulicActuator
 from abs_hil.core.compiled import compiled
+from abs_hil.core.layout import offsets, pack, size
 
 #: The estimate is integrated at this step within a control period.
 MODEL_STEP_S = 0.0005
@@ -53,11 +56,23 @@ class PressureEstimate:
         return tuple(self.model.torque.tolist())  # type: ignore[return-value]
 
 
-#: The valve output's parameter vector: brake gain per wheel [N m/bar], the deadband [bar],
-#: the minimum time in a mode [s] and the control period [s].
-GAIN, DEADBAND, MIN_MODE, PERIOD = 0, 4, 5, 6
-#: Its memory, one row each: per wheel the time in the current mode [s], and that mode.
-SINCE, MODE = 0, 1
+class ValveSlots(NamedTuple):
+    """The valve output's parameter vector (slot widths; see core/layout.py)."""
+
+    gain: int = 4  # brake gain per wheel [N m/bar]
+    deadband: int = 1  # [bar]
+    min_mode: int = 1  # the minimum time in a mode [s]
+    period: int = 1  # the control period [s]
+
+
+class ValveMemory(NamedTuple):
+    """Its memory, one row each, a column per wheel."""
+
+    since: int = 1  # the time in the current mode [s]
+    mode: int = 1  # that mode
+
+
+PARAMS, MEMORY = offsets(ValveSlots), offsets(ValveMemory)
 
 
 @compiled
@@ -75,14 +90,14 @@ def valve_output_modes(
     kept until it has lasted the minimum time. Updates ``memory``."""
     modes = np.empty(4, dtype=np.int64)
     for i in range(4):
-        wanted = valve_mode(demand_nm[i] / params[GAIN + i], pressure_bar[i], params[DEADBAND])
-        if wanted != memory[MODE, i] and memory[SINCE, i] >= params[MIN_MODE] - 1e-12:
-            memory[SINCE, i] = 0.0
+        wanted = valve_mode(demand_nm[i] / params[PARAMS.gain + i], pressure_bar[i], params[PARAMS.deadband])
+        if wanted != memory[MEMORY.mode, i] and memory[MEMORY.since, i] >= params[PARAMS.min_mode] - 1e-12:
+            memory[MEMORY.since, i] = 0.0
         else:
-            wanted = int(memory[MODE, i])
+            wanted = int(memory[MEMORY.mode, i])
         modes[i] = wanted
-        memory[MODE, i] = wanted
-        memory[SINCE, i] += params[PERIOD]
+        memory[MEMORY.mode, i] = wanted
+        memory[MEMORY.since, i] += params[PARAMS.period]
     return modes[0], modes[1], modes[2], modes[3]
 
 
@@ -98,9 +113,15 @@ class ValveOutput(Controller):
         c = self.config
         self.inner.reset()
         self.estimate = PressureEstimate(c)
-        self._params = np.array([*self.estimate.gain, c.valve_deadband_bar, c.valve_min_mode_s, c.control_period_s])
-        self._memory = np.zeros((2, 4))
-        self._memory[MODE] = hy.APPLY
+        self._params = pack(
+            ValveSlots,
+            gain=self.estimate.gain,
+            deadband=c.valve_deadband_bar,
+            min_mode=c.valve_min_mode_s,
+            period=c.control_period_s,
+        )
+        self._memory = np.zeros((size(ValveMemory), 4))
+        self._memory[MEMORY.mode] = hy.APPLY
 
     def step(self, m: Measurement) -> BrakeCommand:
         c = self.config

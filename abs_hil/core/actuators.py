@@ -16,6 +16,7 @@ import numpy as np
 
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.compiled import compiled
+from abs_hil.core.layout import pack
 
 
 @dataclass(frozen=True)
@@ -134,24 +135,23 @@ class HydraulicActuator(Actuator):
     name = "hydraulic"
 
     def __init__(self, params: ActuatorParams, driver_torque: tuple[float, ...] = (0.0,) * 4) -> None:
-        self._state = np.zeros(hy.STATE_SIZE)  # pressure, torque, accumulator volume: hydraulics.STATE_SIZE
+        self._state = np.zeros(hy.STATE_SIZE)  # laid out as hydraulics.ModulatorState
         super().__init__(params)
         p = params
         self.gain = (p.brake_gain_front_nm_per_bar,) * 2 + (p.brake_gain_rear_nm_per_bar,) * 2
         self.compliance = (p.caliper_compliance_front_cm3_per_bar,) * 2 + (p.caliper_compliance_rear_cm3_per_bar,) * 2
-        self._params = np.array(  # in hydraulics.PARAMS_SIZE's order
-            [
-                *(hy.master_pressure(d, g) for d, g in zip(driver_torque, self.gain, strict=True)),
-                *self.gain,
-                *self.compliance,
-                p.inlet_flow_coeff,
-                p.outlet_flow_coeff,
-                p.accumulator_capacity_cm3,
-                p.accumulator_preload_bar,
-                p.accumulator_stiffness_bar_per_cm3,
-                p.pump_flow_cm3_per_s,
-                p.max_torque_nm,
-            ]
+        self._params = pack(
+            hy.ModulatorParams,
+            master=[hy.master_pressure(d, g) for d, g in zip(driver_torque, self.gain, strict=True)],
+            gain=self.gain,
+            compliance=self.compliance,
+            inlet=p.inlet_flow_coeff,
+            outlet=p.outlet_flow_coeff,
+            acc_capacity=p.accumulator_capacity_cm3,
+            acc_preload=p.accumulator_preload_bar,
+            acc_stiffness=p.accumulator_stiffness_bar_per_cm3,
+            pump_flow=p.pump_flow_cm3_per_s,
+            max_torque=p.max_torque_nm,
         )
         self.modes = [hy.APPLY] * 4  # the valves' state now
         self._modes = np.array(self.modes, dtype=np.int64)  # the same, as the compiled step takes it
@@ -164,30 +164,30 @@ class HydraulicActuator(Actuator):
     @property
     def pressure(self) -> np.ndarray:
         """Caliper pressure [bar] per wheel (a view of the state)."""
-        return self._state[hy.PRESSURE : hy.PRESSURE + 4]
+        return self._state[hy.STATE.pressure : hy.STATE.pressure + 4]
 
     @property
     def torque(self) -> np.ndarray:  # type: ignore[override]
         """Brake torque [N m] per wheel, gain x pressure (a view of the state)."""
-        return self._state[hy.TORQUE : hy.TORQUE + 4]
+        return self._state[hy.STATE.torque : hy.STATE.torque + 4]
 
     @torque.setter
     def torque(self, torque_nm: list[float]) -> None:
-        self._state[hy.TORQUE : hy.TORQUE + 4] = torque_nm
+        self._state[hy.STATE.torque : hy.STATE.torque + 4] = torque_nm
 
     @property
     def accumulator_cm3(self) -> np.ndarray:
         """Fluid in each circuit's low-pressure accumulator [cm^3] (a view of the state)."""
-        return self._state[hy.ACCUMULATOR : hy.ACCUMULATOR + 2]
+        return self._state[hy.STATE.accumulator : hy.STATE.accumulator + 2]
 
     @property
     def master_bar(self) -> tuple[float, ...]:
         """Master cylinder pressure [bar] per wheel, as the driver's demand sets it."""
-        return tuple(self._params[hy.MASTER : hy.MASTER + 4].tolist())
+        return tuple(self._params[hy.PARAMS.master : hy.PARAMS.master + 4].tolist())
 
     @master_bar.setter
     def master_bar(self, bar: tuple[float, ...]) -> None:
-        self._params[hy.MASTER : hy.MASTER + 4] = bar
+        self._params[hy.PARAMS.master : hy.PARAMS.master + 4] = bar
 
     @property
     def takes_valves(self) -> bool:

@@ -12,10 +12,12 @@ Pressures in bar, volumes in cm^3, flows in cm^3/s.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from abs_hil.core.compiled import compiled
+from abs_hil.core.layout import offsets, size
 
 APPLY, HOLD, DUMP = 0, 1, 2  # the modulator's modes; the contract's ValveMode tables must match (codec)
 VALVE_MODES = {"apply": APPLY, "hold": HOLD, "dump": DUMP}
@@ -56,17 +58,36 @@ def master_pressure(driver_torque_nm: float, brake_gain_nm_per_bar: float) -> fl
 CIRCUIT = (0, 1, 1, 0)
 
 
-#: The modulator's state vector: caliper pressure [bar] FL..RR, brake torque [N m] FL..RR,
-#: accumulator volume [cm^3] per circuit. One array, so that the compiled step takes few
-#: arguments: numba's dispatch costs about 0.1 us per argument, more than the step itself.
-PRESSURE, TORQUE, ACCUMULATOR, STATE_SIZE = 0, 4, 8, 10
-#: Its parameter vector: master cylinder pressure [bar], brake gain [N m/bar] and caliper
-#: compliance [cm^3/bar] per wheel, then inlet and outlet flow coefficients
-#: [cm^3/(s sqrt(bar))], accumulator capacity [cm^3], preload [bar] and stiffness
-#: [bar/cm^3], return pump flow [cm^3/s] and the caliper's torque limit [N m].
-MASTER, GAIN, COMPLIANCE = 0, 4, 8
-INLET, OUTLET, ACC_CAPACITY, ACC_PRELOAD, ACC_STIFFNESS, PUMP_FLOW, MAX_TORQUE = range(12, 19)
-PARAMS_SIZE = 19
+class ModulatorState(NamedTuple):
+    """The modulator's state vector (slot widths; see core/layout.py). One array, so that the
+    compiled step takes few arguments: numba's dispatch costs about 0.1 us per argument."""
+
+    pressure: int = 4  # caliper pressure [bar], FL..RR
+    torque: int = 4  # brake torque [N m], FL..RR
+    accumulator: int = 2  # accumulator volume [cm^3], per circuit
+
+
+STATE = offsets(ModulatorState)
+STATE_SIZE = size(ModulatorState)
+
+
+class ModulatorParams(NamedTuple):
+    """The modulator's parameter vector (slot widths)."""
+
+    master: int = 4  # master cylinder pressure [bar] per wheel
+    gain: int = 4  # brake gain [N m/bar] per wheel
+    compliance: int = 4  # caliper compliance [cm^3/bar] per wheel
+    inlet: int = 1  # inlet valve flow coefficient [cm^3/(s sqrt(bar))]
+    outlet: int = 1  # outlet valve flow coefficient [cm^3/(s sqrt(bar))]
+    acc_capacity: int = 1  # accumulator capacity [cm^3]
+    acc_preload: int = 1  # accumulator preload [bar]
+    acc_stiffness: int = 1  # accumulator stiffness [bar/cm^3]
+    pump_flow: int = 1  # return pump flow [cm^3/s]
+    max_torque: int = 1  # the caliper's torque limit [N m]
+
+
+PARAMS = offsets(ModulatorParams)
+PARAMS_SIZE = size(ModulatorParams)
 
 
 @compiled
@@ -76,23 +97,23 @@ def modulator_step(state: np.ndarray, modes: np.ndarray, params: np.ndarray, h: 
     [0, max_torque]); returns the torque applied over the step (trapezoid) [N m]."""
     applied = np.empty(4)
     for i in range(4):
-        c, pc, before = params[COMPLIANCE + i], state[PRESSURE + i], state[TORQUE + i]
+        c, pc, before = params[PARAMS.compliance + i], state[STATE.pressure + i], state[STATE.torque + i]
         if modes[i] == APPLY:
-            pc = pressure_through_orifice(pc, params[MASTER + i], params[INLET], c, h)
+            pc = pressure_through_orifice(pc, params[PARAMS.master + i], params[PARAMS.inlet], c, h)
         elif modes[i] == DUMP:
-            k = ACCUMULATOR + CIRCUIT[i]
-            room = params[ACC_CAPACITY] - state[k]
-            p_acc = accumulator_pressure(state[k], params[ACC_PRELOAD], params[ACC_STIFFNESS])
+            k = STATE.accumulator + CIRCUIT[i]
+            room = params[PARAMS.acc_capacity] - state[k]
+            p_acc = accumulator_pressure(state[k], params[PARAMS.acc_preload], params[PARAMS.acc_stiffness])
             if pc > p_acc and room > 0.0:
-                new = pressure_through_orifice(pc, p_acc, params[OUTLET], c, h)
+                new = pressure_through_orifice(pc, p_acc, params[PARAMS.outlet], c, h)
                 new = max(new, pc - room / c)  # a full accumulator takes no more
                 state[k] += c * (pc - new)
                 pc = new
-        state[PRESSURE + i] = pc
-        state[TORQUE + i] = min(max(params[GAIN + i] * pc, 0.0), params[MAX_TORQUE])
-        applied[i] = 0.5 * (before + state[TORQUE + i])
-    for k in range(ACCUMULATOR, ACCUMULATOR + 2):
-        state[k] = max(0.0, state[k] - params[PUMP_FLOW] * h)
+        state[STATE.pressure + i] = pc
+        state[STATE.torque + i] = min(max(params[PARAMS.gain + i] * pc, 0.0), params[PARAMS.max_torque])
+        applied[i] = 0.5 * (before + state[STATE.torque + i])
+    for k in range(STATE.accumulator, STATE.accumulator + 2):
+        state[k] = max(0.0, state[k] - params[PARAMS.pump_flow] * h)
     return applied[0], applied[1], applied[2], applied[3]
 
 
