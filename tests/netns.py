@@ -28,7 +28,15 @@ def netns_reason() -> str | None:
     return None if p.returncode == 0 else f"cannot make a private network namespace: {p.stderr.strip()}"
 
 
-needs_netns = pytest.mark.skipif(netns_reason() is not None, reason=str(netns_reason()))
+#: A multi-process test over udp_multicast in a private namespace: slow, and skipped with the
+#: reason where no namespace can be made (``pytestmark = NETNS`` for a whole module).
+NETNS = [pytest.mark.slow, pytest.mark.skipif(netns_reason() is not None, reason=str(netns_reason()))]
+
+
+def needs_netns(test):
+    for mark in NETNS:
+        test = mark(test)
+    return test
 
 
 def in_netns(script: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -54,7 +62,14 @@ def vcan_reason() -> str | None:
     return None
 
 
-needs_vcan = pytest.mark.skipif(vcan_reason() is not None, reason=str(vcan_reason()))
+#: A test over real SocketCAN in vcan-vm: slow, and skipped with the reason where it cannot run.
+VCAN = [pytest.mark.slow, pytest.mark.skipif(vcan_reason() is not None, reason=str(vcan_reason()))]
+
+
+def needs_vcan(test):
+    for mark in VCAN:
+        test = mark(test)
+    return test
 
 
 def in_vcan_vm(script: str, timeout: float = 600) -> subprocess.CompletedProcess:

@@ -126,6 +126,7 @@ def test_malformed_scenario_file(tmp_path: Path) -> None:
     assert str(bad) in p.stderr and "exit_speed_kmh" in p.stderr
 
 
+@pytest.mark.slow
 def test_report_writes_table_and_figures(tmp_path: Path) -> None:
     p = abs_hil("report", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr

@@ -210,6 +210,7 @@ def test_after_a_mu_jump_no_wheel_stays_locked(controller: str) -> None:
     assert r["bd_ratio"] < 1.1  # against the jump's own bound
 
 
+@pytest.mark.slow
 def test_the_jump_bound_is_the_piecewise_closed_form() -> None:
     sc = load_scenario("mu_jump_high_low")
     high, low = load_scenario("high_mu"), load_scenario("low_mu")

@@ -33,7 +33,10 @@ def tmpdir_module(tmp_path_factory: pytest.TempPathFactory) -> str:
     return str(tmp_path_factory.mktemp("logs"))
 
 
-@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".csv", ".log.gz", ".asc.gz"])
+@pytest.mark.parametrize(
+    "suffix",
+    [".blf", ".log", *(pytest.param(s, marks=pytest.mark.slow) for s in (".asc", ".csv", ".log.gz", ".asc.gz"))],
+)
 def test_kpis_from_the_log_equal_the_live_run(suffix: str, tmpdir_module: str) -> None:
     live, path = recorded(suffix, tmpdir_module)
     log = live["log"]

@@ -5,12 +5,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from netns import ABS_HIL, GROUP, in_netns, needs_netns
+from netns import ABS_HIL, GROUP, NETNS, in_netns
 
 BUS = f"--interface udp_multicast --channel {GROUP}"
 #: Shell: wait (up to 30 s) until a node's start-up line appears in its stderr file.
 WAIT_FOR = 'w() { for _ in $(seq 600); do grep -q "$1" "$2" 2>/dev/null && return; sleep 0.05; done; }; w'
-pytestmark = needs_netns
+pytestmark = NETNS
 
 COAST_60S = """\
 name: coast60

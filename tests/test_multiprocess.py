@@ -7,13 +7,13 @@ import json
 import sys
 
 import pytest
-from netns import ABS_HIL, GROUP, in_netns, needs_netns
+from netns import ABS_HIL, GROUP, NETNS, in_netns
 
 from abs_hil.nodes.loop import RunConfig, simulate
 from conftest import scenario
 
 BUS = f"--interface udp_multicast --channel {GROUP}"
-pytestmark = needs_netns
+pytestmark = NETNS
 
 
 def test_lockstep_between_processes_equals_the_quantised_offline_loop() -> None:

@@ -11,9 +11,9 @@ import textwrap
 from pathlib import Path
 
 import pytest
-from netns import ABS_HIL, ROOT, in_vcan_vm, needs_vcan
+from netns import ABS_HIL, ROOT, VCAN, in_vcan_vm
 
-pytestmark = needs_vcan
+pytestmark = VCAN
 PYTHON = sys.executable
 
 SHORT = """\
