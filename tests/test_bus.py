@@ -259,8 +259,13 @@ def _cycle(node: PlantNode, codec: c.Codec, answered: bool) -> bool:
     return not node.base_braking
 
 
+#: The hand-driven realtime node: a command timeout and no deadline that a descheduled test
+#: process cannot run into (a busy host must not decide these tests); silence is made by hand.
+HAND_DRIVEN = {"mode": "realtime", "rate_hz": 200.0, "command_timeout_s": 1.0, "command_deadline": None}
+
+
 def _fall_back(node: PlantNode, codec: c.Codec) -> None:
-    time.sleep(0.02)  # longer than the 10 ms command timeout
+    node._last_valid -= 2.0 * node.cfg.command_timeout  # as if no valid command came for two timeouts
     assert not _cycle(node, codec, False)
 
 
@@ -268,7 +273,7 @@ def test_after_a_fallback_abs_resumes_only_on_valid_commands_three_cycles_in_a_r
     """A loop that answers in time only now and then (jitter at the cycle boundary) is not
     handed the brakes for one cycle at a time."""
     bus = open_bus(BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}"))
-    node = PlantNode(bus, scenario("high_mu"), PlantNodeConfig(mode="realtime", rate_hz=200.0))
+    node = PlantNode(bus, scenario("high_mu"), PlantNodeConfig(**HAND_DRIVEN))
     codec = c.Codec()
     try:
         assert _cycle(node, codec, True)
@@ -286,7 +291,7 @@ def test_each_further_fallback_in_a_stop_doubles_the_cycles_a_resume_needs() -> 
     codec = c.Codec()
     for backoff_s, needed in ((0.1, [3, 6, 12, 20, 20]), (0.0, [3, 3, 3])):
         bus = open_bus(BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}"))
-        cfg = PlantNodeConfig(mode="realtime", rate_hz=200.0, resume_backoff_s=backoff_s)
+        cfg = PlantNodeConfig(**HAND_DRIVEN, resume_backoff_s=backoff_s)
         node = PlantNode(bus, scenario("high_mu"), cfg)
         try:
             for episode, cycles in enumerate(needed, start=1):

@@ -142,8 +142,8 @@ def test_report_writes_table_and_figures(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (("run", "--interface", "nosuch"), "unknown interface 'nosuch'"),
-        (("controller", "--interface", "nosuch"), "unknown interface 'nosuch'"),
+        (("run", "--interface", "nosuch"), "invalid choice: 'nosuch'"),
+        (("controller", "--interface", "nosuch"), "invalid choice: 'nosuch'"),
         (("plant", "--iface", "vcan0", "--interface", "virtual"), "either --iface"),
         (("run", "--dbc", "/nonexistent.dbc"), "no such DBC file"),
         (("run", "--rate", "500", "--control-period", "0.001"), "--control-period must equal 1/--rate"),

@@ -245,7 +245,7 @@ def test_a_lamp_a_fallback_or_a_lock_in_a_clean_run_needs_a_stalled_node() -> No
 
 
 def test_a_wrong_case_name_is_one_line_and_exit_2() -> None:
-    p = abs_hil("faults", "--a", "vcan0", "--only", "baseline,nosuch", timeout=60)
+    p = abs_hil("faults", "--a-iface", "vcan0", "--only", "baseline,nosuch", timeout=60)
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "nosuch" in p.stderr
 
 
@@ -279,7 +279,7 @@ def test_kill_cases_over_real_vcan(tmp_path: Path) -> None:
     out, scenario = tmp_path / "vcan", tmp_path / "long_stop.yaml"
     scenario.write_text(VCAN_KILL_SCENARIO)
     cases = f"--only baseline,plant_killed,controller_killed --rate 50 --scenario {scenario}"
-    p = in_vcan_vm(f"{sys.executable} -m abs_hil faults --a vcan0 {cases} --format json --out {out}")
+    p = in_vcan_vm(f"{sys.executable} -m abs_hil faults --a-iface vcan0 {cases} --format json --out {out}")
     assert p.stdout, p.stderr[-3000:]
     rows = {row["fault"]: row for row in json.loads((out / "faults.json").read_text())}
     clean = rows["baseline"]

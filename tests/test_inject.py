@@ -79,12 +79,13 @@ def test_gateway_between_plant_and_controller_corrupt_frames_are_all_rejected(tm
     """Plant on one udp_multicast group, controller on another, the injector between them
     corrupting 2 % of frames both ways: every corrupted frame is rejected, none applied."""
     a = "--interface udp_multicast --channel 239.74.163.2"
-    b = "--interface udp_multicast --channel 239.74.163.3 --bus-option port=43114"
+    b = "--interface udp_multicast --channel 239.74.163.3 --bus-kwargs port=43114"
     wait = 'w() { for _ in $(seq 600); do grep -q "$1" "$2" 2>/dev/null && return; sleep 0.05; done; }'
     p = in_netns(
         f"cd {tmp_path}; {wait}; "
         f"{ABS_HIL} controller {b} --scenario low_mu --control-period 0.005 --format json > c.json 2> c.err & C=$!; "
-        f"{ABS_HIL} inject --a udp_multicast:239.74.163.2 --b udp_multicast:239.74.163.3,port=43114 "
+        f"{ABS_HIL} inject --a-interface udp_multicast --a-channel 239.74.163.2 "
+        "--b-interface udp_multicast --b-channel 239.74.163.3 --b-bus-kwargs port=43114 "
         "--corrupt 0.02 --seed 3 --format json > i.json 2> i.err & I=$!; "
         "w serving c.err; w injecting i.err; "
         f"{ABS_HIL} plant {a} --scenario low_mu --mode realtime --rate 200 --command-timeout 0.05 "
@@ -185,12 +186,13 @@ def test_the_readme_gateway_example_gives_a_controller_at_the_plants_cycle(tmp_p
     RunControl, so its watchdog does not trip between cycles (it went passive in 771 of 774
     cycles when it kept its own 1 ms)."""
     a = "--interface udp_multicast --channel 239.74.163.2"
-    b = "--interface udp_multicast --channel 239.74.163.3 --bus-option port=43114"
+    b = "--interface udp_multicast --channel 239.74.163.3 --bus-kwargs port=43114"
     wait = 'w() { for _ in $(seq 600); do grep -q "$1" "$2" 2>/dev/null && return; sleep 0.05; done; }'
     p = in_netns(
         f"cd {tmp_path}; {wait}; "
         f"{ABS_HIL} controller {b} --format json > c.json 2> c.err & C=$!; "
-        f"{ABS_HIL} inject --a udp_multicast:239.74.163.2 --b udp_multicast:239.74.163.3,port=43114 "
+        f"{ABS_HIL} inject --a-interface udp_multicast --a-channel 239.74.163.2 "
+        "--b-interface udp_multicast --b-channel 239.74.163.3 --b-bus-kwargs port=43114 "
         "--corrupt 0.02 --drop 0.01 --jitter 2 --format json > i.json 2> i.err & I=$!; "
         "w serving c.err; w injecting i.err; "
         f"{ABS_HIL} plant {a} --scenario high_mu --mode realtime --rate 200 --format json > p.json; "

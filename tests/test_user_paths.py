@@ -82,9 +82,9 @@ BAD_INPUT: dict[str, list[tuple[tuple[str, ...], int]]] = {
     "kpi": [(("kpi", "{tmp}/none.blf"), 2), (("kpi", "{file}", "--rate", "0"), 2)],
     "plot": [(("plot", "{file}", "-o", "{tmp}/x.txt"), 2), (("plot", "{file}", "-o", "{file}/x.png"), 2)],
     "monitor": [(("monitor",), 2), (("monitor", "--interface", "virtual", "--refresh", "0"), 2)],
-    "inject": [(("inject",), 2), (("inject", "--on", "virtual:x", "--send", "nonsense"), 2)],
+    "inject": [(("inject",), 2), (("inject", "--on-interface", "virtual", "--send", "nonsense"), 2)],
     "faults": [
-        (("faults", "--a", "virtual:x", "--only", "no_such_case"), 2),
+        (("faults", "--a-interface", "virtual", "--only", "no_such_case"), 2),
         (("faults", "--rate", "0"), 2),
         (("faults", "--out", "{file}"), 2),
     ],

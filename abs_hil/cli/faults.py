@@ -9,15 +9,16 @@ import time
 from pathlib import Path
 
 from abs_hil.cli.common import CliError, add_format_argument, cycle_rate, print_json, writable_dir
-from abs_hil.cli.inject import bus_side
+from abs_hil.cli.inject import side
 from abs_hil.cli.nodes import command_age, load_codec
+from abs_hil.nodes.bus import BusSpec, add_bus_arguments
 from abs_hil.tools.faults import CASE_NAMES, CASES, CampaignConfig, CampaignError, run_case
 from abs_hil.tools.netns import NetnsError, run_in_netns
 from plant_emulator.scenario import ScenarioError, load_scenario
 
 #: The buses of a campaign in its own network namespace (udp_multicast on a private loopback).
-NETNS_A = "udp_multicast:239.74.163.2"
-NETNS_B = "udp_multicast:239.74.163.3,port=43114"
+NETNS_A = BusSpec("udp_multicast", "239.74.163.2")
+NETNS_B = BusSpec("udp_multicast", "239.74.163.3", (("port", 43114),))  # one group per port (see inject)
 #: The fields of a row that the JSON and the table carry (the nodes' summaries go to the files).
 ROW_FIELDS = (
     "fault",
@@ -55,11 +56,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "reordering, corruption, spoofing, replay, floods, a killed plant or controller) "
         "with every node as its own process, and print what detected each fault and how "
         "fast, the reaction and recovery, BD/BD_min, frames rejected and frames lost by "
-        "the logger. Without --a, it runs over udp_multicast in a private network "
+        "the logger. Without a bus A, it runs over udp_multicast in a private network "
         "namespace of its own (needs unshare). Exit 1 if any case breaks what must hold.",
     )
-    parser.add_argument("--a", type=bus_side, metavar="BUS", help="the plant's bus, e.g. vcan0")
-    parser.add_argument("--b", type=bus_side, metavar="BUS", help="the controller's bus behind the gateway, e.g. vcan1")
+    add_bus_arguments(parser, "a", "the plant's bus (--a-iface vcan0, or --a-interface/--a-channel)")
+    add_bus_arguments(parser, "b", "the controller's bus behind the gateway (the gateway cases need it)")
     parser.add_argument("--scenario", default="high_mu", help="scenario name or YAML path (default high_mu)")
     parser.add_argument("--algo", default="smc-ndob", help="controller algorithm (default smc-ndob)")
     parser.add_argument(
@@ -90,15 +91,16 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def _in_own_netns(argv: list[str]) -> int:
     """Run this same command again inside a private network namespace, with its buses."""
     try:
-        return run_in_netns([sys.executable, "-m", "abs_hil", *argv, "--a", NETNS_A, "--b", NETNS_B])
+        return run_in_netns([sys.executable, "-m", "abs_hil", *argv, *NETNS_A.to_args("a"), *NETNS_B.to_args("b")])
     except NetnsError as exc:
-        raise CliError(f"{exc}, or give the buses with --a and --b") from None
+        raise CliError(f"{exc}, or give the buses with --a-... and --b-...") from None
 
 
 def run(args: argparse.Namespace) -> int:
+    args.a, args.b = side(args, "a"), side(args, "b")
     if args.a is None:
         if args.b is not None:
-            raise CliError("--b needs --a")
+            raise CliError("bus B needs bus A (--a-...)")
         return _in_own_netns(args.argv)
     try:
         load_scenario(args.scenario)

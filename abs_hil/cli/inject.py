@@ -10,23 +10,9 @@ import threading
 from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json
 from abs_hil.cli.nodes import load_codec, stop_on_signals
 from abs_hil.contract.busload import frame_bits
-from abs_hil.nodes.bus import BusError, BusSpec, open_bus, parse_option
+from abs_hil.nodes.bus import BusError, BusSpec, add_bus_arguments, open_bus
 from abs_hil.tools.inject import FaultSpec, Gateway
 from abs_hil.tools.intruder import KINDS, Intruder
-
-
-def bus_side(text: str) -> BusSpec:
-    """``vcan0`` (SocketCAN) or ``INTERFACE:CHANNEL[,KEY=VALUE...]``, e.g.
-    ``udp_multicast:239.74.163.3,port=43114``. Two udp_multicast sides need different
-    ports: python-can binds every group's socket to the same port on all addresses, so on
-    Linux two groups on one port are one bus."""
-    head, *options = text.split(",")
-    interface, sep, channel = head.partition(":")
-    try:
-        opts = tuple(parse_option(o) for o in options)
-    except BusError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return BusSpec(interface, channel, opts) if sep else BusSpec("socketcan", head, opts)
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -39,13 +25,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "With --on: be a third node on one bus that sends foreign, bad-CRC, wrong-DLC, "
         "out-of-range or replayed frames.",
     )
-    parser.add_argument("--a", type=bus_side, metavar="BUS", help="side A: vcan0, or INTERFACE:CHANNEL[,KEY=VALUE...]")
-    parser.add_argument(
-        "--b",
-        type=bus_side,
-        metavar="BUS",
-        help="side B: vcan1, or e.g. udp_multicast:239.74.163.3,port=43114",
-    )
+    # two udp_multicast sides need different ports (--b-bus-kwargs port=43114): python-can binds
+    # every group's socket to one port on all addresses, so on Linux two groups on one port are one bus
+    add_bus_arguments(parser, "a", "gateway side A (--a-iface vcan0, or --a-interface/--a-channel)")
+    add_bus_arguments(parser, "b", "gateway side B")
     parser.add_argument(
         "--direction",
         choices=("both", "a2b", "b2a"),
@@ -71,7 +54,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--seed", type=int, default=0, help="random seed: the same seed does the same to the same traffic (default 0)"
     )
-    parser.add_argument("--on", type=bus_side, metavar="BUS", help="third-node mode: the bus to send bad frames on")
+    add_bus_arguments(parser, "on", "third-node mode: the bus to send bad frames on")
     parser.add_argument("--send", choices=KINDS, help="third-node mode: what to send")
     parser.add_argument(
         "--messages",
@@ -113,13 +96,22 @@ def fault_spec(args: argparse.Namespace, seed_offset: int) -> FaultSpec:
     )
 
 
+def side(args: argparse.Namespace, prefix: str) -> BusSpec | None:
+    """The bus named by the ``--PREFIX-...`` arguments, or None."""
+    try:
+        return BusSpec.from_args(args, prefix) if BusSpec.given(args, prefix) else None
+    except BusError as exc:
+        raise CliError(str(exc)) from None
+
+
 def run(args: argparse.Namespace) -> int:
+    args.a, args.b, args.on = side(args, "a"), side(args, "b"), side(args, "on")
     if args.on is not None:
         if args.a or args.b or not args.send:
-            raise CliError("--on (a third node) takes --send, not --a/--b")
+            raise CliError("--on-... (a third node) takes --send, not --a-.../--b-...")
         return run_intruder(args)
     if not (args.a and args.b):
-        raise CliError("give --a and --b (a gateway), or --on and --send (a third node)")
+        raise CliError("give both sides, --a-... and --b-... (a gateway), or --on-... and --send (a third node)")
     faulty, clean = fault_spec(args, 0), FaultSpec()
     try:
         faulty.check()

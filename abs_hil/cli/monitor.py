@@ -23,20 +23,14 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--refresh", type=positive_float, default=0.1, metavar="S", help="redraw period (0.1 s)")
     parser.add_argument("--duration", type=positive_float, metavar="S", help="stop after this many seconds")
     parser.add_argument("--scenario", default="high_mu", help="for the wheel radius in the slip (default high_mu)")
-    parser.add_argument(
-        "--bitrate",
-        type=positive_float,
-        default=1e6,
-        metavar="BIT/S",
-        help="the bus's bit rate, for its load (default 1000000)",
-    )
     add_dbc_argument(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    state = MonitorState(load_codec(args.dbc), scenario_from(args).vehicle.r_eff_m, args.bitrate)
     spec = bus_spec(args)
+    bitrate = spec.option("bitrate") or 1e6  # the bus load is against the bus's own bit rate (-b)
+    state = MonitorState(load_codec(args.dbc), scenario_from(args).vehicle.r_eff_m, bitrate)
     try:
         bus = open_bus(spec)
     except BusError as exc:

@@ -1,10 +1,13 @@
-"""Bus selection in one place, python-can style.
+"""Bus selection in one place: python-can's own bus arguments (``can.cli``), one syntax for
+every command and every side of a gateway.
 
-``--iface vcan0`` (any SocketCAN name) selects socketcan; ``--interface NAME --channel CH``
-any python-can interface (virtual, udp_multicast, pcan, kvaser, ...); with neither,
-python-can's own configuration file and ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_CONFIG``
-environment variables apply. Opening failures become one-line :class:`BusError` messages.
-"""
+``-i/--interface NAME -c/--channel CH`` selects any python-can interface (virtual,
+udp_multicast, socketcan, pcan, ...), with ``-b/--bitrate``, ``--fd``, ``--data-bitrate``,
+``--timing`` and ``--bus-kwargs KEY=VALUE ...``; ``--iface vcan0`` is short for
+``--interface socketcan --channel vcan0``. A second bus takes the same arguments with a
+prefix (``--a-interface``, ``--b-iface``, ...). With none of them, python-can's configuration
+file and ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_CONFIG`` apply. Opening failures become
+one-line :class:`BusError` messages."""
 
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
+import can.cli
 
 VCAN_HELP = "create one with: modprobe vcan; ip link add dev {ch} type vcan; ip link set up {ch}"
 MULTICAST_HELP = (
@@ -29,6 +33,20 @@ class BusError(Exception):
     """A bus that cannot be opened; the message is one line and says what to do."""
 
 
+#: python-can's bus arguments that become keyword arguments of ``can.Bus``, with their flags.
+_FLAGGED = ("bitrate", "fd", "data_bitrate", "timing")
+
+
+def _timing_words(timing: can.BitTiming | can.BitTimingFd) -> list[str]:
+    """``--timing``'s words for a bit timing (what python-can's parser reads back)."""
+    if isinstance(timing, can.BitTimingFd):
+        keys: tuple[str, ...] = ("f_clock", "nom_brp", "nom_tseg1", "nom_tseg2", "nom_sjw")
+        keys += ("data_brp", "data_tseg1", "data_tseg2", "data_sjw")
+    else:
+        keys = ("f_clock", "brp", "tseg1", "tseg2", "sjw", "nof_samples")
+    return [f"{k}={getattr(timing, k)}" for k in keys]
+
+
 @dataclass(frozen=True)
 class BusSpec:
     """Which bus to open: plain data, so it can be handed to a thread or a child process."""
@@ -37,56 +55,74 @@ class BusSpec:
     channel: str | None = None
     options: tuple[tuple[str, Any], ...] = field(default_factory=tuple)
 
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> BusSpec:
-        if args.iface and args.interface and args.interface != "socketcan":
-            raise BusError("give either --iface (SocketCAN) or --interface, not both")
-        options = tuple(parse_option(o) for o in (args.bus_option or ()))
-        if args.iface:
-            return cls("socketcan", args.iface, options)
-        return cls(args.interface, args.channel, options)
+    @staticmethod
+    def given(args: argparse.Namespace, prefix: str | None = None) -> bool:
+        """Whether the command line named this bus at all."""
+        return any(getattr(args, _dest(prefix, k), None) is not None for k in ("iface", "interface", "channel"))
 
-    def to_args(self) -> list[str]:
+    @classmethod
+    def from_args(cls, args: argparse.Namespace, prefix: str | None = None) -> BusSpec:
+        def get(key: str) -> Any:
+            return getattr(args, _dest(prefix, key), None)
+
+        iface, interface = get("iface"), get("interface")
+        if iface and interface and interface != "socketcan":
+            raise BusError(
+                f"give either {_flag(prefix, 'iface')} (SocketCAN) or {_flag(prefix, 'interface')}, not both"
+            )
+        options = [(k, get(k)) for k in _FLAGGED if get(k) not in (None, False)]
+        options += sorted((get("bus_kwargs") or {}).items())
+        if iface:
+            return cls("socketcan", iface, tuple(options))
+        return cls(interface, get("channel"), tuple(options))
+
+    def to_args(self, prefix: str | None = None) -> list[str]:
         """The command-line arguments that select this bus in a child process."""
         out: list[str] = []
         if self.interface == "socketcan" and self.channel:
-            out += ["--iface", self.channel]
+            out += [_flag(prefix, "iface"), self.channel]
         else:
-            if self.interface:
-                out += ["--interface", self.interface]
-            if self.channel:
-                out += ["--channel", self.channel]
+            out += [_flag(prefix, "interface"), self.interface] if self.interface else []
+            out += [_flag(prefix, "channel"), str(self.channel)] if self.channel else []
+        extra = []
         for key, value in self.options:
-            out += ["--bus-option", f"{key}={value}"]
-        return out
+            if key == "fd":
+                out.append(_flag(prefix, "fd"))
+            elif key == "timing":
+                out += [_flag(prefix, "timing"), *_timing_words(value)]
+            elif key in _FLAGGED:
+                out += [_flag(prefix, key), str(value)]
+            else:
+                extra.append(f"{key}={value}")
+        return out + ([_flag(prefix, "bus_kwargs"), *extra] if extra else [])
 
     def describe(self) -> str:
         return f"{self.interface or 'python-can config'}:{self.channel or 'default'}"
 
-
-def parse_option(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE`` as a python-can bus argument, numbers and booleans converted."""
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise BusError(f"--bus-option expects KEY=VALUE, got {text!r}")
-    for convert in (int, float):
-        try:
-            return key, convert(value)
-        except ValueError:
-            pass
-    return key, {"true": True, "false": False}.get(value.lower(), value)
+    def option(self, key: str, default: Any = None) -> Any:
+        """A bus argument's value (``bitrate``, ``port``, ...), or ``default``."""
+        return dict(self.options).get(key, default)
 
 
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_argument_group("bus (default: python-can's configuration)")
-    group.add_argument("--iface", metavar="NAME", help="SocketCAN interface, e.g. vcan0 or can0")
-    group.add_argument("--interface", metavar="NAME", help="python-can interface: virtual, udp_multicast, pcan, ...")
-    group.add_argument("--channel", metavar="CH", help="channel for --interface")
-    group.add_argument(
-        "--bus-option",
-        action="append",
-        metavar="KEY=VALUE",
-        help="extra python-can bus argument, e.g. bitrate=1000000 (repeatable)",
+def _dest(prefix: str | None, key: str) -> str:
+    return f"{prefix}_{key}" if prefix else key
+
+
+def _flag(prefix: str | None, key: str) -> str:
+    name = key.replace("_", "-")
+    return f"--{prefix}-{name}" if prefix else f"--{name}"
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser, prefix: str | None = None, what: str = "") -> None:
+    """python-can's bus arguments (prefixed for a second bus), and ``--iface`` for SocketCAN."""
+    title = f"bus {prefix}{': ' + what if what else ''}" if prefix else "bus (default: python-can's configuration)"
+    can.cli.add_bus_arguments(parser, prefix=prefix, group_title=title)
+    parser.add_argument(
+        _flag(prefix, "iface"),
+        dest=_dest(prefix, "iface"),
+        metavar="NAME",
+        help=f"SocketCAN interface, e.g. vcan0 (short for {_flag(prefix, 'interface')} socketcan "
+        f"{_flag(prefix, 'channel')} NAME)",
     )
 
 

@@ -190,12 +190,6 @@ class CampaignError(Exception):
     """A case could not be run at all (a node failed to start); the message is one line."""
 
 
-def side_arg(spec: BusSpec) -> str:
-    """The bus in ``abs-hil inject``'s BUS syntax."""
-    head = spec.channel if spec.interface == "socketcan" else f"{spec.interface}:{spec.channel}"
-    return ",".join([str(head), *(f"{k}={v}" for k, v in spec.options)])
-
-
 def campaign_service(cfg: CampaignConfig) -> ServiceConfig:
     """The controller as the campaign runs it: the scenario's gains and nominal vehicle, at the
     plant's cycle, polling where a frame is due (the command line's default)."""
@@ -282,7 +276,7 @@ def _drive(run: _Case, recording: Recording) -> dict:
     gateway = None
     controller_bus = cfg.bus_a
     if case.gateway:
-        sides = ["--a", side_arg(cfg.bus_a), "--b", side_arg(cfg.bus_b)]
+        sides = [*cfg.bus_a.to_args("a"), *cfg.bus_b.to_args("b")]
         flags = [*case.gateway, "--seed", str(cfg.seed), "--format", "json"]
         gateway = run.start("gateway", ["inject", *sides, *flags], ready="injecting")
         controller_bus = cfg.bus_b
@@ -294,7 +288,7 @@ def _drive(run: _Case, recording: Recording) -> dict:
     if case.third_node is not None:
         kind, messages, rate = case.third_node
         time.sleep(0.5)  # inside the stop, so that both nodes hear every frame it sends
-        args = ["inject", "--on", side_arg(cfg.bus_a), "--send", kind, "--duration", "2.0", "--format", "json"]
+        args = ["inject", *cfg.bus_a.to_args("on"), "--send", kind, "--duration", "2.0", "--format", "json"]
         args += (["--messages", messages] if messages else []) + (["--rate", repr(rate)] if rate else [])
         third = run.start("third_node", [*args, "--seed", str(cfg.seed)], ready="abs-hil inject:", nice=THIRD_NODE_NICE)
     second = None
