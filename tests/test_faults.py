@@ -15,18 +15,22 @@ import pytest
 from netns import ROOT, in_vcan_vm, needs_netns, needs_vcan
 
 from abs_hil.contract.codec import E2E_SIGNALS, RUN_COMMANDS, SENSOR_MESSAGES, Codec
+from abs_hil.nodes.realtime import host_steal_pct
 from abs_hil.tools.faults import (
     CASE_NAMES,
     CASES,
     FLOOD_HZ,
-    CampaignConfig,
+    CaseEvidence,
+    ControllerReport,
+    PlantReport,
+    ThirdNodeReport,
     bus_witness,
     clean_run_faults,
-    host_steal_pct,
     is_flood,
     replay_premise_broken,
     timing_misses,
 )
+from abs_hil.tools.faults.summaries import Latency
 
 FIELDS = {"fault", "detected", "detection_ms", "reaction", "bd_ratio", "frames_rejected", "logger_frames_lost"}
 
@@ -149,29 +153,41 @@ def test_a_flood_leaves_the_controller_answering_every_cycle_and_its_timing_is_j
 
 
 def test_a_replay_that_a_stalled_third_node_sent_too_late_is_not_judged() -> None:
-    def row(age_ms: float) -> dict:
-        plant = {"rate_hz": 200.0, "lateness": {"max_us": 3000.0}}
-        return {"nodes": {"plant": plant, "controller": {}, "third_node": {"replay_age_max_ms": age_ms}}}
+    def row(age_ms: float) -> CaseEvidence:
+        return CaseEvidence(
+            rate_hz=200.0,
+            timeout_cycles=3,
+            plant=PlantReport(rate_hz=200.0, lateness_max_us=3000.0),
+            third_node=ThirdNodeReport("replay", replay_age_max_ms=age_ms),
+            third_node_rate_hz=0.0,
+        )
 
     assert replay_premise_broken(row(34.9)) is None  # under 7 cycles: its counter reads as stale
     assert "35.1 ms old" in replay_premise_broken(row(35.1))
 
 
 def test_timing_misses_are_the_figures_against_the_cycle() -> None:
-    cfg = CampaignConfig(bus_a=None, bus_b=None, out_dir=Path("."))  # type: ignore[arg-type]
     cases = {case.name: case for case in CASES}
-    flood, spoof = cases["flood_bad_crc"], cases["spoof_commands"]
-    assert is_flood(flood) and flood.third_node[2] == FLOOD_HZ and not is_flood(spoof)
+    flood, spoof, baseline = cases["flood_bad_crc"], cases["spoof_commands"], cases["baseline"]
+    assert flood.third_node[2] == FLOOD_HZ
 
-    def row(p99_us: float, bd: float) -> dict:
-        return {"controller_latency_us": {"p99_us": p99_us}, "bd_ratio": bd}
+    def row(case, p99_us: float, bd: float) -> CaseEvidence:
+        return CaseEvidence(
+            rate_hz=200.0,
+            timeout_cycles=3,
+            plant=PlantReport(rate_hz=200.0),
+            controller=ControllerReport(latency=Latency(p99_us=p99_us)),
+            third_node_rate_hz=case.third_node[2] if case.third_node else None,
+            bd_ratio=bd,
+        )
 
-    assert timing_misses(cfg, flood, row(4999.0, 1.0199)) == []
-    assert len(timing_misses(cfg, flood, row(5000.0, 1.0199))) == 1
-    assert len(timing_misses(cfg, flood, row(4000.0, 1.0201))) == 1
-    assert len(timing_misses(cfg, spoof, row(4000.0, 1.03))) == 0  # its BD is judged as a violation
-    assert len(timing_misses(cfg, spoof, row(6000.0, 1.0))) == 1
-    assert timing_misses(cfg, cases["baseline"], row(9000.0, 1.05)) == []
+    assert is_flood(row(flood, 0.0, 1.0)) and not is_flood(row(spoof, 0.0, 1.0))
+    assert timing_misses(row(flood, 4999.0, 1.0199)) == []
+    assert len(timing_misses(row(flood, 5000.0, 1.0199))) == 1
+    assert len(timing_misses(row(flood, 4000.0, 1.0201))) == 1
+    assert len(timing_misses(row(spoof, 4000.0, 1.03))) == 0  # its BD is judged as a violation
+    assert len(timing_misses(row(spoof, 6000.0, 1.0))) == 1
+    assert timing_misses(row(baseline, 9000.0, 1.05)) == []
     assert host_steal_pct((10, 1000), (60, 1200)) == 25.0 and host_steal_pct(None, (1, 2)) is None
 
 
@@ -217,17 +233,23 @@ def test_the_bus_witness_sees_the_plant_silent_within_a_run_only(tmp_path: Path)
 
 
 def _clean_row(
-    lamp: int = 0, silence_ms: float = 6.0, lost_at: float | None = None, stall_ms: float = 2.0, lock: bool = False
-) -> dict:
-    plant = {"rate_hz": 200.0, "abs_lost_at_s": lost_at, "lateness": {"max_us": 900.0}}
-    return {
-        "wheel_lock": lock,
-        "frames_rejected": 0,
-        "warning_lamp_frames": lamp,
-        "sensor_silence_max_ms": silence_ms,
-        "controller_latency_us": {"max_us": stall_ms * 1000.0},
-        "nodes": {"plant": plant, "controller": {"watchdog_s": 0.015}},
-    }
+    lamp: int = 0,
+    silence_ms: float = 6.0,
+    lost_at: float | None = None,
+    stall_ms: float = 2.0,
+    lock: bool = False,
+    rejected: int = 0,
+) -> CaseEvidence:
+    return CaseEvidence(
+        rate_hz=200.0,
+        timeout_cycles=2,
+        plant=PlantReport(rate_hz=200.0, abs_lost_at_s=lost_at, lateness_max_us=900.0, command_timeout_s=0.01),
+        controller=ControllerReport(watchdog_s=0.015, latency=Latency(max_us=stall_ms * 1000.0)),
+        wheel_lock=lock,
+        frames_rejected=rejected,
+        warning_lamp_frames=lamp,
+        sensor_silence_max_ms=silence_ms,
+    )
 
 
 def test_a_lamp_a_fallback_or_a_lock_in_a_clean_run_needs_a_stalled_node() -> None:
@@ -238,7 +260,7 @@ def test_a_lamp_a_fallback_or_a_lock_in_a_clean_run_needs_a_stalled_node() -> No
     assert "8.5 ms" in lamp and "15 ms" in lamp
     (fallback,) = clean_run_faults(_clean_row(lost_at=0.7, stall_ms=9.0))
     assert "0.7 s" in fallback and "10 ms" in fallback
-    assert clean_run_faults(_clean_row() | {"frames_rejected": 3}) == ["a clean run rejected 3 frames"]
+    assert clean_run_faults(_clean_row(rejected=3)) == ["a clean run rejected 3 frames"]
     assert clean_run_faults(_clean_row(lost_at=0.7, stall_ms=22.0, lock=True)) == []  # base braking locked it
     (lock,) = clean_run_faults(_clean_row(lock=True))
     assert "locked" in lock

@@ -15,7 +15,7 @@ from abs_hil.nodes.bus import BusSpec
 from abs_hil.nodes.controller_node import ServiceConfig
 from abs_hil.nodes.loop import RunConfig, controller_config
 from abs_hil.nodes.plant_node import PlantNodeConfig
-from abs_hil.tools.faults import CampaignConfig, _controller_args, _plant_args, campaign_plant, campaign_service
+from abs_hil.tools.faults import CampaignConfig, campaign_plant, campaign_service, controller_command, plant_command
 from abs_hil.tools.runner import controller_args, plant_args
 from conftest import scenario
 
@@ -85,8 +85,8 @@ def test_the_campaign_hands_its_nodes_the_same_configs() -> None:
         bus_a=BUS, bus_b=None, out_dir=Path("."), scenario="low_mu", rate_hz=100.0, max_command_age=None
     )
     parser = build_parser()
-    plant = parser.parse_args(_plant_args(cfg))
+    plant = parser.parse_args(plant_command(cfg))
     assert plant_config(plant) == campaign_plant(cfg)
     assert plant_config(plant).command_timeout_s == pytest.approx(0.03)  # three cycles at 100 Hz
-    ctrl = parser.parse_args(_controller_args(cfg, BUS))
+    ctrl = parser.parse_args(controller_command(cfg, BUS))
     assert service_config(ctrl, scenario("low_mu")) == campaign_service(cfg)

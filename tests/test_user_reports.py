@@ -5,6 +5,7 @@ the user relies on it."""
 from __future__ import annotations
 
 import threading
+from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -26,7 +27,8 @@ from abs_hil.core.kpi import compute_kpis
 from abs_hil.nodes.logs import SequenceCheck, _loggable
 from abs_hil.nodes.loop import RunConfig, simulate
 from abs_hil.nodes.plant_node import PlantNodeConfig
-from abs_hil.tools.faults import CASES, CampaignConfig, clean_run_faults, timing_misses
+from abs_hil.tools.faults import CaseEvidence, ControllerReport, PlantReport, clean_run_faults, timing_misses
+from abs_hil.tools.faults.checks import plant_kill_handled
 from abs_hil.tools.runner import run_in_threads
 from conftest import run, scenario
 from plant_emulator.scenario import shipped_scenarios
@@ -221,23 +223,22 @@ def test_a_realtime_loop_that_missed_many_cycles_says_so_and_suggests_a_rate() -
 def test_a_clean_run_that_fell_back_while_the_bus_saw_the_plant_silent_is_no_fault() -> None:
     """The plant's own records showed 6.1 ms while the recording showed it silent 11.66 ms."""
     row = _clean_row(lost_at=1.83, stall_ms=6.1, silence_ms=11.66)
-    row["nodes"]["plant"]["command_timeout_s"] = 0.01
     assert clean_run_faults(row) == []
-    row["sensor_silence_max_ms"] = 6.0  # no evidence of a stall: the fallback is the product's
-    (fault,) = clean_run_faults(row)
+    (fault,) = clean_run_faults(replace(row, sensor_silence_max_ms=6.0))  # no evidence of a stall: the product's
     assert "1.83 s" in fault and "6 ms" in fault
 
 
 def test_a_late_watchdog_is_a_timing_figure_when_the_host_made_it_late() -> None:
-    cfg = CampaignConfig(bus_a=None, bus_b=None, out_dir=Path("."))  # type: ignore[arg-type]
-    killed = next(c for c in CASES if c.kill == "plant")
-    ctrl = {
-        "watchdog_s": 0.015,
-        "watchdog_detection": {"max_us": 900_000.0},
-        "watchdog_detection_own": {"max_us": 16_000.0},
-    }
-    row = {"nodes": {"controller": ctrl}}
-    (miss,) = timing_misses(cfg, killed, row)
+    def row(raw_us: float, own_us: float) -> CaseEvidence:
+        ctrl = ControllerReport(
+            watchdog_s=0.015, passive_episodes=1, detection_max_us=raw_us, detection_own_max_us=own_us
+        )
+        return CaseEvidence(
+            rate_hz=200.0, timeout_cycles=3, plant=PlantReport(rate_hz=200.0), controller=ctrl, kill="plant"
+        )
+
+    (miss,) = timing_misses(row(900_000.0, 16_000.0))
     assert "900.0 ms" in miss
-    ctrl["watchdog_detection"]["max_us"] = 16_000.0
-    assert timing_misses(cfg, killed, row) == []
+    assert timing_misses(row(16_000.0, 16_000.0)) == []
+    assert not any("did not go passive" in v for v in plant_kill_handled(row(900_000.0, 16_000.0)))
+    assert any("did not go passive" in v for v in plant_kill_handled(row(900_000.0, 900_000.0)))

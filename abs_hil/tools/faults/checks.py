@@ -1,0 +1,208 @@
+"""The verdicts: what must hold for a case (``violations``), and the claims that are timing
+figures of the host (``timing_misses``). Each reads a case's :class:`CaseEvidence`; a case
+names its own checks in the case list, and every case is held to :func:`always`."""
+
+from __future__ import annotations
+
+from abs_hil.contract.codec import COMMAND_MESSAGES, SENSOR_MESSAGES, STALE_DELTA
+from abs_hil.tools.faults.summaries import CaseEvidence
+
+#: A third node sending this many frames per second or more floods the bus.
+FLOOD_HZ = 5000.0
+#: How late the third node replays what it heard (intruder.py's default).
+REPLAY_DELAY_MS = 20.0
+#: The E2E rejection a third node's kind of bad frame must meet.
+CAUSE_OF_KIND = {"bad-crc": "bad_crc", "wrong-dlc": "wrong_dlc", "out-of-range": "out_of_range"}
+
+
+def is_flood(ev: CaseEvidence) -> bool:
+    """Whether the case's third node floods the bus (``FLOOD_HZ`` or more)."""
+    return ev.third_node_rate_hz is not None and ev.third_node_rate_hz >= FLOOD_HZ
+
+
+def always(ev: CaseEvidence) -> list[str]:
+    """What every case must show: every node reported, the logger lost nothing and wrote its
+    log, and the stop was no worse than base braking (locked wheels)."""
+    out = list(ev.failures)
+    if ev.plant is None:
+        return [*out, "the plant printed no summary"]
+    if not ev.controller_reported:
+        out.append("the controller printed no summary")
+    if ev.logger_frames_lost:
+        out.append(f"the logger lost {ev.logger_frames_lost} frames")
+    if ev.logger_error:
+        out.append(f"the logger failed: {ev.logger_error}")
+    if ev.bd_ratio > ev.bd_ratio_base_braking:
+        out.append(f"BD/BD_min {ev.bd_ratio} is worse than base braking ({ev.bd_ratio_base_braking})")
+    return out
+
+
+def clean_run_faults(ev: CaseEvidence) -> list[str]:
+    """What makes a clean run a fault. It rejects no frame. Its warning lamp may light only
+    when the bus saw the plant silent for longer than the controller's watchdog, and the
+    plant may fall back only with evidence that a node stalled: a node's own lateness or
+    latency beyond two cycles, or the bus log's proof of the plant silent for its command
+    timeout. A loaded host can deschedule a node that long, and then detecting it is the
+    watchdogs' job. A wheel may lock only in a stop that fell back: base braking is the
+    driver's torque, which locks the wheels by design. The end of a stop is no fault."""
+    out = []
+    plant, ctrl = ev.plant, ev.controller
+    if ev.frames_rejected:
+        out.append(f"a clean run rejected {ev.frames_rejected} frames")
+    watchdog_ms = ctrl.watchdog_s * 1000.0
+    if ev.warning_lamp_frames and ev.sensor_silence_max_ms <= watchdog_ms:
+        out.append(
+            f"the warning lamp lit in {ev.warning_lamp_frames} status frames of a clean run, yet the bus saw "
+            f"the plant silent at most {ev.sensor_silence_max_ms} ms (watchdog {watchdog_ms:.0f} ms)"
+        )
+    if plant is None:
+        return out
+    two_cycles_ms = 2.0 * ev.cycle_ms
+    stall_ms = max(plant.lateness_max_us, ctrl.latency.max_us or 0.0) / 1000.0
+    timeout_ms = (plant.command_timeout_s or 2.0 / plant.rate_hz) * 1000.0
+    silence_ms = ev.sensor_silence_max_ms
+    if plant.fell_back and stall_ms <= two_cycles_ms and silence_ms < timeout_ms:
+        out.append(
+            f"a clean run fell back to base braking at t = {plant.abs_lost_at_s} s, yet no node stalled "
+            f"longer than {stall_ms:.1f} ms (two cycles: {two_cycles_ms:g} ms) and the bus saw the plant silent "
+            f"at most {silence_ms:g} ms (command timeout {timeout_ms:g} ms)"
+        )
+    if ev.wheel_lock and not plant.fell_back:
+        out.append("a wheel locked in a clean run with ABS in control throughout")
+    return out
+
+
+def clean_run(ev: CaseEvidence) -> list[str]:
+    """The baseline's claim: a clean run, and a stop within 2 % of the bound."""
+    out = clean_run_faults(ev)
+    if ev.bd_ratio > 1.02:
+        out.append(f"clean BD/BD_min {ev.bd_ratio} > 1.02")
+    return out
+
+
+def corruption_rejected(ev: CaseEvidence) -> list[str]:
+    """Every frame the gateway corrupted towards a node is rejected by its CRC, and no more."""
+    out, gw = [], ev.gateway
+    c_crc = ev.controller.rejections.get("bad_crc", 0)
+    p_crc = ev.plant.rejections.get("bad_crc", 0) if ev.plant else 0
+    if gw is None or c_crc != gw.a_to_b.get("corrupted", -1):
+        out.append("the controller's bad-CRC count differs from the frames corrupted towards it")
+    if gw is not None and p_crc > gw.b_to_a.get("corrupted", 0):
+        out.append("the plant counted more bad CRCs than were corrupted towards it")
+    return out
+
+
+def replay_premise_broken(ev: CaseEvidence) -> str | None:
+    """Why the replay case cannot be judged, if it cannot: its premise is that every genuine
+    frame reaches a node before its replay, 20 ms later. A node that stalled longer than
+    that (its own latency or lateness says so) breaks it; E2E profile 2 then cannot tell a
+    replay from a late genuine frame (only a freshness value, as SecOC's, could)."""
+    plant_late_us = ev.plant.lateness_max_us if ev.plant else 0.0
+    stall_ms = max(plant_late_us, ev.controller.latency.max_us or 0.0) / 1000.0
+    if stall_ms > REPLAY_DELAY_MS:
+        return f"a node stalled {stall_ms:.1f} ms, longer than the {REPLAY_DELAY_MS:g} ms replay delay"
+    # the third node itself may stall: a replay STALE_DELTA or more counter values old reads as
+    # ahead of the genuine stream (skipped, or even accepted), not as stale; one older than
+    # STALE_DELTA - 1 cycles in time may be
+    age_ms = ev.third_node.replay_age_max_ms if ev.third_node else 0.0
+    limit_ms = (STALE_DELTA - 1) * ev.cycle_ms
+    if age_ms > limit_ms:
+        return f"the third node replayed a frame {age_ms:.1f} ms old, more than {STALE_DELTA - 1} cycles"
+    return None
+
+
+def third_node_rejected(ev: CaseEvidence) -> list[str]:
+    """Under a third node: each of its bad frames rejected for its cause by the node it was
+    meant for, the lamp lit, our command IDs' foreign frames flagged, and the controller
+    still answering the cycles (the plant's own misses there measure the third node's CPU
+    load on the host, reported)."""
+    third, ctrl, plant = ev.third_node, ev.controller, ev.plant
+    if third is None or plant is None:
+        return ["the third node printed no summary"] if third is None else []
+    out = []
+    c_rej, p_rej = ctrl.rejections, plant.rejections
+    sensor_sent, command_sent = third.sent_of(SENSOR_MESSAGES), third.sent_of(COMMAND_MESSAGES)
+    cause = CAUSE_OF_KIND.get(third.kind)
+    if cause is not None:
+        if c_rej.get(cause, 0) != sensor_sent:
+            out.append(f"controller {cause} {c_rej.get(cause, 0)} != {sensor_sent} bad sensor frames sent")
+        if p_rej.get(cause, 0) != command_sent:
+            out.append(f"plant {cause} {p_rej.get(cause, 0)} != {command_sent} bad command frames sent")
+    if third.kind == "replay" and not replay_premise_broken(ev):
+        if c_rej.get("stale_counter", 0) + c_rej.get("repeated_counter", 0) < sensor_sent:
+            out.append("a replayed sensor frame was not rejected")
+        if p_rej.get("stale_counter", 0) + p_rej.get("repeated_counter", 0) < command_sent:
+            out.append("a replayed command was not rejected")
+    if third.kind != "foreign" and not ev.warning_lamp_frames:
+        out.append("the controller never lit its warning lamp")
+    # a replayed command is a byte-exact copy of the controller's own: only the plant can tell
+    if third.kind != "replay" and command_sent and ctrl.foreign_sender_on_command_ids < command_sent:
+        out.append("the controller did not flag every foreign frame on its command IDs")
+    answered = ctrl.latency.count / (plant.steps + 1)
+    if answered < 0.99:
+        out.append(f"under a third node the controller answered {answered:.1%} of cycles")
+    if ev.bd_ratio > 1.02 and not is_flood(ev):  # a flood's BD is a timing claim
+        out.append(f"BD/BD_min {ev.bd_ratio} > 1.02 under a third node's frames (a bad frame was applied?)")
+    return out
+
+
+def watchdog_limit_ms(ev: CaseEvidence) -> float:
+    """How soon the controller must go passive once the plant is silent: its watchdog, one
+    cycle for the last frame to be due, and 5 ms for the wake-up."""
+    return ev.controller.watchdog_s * 1000.0 + ev.cycle_ms + 5.0
+
+
+def plant_kill_handled(ev: CaseEvidence) -> list[str]:
+    """A killed plant: the controller goes passive within its watchdog (judged less the host's
+    part: a descheduled controller wakes late, and its raw figure is a timing claim), shows
+    the fault in its status frames, and serves the new plant."""
+    out, ctrl = [], ev.controller
+    limit_ms = watchdog_limit_ms(ev)
+    if ctrl.passive_episodes < 1 or ctrl.detection_own_max_us / 1000.0 > limit_ms:
+        out.append(f"the controller did not go passive within {limit_ms:.0f} ms of its own time")
+    if not ev.warning_lamp_frames:
+        out.append("the controller's status frames never showed the fault")
+    if ctrl.runs_started != 2 or ev.missed_commands_pct > 50.0:
+        out.append("the controller did not serve the new plant")
+    return out
+
+
+def controller_kill_handled(ev: CaseEvidence) -> list[str]:
+    """A killed controller: the plant falls back to base braking within its command timeout
+    (and a cycle), and ABS comes back with the new controller."""
+    limit_ms = (ev.timeout_cycles + 1) * ev.cycle_ms + 5.0
+    killed = ev.kill_episode
+    if killed is None:
+        return ["the plant did not fall back to base braking after the kill"]
+    out = []
+    if killed["after_s"] * 1000.0 > limit_ms:
+        out.append(f"the plant fell back after {killed['after_s'] * 1000:.1f} ms > {limit_ms:.0f} ms")
+    if killed["regained_at_s"] is None:
+        out.append("ABS did not come back with the new controller")
+    return out
+
+
+def timing_misses(ev: CaseEvidence) -> list[str]:
+    """The claims that depend on the CPU the host gives the nodes, where missed: a killed
+    plant detected within the watchdog (raw, host included); under a third node, the
+    controller answers within a cycle (latency p99), and under a flood the stop is as good
+    as a clean one (BD/BD_min <= 1.02). They are figures measured per run, not functions of
+    the code alone: on a shared two-core host whose hypervisor takes a fifth of its CPU or
+    more (``host_steal_pct``), a flood that the nodes and the logger must each read in
+    Python misses them (docs/faults.md). The campaign reports them and exits 1 on them; the
+    tests assert what holds on any host."""
+    out = []
+    if ev.kill == "plant":
+        raw_ms = ev.controller.detection_max_us / 1000.0
+        if raw_ms > (limit_ms := watchdog_limit_ms(ev)):
+            out.append(
+                f"the controller went passive {raw_ms:.1f} ms after the plant's last frame (> {limit_ms:.0f} ms)"
+            )
+    if ev.third_node_rate_hz is None:
+        return out
+    p99_ms = (ev.controller.latency.p99_us or 0.0) / 1000.0
+    if p99_ms >= ev.cycle_ms:
+        out.append(f"under a third node the controller's latency p99 {p99_ms:.2f} ms >= one cycle ({ev.cycle_ms:g} ms)")
+    if is_flood(ev) and ev.bd_ratio > 1.02:
+        out.append(f"under the flood BD/BD_min {ev.bd_ratio} > 1.02")
+    return out
