@@ -70,7 +70,7 @@ def test_the_matrix_is_a_list_of_rows_every_case_holds_and_the_logger_lost_nothi
 def test_a_clean_run_through_the_campaign_is_clean(matrix) -> None:
     row = matrix[1]["baseline"]
     plant = row["nodes"]["plant"]
-    assert clean_run_faults(row) == []  # a lamp, a fallback or its wheel lock only where the host stalled a node
+    assert not row["violations"]  # a lamp, a fallback or its wheel lock only where the host stalled a node
     assert plant["stale_commands"] <= 0.01 * plant["steps"]  # a loaded host may make a command late
     assert row["sensor_silence_max_ms"] > 0.0
     assert row["bd_ratio"] < 1.02
@@ -93,7 +93,10 @@ def test_a_burst_trips_both_watchdogs_and_both_recover(matrix) -> None:
     ctrl, plant = row["nodes"]["controller"], row["nodes"]["plant"]
     assert ctrl["passive_episodes"] >= 1
     assert plant["fallback_episodes"] >= 1 and plant["abs_regained_at_s"] > plant["abs_lost_at_s"]
-    assert 15.0 <= row["detection_ms"] <= 25.0  # 3 cycles of 5 ms, checked per step
+    # 3 cycles of 5 ms, checked per step: never sooner; later only by the host's late wake-ups,
+    # which the controller's own figure leaves out (the raw one is a timing figure)
+    assert row["detection_ms"] >= 15.0
+    assert ctrl["watchdog_detection_own"]["max_us"] / 1000.0 <= 25.0
 
 
 @needs_netns
@@ -126,7 +129,7 @@ def test_duplicates_and_corrupt_frames_are_rejected_and_counted(matrix) -> None:
 )
 def test_every_frame_of_a_third_node_is_rejected_none_applied(matrix, name: str, cause: str) -> None:
     row = matrix[1][name]
-    if name == "stale_replay" and (why := replay_premise_broken(row)):
+    if name == "stale_replay" and (why := row["not_judged"]):
         pytest.skip(f"stale_replay not judged: {why}")
     sent = row["nodes"]["third_node"]["sent"]
     commands = sent.get("BrakeTorqueCommand", 0)

@@ -45,6 +45,7 @@ ROW_FIELDS = (
     "holds",
     "violations",
     "timing_misses",
+    "not_judged",
 )
 
 

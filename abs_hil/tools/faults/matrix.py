@@ -7,7 +7,7 @@ from typing import Any
 
 from abs_hil.contract.codec import Codec
 from abs_hil.tools.faults.cases import CampaignConfig, FaultCase
-from abs_hil.tools.faults.checks import always, timing_misses
+from abs_hil.tools.faults.checks import always, replay_premise_broken, timing_misses
 from abs_hil.tools.faults.summaries import (
     CaseEvidence,
     ControllerReport,
@@ -194,6 +194,8 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
         "failures": list(ev.failures),
         "nodes": {k: outcome[k] for k in ("controller", "gateway", "third_node")}
         | {"plant": (outcome["plant"] or {}).get("plant") or {}},
+        # a replay case whose premise a stalled node broke is reported, not judged (checks.py)
+        "not_judged": replay_premise_broken(ev) if ev.third_node and ev.third_node.kind == "replay" else None,
         "holds": not violations,
         "violations": violations,
         "timing_misses": timing_misses(ev),
