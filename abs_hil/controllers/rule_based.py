@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
 
@@ -26,7 +27,7 @@ from abs_hil.core.compiled import compiled
 from abs_hil.core.layout import offsets, pack, size
 from abs_hil.core.slip import wheel_slip
 
-DEFAULT_PARAMS = Path(__file__).with_name("rule_based.yaml")
+DEFAULT_PARAMS = Path(str(resources.files("abs_hil.controllers") / "rule_based.yaml"))  # package data
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from abs_hil.contract.codec import Quantiser
-from abs_hil.controllers import VALVE_NATIVE, ControllerConfig, Measurement, gains_for, make_controller
+from abs_hil.controllers import VALVE_NATIVE, BrakeCommand, ControllerConfig, Measurement, gains_for, make_controller
 from abs_hil.core.kpi import Kpis, compute_kpis
 from plant_emulator.bounds import bd_min
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
@@ -175,6 +175,19 @@ def valve_switch_rate(plant: Plant, stop_time_s: float) -> float | None:
     return None if switches is None or stop_time_s <= 0.0 else round(switches / stop_time_s / 4.0, 2)
 
 
+def apply_and_advance(plant: Plant, command: BrakeCommand | None, period_s: float) -> None:
+    """One control period of the plant under a command, the step the offline loop and the
+    plant node share: the valve modes for a hydraulic actuator, the torques for the others;
+    None (or no valve modes for valves) is base braking, ABS off."""
+    if command is None or (plant.actuator.takes_valves and command.valve_modes is None):
+        plant.base_braking()
+    elif plant.actuator.takes_valves:
+        plant.command_valves(command.valve_modes)
+    else:
+        plant.command(command.brake_torque)
+    plant.advance(period_s)
+
+
 def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
     """Run one stop offline until the exit speed (or the scenario's time limit)."""
     check_output(cfg)
@@ -196,11 +209,7 @@ def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
         recorder.add(out, command.brake_torque)
         if plant.stopped:
             break
-        if plant.actuator.takes_valves:
-            plant.command_valves(command.valve_modes)
-        else:
-            plant.command(command.brake_torque)
-        plant.advance(cfg.control_period_s)
+        apply_and_advance(plant, command, cfg.control_period_s)
     wall_s = time.perf_counter() - start
     result = result_from(scenario, cfg, gains_for(cfg.controller, gains), recorder.series(), wall_s)
     result.extra["valve_switches_per_s"] = valve_switch_rate(plant, result.kpis.stop_time_s)

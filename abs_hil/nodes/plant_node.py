@@ -33,7 +33,8 @@ from dataclasses import dataclass, field
 import can
 
 from abs_hil.contract import codec as c
-from abs_hil.nodes.loop import Recorder, RunConfig, RunResult, result_from, valve_switch_rate
+from abs_hil.contract.messages import BrakeCommand
+from abs_hil.nodes.loop import Recorder, RunConfig, RunResult, apply_and_advance, result_from, valve_switch_rate
 from abs_hil.nodes.realtime import host_cpu_ticks, host_steal_pct, no_gc_pauses
 from abs_hil.nodes.stats import Histogram
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
@@ -324,13 +325,8 @@ class PlantNode:
             self.recorder.add(out, tuple(out.brake_torque if takes_valves else self._command))
             if self.plant.stopped or self.step >= n_max:
                 break
-            if self.base_braking or (takes_valves and self._valves is None):
-                self.plant.base_braking()
-            elif takes_valves:
-                self.plant.command_valves(self._valves)
-            else:
-                self.plant.command(tuple(self._command))
-            self.plant.advance(self.period)
+            command = None if self.base_braking else BrakeCommand(tuple(self._command), self._valves)
+            apply_and_advance(self.plant, command, self.period)
             self.step += 1
 
     def _await_command(self, counter: int, stop: threading.Event) -> None:

@@ -37,7 +37,7 @@ from plant_emulator.scenario import load_scenario
 OFFLINE_TARGET_X = 50.0
 LATENCY_P99_TARGET_US = 250.0
 MISSED_TARGET_PCT = 0.1
-VCAN_VM = Path(os.environ.get("VCAN_VM", Path(__file__).resolve().parents[2] / "shared/tools/vcan-vm/vcan-vm"))
+VCAN_VM = Path(os.environ.get("VCAN_VM", Path(__file__).resolve().parents[3] / "shared/tools/vcan-vm/vcan-vm"))
 
 #: A high_mu ABS stop on a bus, in wall seconds with the pause between two stops (measured: 3.7 s
 #: simulated and about 0.1 s between): the soak runs as many as fit in its time.
