@@ -12,20 +12,25 @@ from pathlib import Path
 
 import pytest
 
+from abs_hil.tools.netns import NetnsError, check_netns
+from abs_hil.tools.netns import in_netns as netns_command
+
 ROOT = Path(__file__).resolve().parents[1]
 GROUP = "239.74.163.2"
-NETNS_SETUP = "ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo; "
 VCAN_VM = Path(os.environ.get("VCAN_VM", ROOT.parent / "shared" / "tools" / "vcan-vm" / "vcan-vm"))
 ABS_HIL = f"{sys.executable} -m abs_hil"
 
 
 @functools.cache
 def netns_reason() -> str | None:
-    """Why a private network namespace cannot be used here, or None."""
-    if not shutil.which("unshare") or not shutil.which("ip"):
-        return "unshare or ip (util-linux, iproute2) not installed"
-    p = subprocess.run(["unshare", "-n", "sh", "-c", NETNS_SETUP + "true"], capture_output=True, text=True)
-    return None if p.returncode == 0 else f"cannot make a private network namespace: {p.stderr.strip()}"
+    """Why a private network namespace cannot be used here, or None (the product's own check)."""
+    if not shutil.which("ip"):
+        return "ip (iproute2) not installed"
+    try:
+        check_netns()
+    except NetnsError as exc:
+        return str(exc)
+    return None
 
 
 #: A multi-process test over udp_multicast in a private namespace: slow, and skipped with the
@@ -42,7 +47,7 @@ def needs_netns(test):
 def in_netns(script: str, timeout: float = 300) -> subprocess.CompletedProcess:
     """Run a shell script inside a fresh private network namespace (never the host's)."""
     return subprocess.run(
-        ["unshare", "-n", "sh", "-c", NETNS_SETUP + script],
+        netns_command(script),
         capture_output=True,
         text=True,
         cwd=ROOT,

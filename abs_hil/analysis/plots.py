@@ -26,7 +26,7 @@ def normalised_force(slip: np.ndarray, fz: np.ndarray, mu: np.ndarray) -> np.nda
 
 def _trim(series: dict[str, np.ndarray], v_exit: float) -> dict[str, np.ndarray]:
     """The series up to the exit speed."""
-    speed = series.get("speed", series["vx"])
+    speed = series["speed"]
     k = int(np.argmax(speed <= v_exit)) or len(speed)
     return {key: v[: k + 1] for key, v in series.items()}
 

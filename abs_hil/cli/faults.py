@@ -9,8 +9,7 @@ import time
 from pathlib import Path
 
 from abs_hil.cli.common import CliError, add_format_argument, cycle_rate, print_json, writable_dir
-from abs_hil.cli.inject import side
-from abs_hil.cli.nodes import command_age, load_codec
+from abs_hil.cli.nodes import bus_side, command_age, load_codec
 from abs_hil.nodes.bus import BusSpec, add_bus_arguments
 from abs_hil.tools.faults import CASE_NAMES, CASES, CampaignConfig, CampaignError, run_case
 from abs_hil.tools.netns import NetnsError, run_in_netns
@@ -98,7 +97,7 @@ def _in_own_netns(argv: list[str]) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    args.a, args.b = side(args, "a"), side(args, "b")
+    args.a, args.b = bus_side(args, "a"), bus_side(args, "b")
     if args.a is None:
         if args.b is not None:
             raise CliError("bus B needs bus A (--a-...)")

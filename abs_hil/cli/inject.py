@@ -8,9 +8,9 @@ import sys
 import threading
 
 from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json
-from abs_hil.cli.nodes import load_codec, stop_on_signals
+from abs_hil.cli.nodes import bus_side, load_codec, stop_on_signals
 from abs_hil.contract.busload import frame_bits
-from abs_hil.nodes.bus import BusError, BusSpec, add_bus_arguments, open_bus
+from abs_hil.nodes.bus import BusError, add_bus_arguments, open_bus
 from abs_hil.tools.inject import FaultSpec, Gateway
 from abs_hil.tools.intruder import KINDS, Intruder
 
@@ -96,16 +96,8 @@ def fault_spec(args: argparse.Namespace, seed_offset: int) -> FaultSpec:
     )
 
 
-def side(args: argparse.Namespace, prefix: str) -> BusSpec | None:
-    """The bus named by the ``--PREFIX-...`` arguments, or None."""
-    try:
-        return BusSpec.from_args(args, prefix) if BusSpec.given(args, prefix) else None
-    except BusError as exc:
-        raise CliError(str(exc)) from None
-
-
 def run(args: argparse.Namespace) -> int:
-    args.a, args.b, args.on = side(args, "a"), side(args, "b"), side(args, "on")
+    args.a, args.b, args.on = bus_side(args, "a"), bus_side(args, "b"), bus_side(args, "on")
     if args.on is not None:
         if args.a or args.b or not args.send:
             raise CliError("--on-... (a third node) takes --send, not --a-.../--b-...")

@@ -31,11 +31,17 @@ def stop_on_signals() -> Iterator[threading.Event]:
             signal.signal(sig, handler)
 
 
-def bus_spec(args: argparse.Namespace) -> BusSpec:
+def bus_spec(args: argparse.Namespace, prefix: str | None = None) -> BusSpec:
+    """The bus the command line names (with ``prefix``: a gateway's side, a third node's bus)."""
     try:
-        return BusSpec.from_args(args)
+        return BusSpec.from_args(args, prefix)
     except BusError as exc:
         raise CliError(str(exc)) from None
+
+
+def bus_side(args: argparse.Namespace, prefix: str) -> BusSpec | None:
+    """The bus named by the ``--PREFIX-...`` arguments, or None where none is."""
+    return bus_spec(args, prefix) if BusSpec.given(args, prefix) else None
 
 
 def load_codec(dbc: str | None) -> Codec:

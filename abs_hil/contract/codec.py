@@ -81,9 +81,9 @@ def _shipped() -> cantools.database.can.Database:
     return cantools.database.load_file(DEFAULT_DBC, strict=True)
 
 
-def value_table(message: str, signal: str) -> dict[str, int]:
-    """A signal's value table in the shipped contract, name -> raw value (the DBC's VAL_)."""
-    choices = _shipped().get_message_by_name(message).get_signal_by_name(signal).choices or {}
+def value_table(message: str, signal: str, db: cantools.database.can.Database | None = None) -> dict[str, int]:
+    """A signal's value table, name -> raw value (the DBC's VAL_), in ``db`` or the shipped contract."""
+    choices = (db or _shipped()).get_message_by_name(message).get_signal_by_name(signal).choices or {}
     return {str(name): int(raw) for raw, name in choices.items()}
 
 
@@ -164,8 +164,7 @@ def load_database(path: str | Path | None = None) -> cantools.database.can.Datab
         if len(_data_ids(msg, p)) != 16:
             raise DbcError(f"{p}: message {name!r}: E2E_DataIDList must list 16 data IDs")
     for wheel in WHEEL_SUFFIX:  # the modulator's modes are physics (core); the contract must carry them
-        signal = db.get_message_by_name("ValveModeCommand").get_signal_by_name(f"ValveMode_{wheel}")
-        table = {str(name): int(raw) for raw, name in (signal.choices or {}).items()}
+        table = value_table("ValveModeCommand", f"ValveMode_{wheel}", db)
         if table != VALVE_MODES:
             raise DbcError(f"{p}: ValveMode_{wheel}'s value table must be {VALVE_MODES}, not {table}")
     return db

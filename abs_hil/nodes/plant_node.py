@@ -144,7 +144,6 @@ class PlantNode:
         self._next_driver = 0.0
         self.failed: str | None = None
         self.host_steal_pct: float | None = None  # the hypervisor's share of the machine's CPU during the stop
-        self._cpu_at_start: tuple[int, int] | None = None
 
     # --- frames ---------------------------------------------------------------------
     def _send(self, frame: can.Message) -> None:
@@ -293,7 +292,7 @@ class PlantNode:
         stop = stop or threading.Event()
         self.codec.warm_up()
         self._wait_for_controller(stop)
-        start, self._cpu_at_start = time.perf_counter(), host_cpu_ticks()
+        start, cpu_at_start = time.perf_counter(), host_cpu_ticks()
         n_max = int(self.scenario.max_time_s * self.cfg.rate_hz)
         with no_gc_pauses():
             # after the collection that opens the block: the controller's watchdog runs from start
@@ -304,7 +303,7 @@ class PlantNode:
             # stop past the controller's watchdog
             self._status(time.monotonic(), final=True)
             self._run_control("stop")
-        self.host_steal_pct = host_steal_pct(self._cpu_at_start, host_cpu_ticks())
+        self.host_steal_pct = host_steal_pct(cpu_at_start, host_cpu_ticks())
         return self.result(time.perf_counter() - start)
 
     def _loop(self, stop: threading.Event, n_max: int) -> None:

@@ -46,12 +46,12 @@ def _logger_lost(cfg: CampaignConfig, outcome: dict, log: dict) -> tuple[int, st
     return sum(v for k, v in log.get("lost_by_counter", {}).items() if k in plant_ids), "alive counters"
 
 
-def evidence(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -> CaseEvidence:
-    """The case's evidence: the nodes' reports, the bus log's witness, the logger's count."""
+def evidence(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict, lost: int) -> CaseEvidence:
+    """The case's evidence: the nodes' reports, the bus log's witness, the logger's count
+    (``lost``: the frames it lost)."""
     run_summary = outcome["plant"] or {}
     plant = PlantReport.from_summary(run_summary["plant"]) if run_summary.get("plant") else None
     ctrl = ControllerReport.from_summary(outcome["controller"])
-    lost, _ = _logger_lost(cfg, outcome, log)
     bd_min = run_summary.get("bd_min_m")
     return CaseEvidence(
         rate_hz=cfg.rate_hz,
@@ -147,7 +147,8 @@ def _accounts(
 
 def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -> dict[str, Any]:
     """One row of the fault matrix (JSON-ready), with the case's verdicts."""
-    ev = evidence(cfg, case, outcome, log)
+    lost, lost_by = _logger_lost(cfg, outcome, log)
+    ev = evidence(cfg, case, outcome, log, lost)
     violations = always(ev)
     if ev.plant is not None:
         for check in case.checks:
@@ -173,7 +174,7 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
         "frames_rejected": ev.frames_rejected,
         "logger_frames_lost": ev.logger_frames_lost,
         "logger_frames": log.get("frames", 0),
-        "logger_lost_by": _logger_lost(cfg, outcome, log)[1],
+        "logger_lost_by": lost_by,
         "warning_lamp_frames": ev.warning_lamp_frames,
         "sensor_silence_max_ms": ev.sensor_silence_max_ms,
         "host_steal_pct": outcome["host_steal_pct"],
