@@ -16,6 +16,7 @@ from abs_hil.core.actuators import make_actuator
 from plant_emulator import vehicle
 from plant_emulator.driver import Driver
 from plant_emulator.scenario import Scenario
+from plant_emulator.sensors import SensorReadings, Sensors
 
 #: Default plant integration step [s]; the convergence test shows halving it moves BD < 0.1 %.
 DEFAULT_PLANT_STEP_S = 0.0005
@@ -26,9 +27,9 @@ class PlantOutputs(NamedTuple):
 
     t: float  # s
     x: float  # m, distance travelled
-    vx: float  # m/s, forward speed (body frame): what the controller's reference speed is
+    vx: float  # m/s, forward speed (body frame): the truth a vehicle-speed estimate is judged on
     speed: float  # m/s, speed over ground: what braking distance and the stop's end are judged on
-    ax: float  # m/s^2
+    ax: float  # m/s^2, dvx/dt (negative when braking)
     yaw_rate: float  # rad/s
     psi: float  # rad, heading
     omega: tuple[float, ...]  # rad/s
@@ -39,6 +40,8 @@ class PlantOutputs(NamedTuple):
     brake_torque: tuple[float, ...]  # N m, applied at the wheel
     driver_torque: tuple[float, ...]  # N m, the driver's demand
     steer: float  # rad, front road-wheel angle
+    specific_force: tuple[float, float]  # m/s^2, (x, y): what an accelerometer at the CG measures
+    grade: float  # the road's grade under the CG (rise over run)
 
 
 class Plant:
@@ -53,18 +56,22 @@ class Plant:
         self.actuator = make_actuator(actuator, scenario.actuator, scenario.driver_torque_nm)
         self.driver = Driver(scenario.driver)
         self.steer_rad = self.driver.angle_rad
-        self._state = vehicle.state_vector(vehicle.initial_state(self.params, scenario.initial_speed_mps))
+        self._state = vehicle.state_vector(
+            vehicle.initial_state(self.params, scenario.initial_speed_mps, scenario.road.grade(0.0))
+        )
         self._params = np.array(self.params, dtype=float)
         self._applied: tuple[float, ...] = (0.0,) * 4
+        self.sensors = Sensors(scenario.sensors, self.params.r_eff_m, self.state.omega)
         self._load_compiled()
 
     def _load_compiled(self) -> None:
         """Run the compiled physics once on copies, so that it is loaded (from numba's cache, or
         compiled) now and not in the first step of a realtime run."""
         h, mu = self.plant_step_s, self.scenario.road.mu(0.0)
-        vehicle.step_vector(self._state.copy(), self._params, (0.0,) * 4, mu, 0.0, h)
+        vehicle.step_vector(self._state.copy(), self._params, (0.0,) * 4, mu, 0.0, 0.0, h)
         copy.deepcopy(self.actuator).advance(0.0, h)
-        self.outputs()
+        out = self.outputs()
+        copy.deepcopy(self.sensors).read(h, out.omega, out.specific_force, out.yaw_rate, h)
 
     @property
     def state(self) -> vehicle.VehicleState:
@@ -96,20 +103,22 @@ class Plant:
         steer = self.steer_rad = self.driver.steer(v.item(3), v.item(6), duration_s)
         for _ in range(n):
             applied = actuator.advance(v.item(0), h)
-            vehicle.step_vector(v, p, applied, road.mu(v.item(14)), steer, h)
+            path = v.item(14)
+            vehicle.step_vector(v, p, applied, road.mu(path), road.grade(path), steer, h)
         self._applied = applied
 
     def outputs(self) -> PlantOutputs:
-        t, x, _, psi, vx, vy, r, w0, w1, w2, w3, _, _, ax, path = self._state.tolist()
+        t, x, _, psi, vx, vy, r, w0, w1, w2, w3, _, _, fx, path, fy = self._state.tolist()
+        grade = self.scenario.road.grade(path)
         f0, f1, f2, f3, s0, s1, s2, s3, r0, r1, r2, r3 = vehicle.observe_vector(
-            self._state, self._params, self.steer_rad
+            self._state, self._params, self.steer_rad, grade
         )
         return PlantOutputs(
             t=t,
             x=x,
             vx=vx,
             speed=math.hypot(vx, vy),
-            ax=ax,
+            ax=fx - vehicle.GRAVITY * math.sin(vehicle.grade_angle(grade)),
             yaw_rate=r,
             psi=psi,
             omega=(w0, w1, w2, w3),
@@ -120,7 +129,13 @@ class Plant:
             brake_torque=self._applied,
             driver_torque=self.scenario.driver_torque_nm,
             steer=self.steer_rad,
+            specific_force=(fx, fy),
+            grade=grade,
         )
+
+    def read_sensors(self, out: PlantOutputs, period_s: float) -> SensorReadings:
+        """What the ECU's sensors read now (once per control cycle, after ``outputs``)."""
+        return self.sensors.read(out.t, out.omega, out.specific_force, out.yaw_rate, period_s)
 
     @property
     def stopped(self) -> bool:

@@ -1,9 +1,10 @@
-"""Road friction: mu per side of the road as a function of the distance travelled.
+"""The road: friction mu per side and the grade, as functions of the distance travelled.
 
 Each side is a piecewise-constant profile ``((from_m, mu), ...)`` starting at 0 m. A wheel
 reads the profile at its own position along the path: the front axle is ``front_offset_m``
 ahead of the CG, the rear axle ``rear_offset_m`` behind it, so a mu jump reaches the rear
-wheels a wheelbase after the front ones.
+wheels a wheelbase after the front ones. The grade (rise over run: -0.08 is 8 % downhill)
+is a profile of the same form, read at the CG.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ class Road:
     right: Profile
     front_offset_m: float = 0.0  # front axle ahead of the CG along the path
     rear_offset_m: float = 0.0  # rear axle behind the CG
+    grade_profile: Profile = ((0.0, 0.0),)  # ((from_m, grade), ...), grade as rise over run
     _starts: tuple[tuple[float, ...], tuple[float, ...]] = field(init=False, repr=False, compare=False)
 
     _constant: tuple[float, float, float, float] | None = field(init=False, repr=False, compare=False)
@@ -41,7 +43,15 @@ class Road:
         return cls(uniform(mu_left), uniform(mu_right))
 
     def with_axles(self, front_offset_m: float, rear_offset_m: float) -> Road:
-        return Road(self.left, self.right, front_offset_m, rear_offset_m)
+        return Road(self.left, self.right, front_offset_m, rear_offset_m, self.grade_profile)
+
+    def grade(self, path_m: float) -> float:
+        """The grade (rise over run) under the CG once it has travelled ``path_m`` [m]."""
+        profile = self.grade_profile
+        if len(profile) == 1:
+            return profile[0][1]
+        k = bisect_right([x for x, _ in profile], path_m) - 1
+        return profile[max(k, 0)][1]
 
     def _at(self, side: int, x_m: float) -> float:
         profile = self.left if side == 0 else self.right
@@ -61,6 +71,7 @@ class Road:
         """CG path lengths [m] at which some wheel's mu changes."""
         points = {x - self.front_offset_m for x, _ in self.left[1:] + self.right[1:]}
         points |= {x + self.rear_offset_m for x, _ in self.left[1:] + self.right[1:]}
+        points |= {x for x, _ in self.grade_profile[1:]}
         return sorted(p for p in points if p > 0.0)
 
     @property

@@ -19,6 +19,15 @@ import yaml
 from abs_hil.core.actuators import ActuatorParams
 from plant_emulator.driver import STEERING, DriverParams
 from plant_emulator.road import Profile, Road
+from plant_emulator.sensors import (
+    FAULT_KINDS,
+    INERTIAL,
+    WHEEL_NAMES,
+    InertialSensorParams,
+    SensorFault,
+    SensorParams,
+    WheelSpeedSensorParams,
+)
 from plant_emulator.vehicle import VehicleParams
 
 KMH = 1.0 / 3.6
@@ -43,6 +52,7 @@ class Scenario:
     max_time_s: float
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     actuator: ActuatorParams = field(default_factory=ActuatorParams)
+    sensors: SensorParams = field(default_factory=SensorParams)
     source: str = ""
 
     @property
@@ -56,7 +66,7 @@ _SCHEMA: dict[str, Any] = {
     "description": str,
     "initial_speed_kmh": float,
     "exit_speed_kmh": float,
-    "road": {"mu": "profile", "mu_left": "profile", "mu_right": "profile"},
+    "road": {"mu": "profile", "mu_left": "profile", "mu_right": "profile", "grade": "grade"},
     "driver": {
         "brake_torque_front_nm": float,
         "brake_torque_rear_nm": float,
@@ -67,7 +77,30 @@ _SCHEMA: dict[str, Any] = {
     "max_time_s": float,
     "vehicle": dict.fromkeys(VehicleParams._fields, float),
     "actuator": {f.name: float for f in dataclasses.fields(ActuatorParams)},
+    "sensors": {
+        "seed": "count",
+        "wheel_speed": {
+            "teeth": "count",
+            "timer_resolution_s": float,
+            "min_speed_kmh": float,
+            "pitch_error": float,
+            "noise_rad_s": float,
+            "tyre_radius_error": "wheels",
+        },
+        "inertial": {
+            "accel_noise_mps2": float,
+            "accel_bias_mps2": "xy",
+            "yaw_rate_noise_rad_s": float,
+            "yaw_rate_bias_rad_s": float,
+            "filter_lag_s": float,
+        },
+    },
+    "faults": "faults",
 }
+#: The steepest grade a scenario may have (30 %: far beyond any road; a stop must stay possible).
+MAX_GRADE = 0.3
+#: A tyre's radius may differ from nominal by at most this (a space-saver spare is about 10 %).
+MAX_RADIUS_ERROR = 0.15
 #: Parameters that may be zero (a resistance or delay switched off); the rest must be positive.
 _MAY_BE_ZERO = frozenset({"rolling_resistance", "drag_area_m2", "delay_s", "cg_height_m"})
 _REQUIRED = ("name", "initial_speed_kmh", "exit_speed_kmh", "road", "driver")
@@ -91,6 +124,24 @@ def _check(value: Any, spec: Any, where: str, fail: Any) -> Any:
         return value
     if spec == "profile":
         return _profile(value, where, fail)
+    if spec == "grade":
+        profile = _profile(value, where, fail, signed=True)
+        for i, (_, grade) in enumerate(profile):
+            if abs(grade) > MAX_GRADE:
+                fail(f"{where}[{i}]" if len(profile) > 1 else where, f"a grade is rise over run, within +-{MAX_GRADE}")
+        return profile
+    if spec == "count":
+        number = _check(value, float, where, fail)
+        if number != int(number) or number < 0:
+            fail(where, "expected a whole number >= 0")
+        return int(number)
+    if spec in ("wheels", "xy"):
+        n = 4 if spec == "wheels" else 2
+        if not (isinstance(value, list) and len(value) == n):
+            fail(where, "expected [FL, FR, RL, RR]" if n == 4 else "expected [x, y]")
+        return tuple(_check(v, float, f"{where}[{i}]", fail) for i, v in enumerate(value))
+    if spec == "faults":
+        return _faults(value, where, fail)
     if spec == "pair":
         if not (isinstance(value, list) and len(value) == 2):
             fail(where, "expected a pair [K_front, K_rear]")
@@ -102,11 +153,11 @@ def _check(value: Any, spec: Any, where: str, fail: Any) -> Any:
     return float(value)
 
 
-def _profile(value: Any, where: str, fail: Any) -> Profile:
-    """A mu, or a piecewise-constant profile [[from_m, mu], ...] starting at 0 m."""
+def _profile(value: Any, where: str, fail: Any, signed: bool = False) -> Profile:
+    """A mu (or grade), or a piecewise-constant profile [[from_m, value], ...] starting at 0 m."""
     if not isinstance(value, list):
         mu = _check(value, float, where, fail)
-        if mu < 0.0:
+        if mu < 0.0 and not signed:
             fail(where, "must not be negative")
         return ((0.0, mu),)
     if not value:
@@ -116,12 +167,66 @@ def _profile(value: Any, where: str, fail: Any) -> Profile:
         if not (isinstance(item, list) and len(item) == 2):
             fail(f"{where}[{i}]", "expected a pair [from_m, mu]")
         x, mu = (_check(v, float, f"{where}[{i}]", fail) for v in item)
-        if mu < 0.0:
+        if mu < 0.0 and not signed:
             fail(f"{where}[{i}]", "mu must not be negative")
         if (i == 0 and x != 0.0) or (i > 0 and x <= out[-1][0]):
             fail(f"{where}[{i}]", "distances must start at 0 and increase")
         out.append((x, mu))
     return tuple(out)
+
+
+def _faults(value: Any, where: str, fail: Any) -> tuple[SensorFault, ...]:
+    """``faults:``: a list of {t_s, sensor, kind[, size]}."""
+    if not isinstance(value, list):
+        fail(where, "expected a list of {t_s, sensor, kind} entries")
+    sensors = (*WHEEL_NAMES, INERTIAL)
+    out = []
+    for i, item in enumerate(value):
+        at = f"{where}[{i}]"
+        entry = _check(item, {"t_s": float, "sensor": str, "kind": str, "size": float}, at, fail)
+        for key in ("t_s", "sensor", "kind"):
+            if key not in entry:
+                fail(f"{at}.{key}", "missing required key")
+        if entry["t_s"] < 0.0:
+            fail(f"{at}.t_s", "must not be negative")
+        if entry["sensor"] not in sensors:
+            fail(f"{at}.sensor", f"expected one of: {', '.join(sensors)}")
+        kinds = ("bias_step",) if entry["sensor"] == INERTIAL else tuple(k for k in FAULT_KINDS if k != "bias_step")
+        if entry["kind"] not in kinds:
+            fail(f"{at}.kind", f"for {entry['sensor']} expected one of: {', '.join(kinds)}")
+        default = {"noisy": 10.0, "bias_step": 2.0}.get(entry["kind"], 0.0)
+        size = entry.get("size", default)
+        if entry["kind"] == "noisy" and size <= 0.0:
+            fail(f"{at}.size", "a noisy sensor's noise [rad/s] must be positive")
+        out.append(SensorFault(entry["t_s"], entry["sensor"], entry["kind"], size))
+    return tuple(out)
+
+
+def _sensors(data: dict[str, Any], faults: tuple[SensorFault, ...], fail: Any) -> SensorParams:
+    """The ``sensors:`` section as parameters, checked."""
+    wheel, inertial = dict(data.get("wheel_speed", {})), dict(data.get("inertial", {}))
+    if wheel.get("teeth", 1) < 1:
+        fail("sensors.wheel_speed.teeth", "must be at least 1")
+    for key in ("timer_resolution_s", "min_speed_kmh"):
+        if key in wheel and wheel[key] <= 0.0:
+            fail(f"sensors.wheel_speed.{key}", "must be positive")
+    for key in ("pitch_error", "noise_rad_s"):
+        if key in wheel and not 0.0 <= wheel[key] < 0.5:
+            fail(
+                f"sensors.wheel_speed.{key}", "must be in [0, 0.5)" if key == "pitch_error" else "must not be negative"
+            )
+    for i, error in enumerate(wheel.get("tyre_radius_error", ())):
+        if abs(error) > MAX_RADIUS_ERROR:
+            fail(f"sensors.wheel_speed.tyre_radius_error[{i}]", f"must be within +-{MAX_RADIUS_ERROR}")
+    for key in ("accel_noise_mps2", "yaw_rate_noise_rad_s", "filter_lag_s"):
+        if key in inertial and inertial[key] < 0.0:
+            fail(f"sensors.inertial.{key}", "must not be negative")
+    return SensorParams(
+        seed=data.get("seed", SensorParams.seed),
+        wheel_speed=WheelSpeedSensorParams(**wheel),
+        inertial=InertialSensorParams(**inertial),
+        faults=faults,
+    )
 
 
 def _non_negative(data: dict[str, Any], keys: tuple[str, ...], fail: Any, prefix: str = "") -> None:
@@ -197,17 +302,19 @@ def load_scenario(name_or_path: str) -> Scenario:
     front, rear = driver.pop("brake_torque_front_nm"), driver.pop("brake_torque_rear_nm")
     vehicle = VehicleParams(**data.get("vehicle", {}))
     left, right = road.get("mu_left", road.get("mu")), road.get("mu_right", road.get("mu"))
+    sensors = _sensors(data.get("sensors", {}), data.get("faults", ()), fail)
     return Scenario(
         name=data["name"],
         description=data.get("description", ""),
         initial_speed_mps=data["initial_speed_kmh"] * KMH,
         exit_speed_mps=data["exit_speed_kmh"] * KMH,
-        road=Road(left, right, vehicle.lf_m, vehicle.lr_m),
+        road=Road(left, right, vehicle.lf_m, vehicle.lr_m, road.get("grade", ((0.0, 0.0),))),
         driver_torque_nm=(front, front, rear, rear),
         driver=DriverParams(**driver),
         gains=data.get("gains", {}),
         max_time_s=data.get("max_time_s", 60.0),
         vehicle=vehicle,
         actuator=ActuatorParams(**data.get("actuator", {})),
+        sensors=sensors,
         source=str(path),
     )

@@ -64,8 +64,9 @@ class VehicleState(NamedTuple):
     omega: tuple[float, float, float, float]  # rad/s, wheel speeds
     ax_lt: float  # m/s^2, longitudinal acceleration seen by load transfer (lagged)
     ay_lt: float  # m/s^2, lateral acceleration seen by load transfer (lagged)
-    ax: float  # m/s^2, longitudinal body acceleration of the last step
+    ax: float  # m/s^2, longitudinal specific force of the last step: (tire forces + drag) / m
     path: float  # m, path length travelled by the CG
+    ay: float = 0.0  # m/s^2, lateral specific force of the last step
 
 
 @compiled
@@ -74,19 +75,33 @@ def wheel_position(params: VehicleParams, i: int) -> tuple[float, float]:
     return (params.lf_m if i < 2 else -params.lr_m), (params.tw_m if i % 2 == 0 else -params.tw_m)
 
 
-def initial_state(params: VehicleParams, v0_mps: float) -> VehicleState:
-    """Straight-ahead driving at v0 with free-rolling wheels and static loads."""
+def initial_state(params: VehicleParams, v0_mps: float, grade: float = 0.0) -> VehicleState:
+    """Straight-ahead cruising at v0 with free-rolling wheels and settled loads: on a grade
+    the drive holds the speed, so the specific force is the slope's g sin(theta)."""
     v0 = float(v0_mps)
     w = v0 / params.r_eff_m
-    return VehicleState(0.0, 0.0, 0.0, 0.0, v0, 0.0, 0.0, (w, w, w, w), 0.0, 0.0, 0.0, 0.0)
+    f = GRAVITY * math.sin(grade_angle(grade))
+    return VehicleState(0.0, 0.0, 0.0, 0.0, v0, 0.0, 0.0, (w, w, w, w), f, 0.0, f, 0.0, 0.0)
 
 
 @compiled
-def wheel_loads(params: VehicleParams, ax_mps2: float, ay_mps2: float) -> tuple[float, float, float, float]:
-    """Fz of FL, FR, RL, RR [N]: static split plus longitudinal and lateral load transfer."""
+def grade_angle(grade: float) -> float:
+    """The road's inclination [rad] from its grade (rise over run, 0.08 = 8 % uphill)."""
+    return math.atan(grade)
+
+
+@compiled
+def wheel_loads(
+    params: VehicleParams, ax_mps2: float, ay_mps2: float, grade: float = 0.0
+) -> tuple[float, float, float, float]:
+    """Fz of FL, FR, RL, RR [N]: the static split of the weight's normal part (g cos theta on a
+    grade) plus longitudinal and lateral load transfer. The accelerations are specific forces
+    (tire forces and drag over the mass): on a grade the weight's slope component acts at the
+    CG just as an acceleration does, so they are what transfers load."""
     m, h, ell = params.mass_kg, params.cg_height_m, params.lf_m + params.lr_m
-    front = m * (GRAVITY * params.lr_m - ax_mps2 * h) / (2.0 * ell)
-    rear = m * (GRAVITY * params.lf_m + ax_mps2 * h) / (2.0 * ell)
+    g_normal = GRAVITY * math.cos(grade_angle(grade))
+    front = m * (g_normal * params.lr_m - ax_mps2 * h) / (2.0 * ell)
+    rear = m * (g_normal * params.lf_m + ax_mps2 * h) / (2.0 * ell)
     lateral = m * ay_mps2 * h / (2.0 * params.tw_m)
     df, dr = lateral * params.roll_share_front, lateral * (1.0 - params.roll_share_front)
     lo = params.fz_min_n
@@ -177,15 +192,17 @@ def step(
     params: VehicleParams,
     brake_torque: tuple[float, float, float, float],
     mu: tuple[float, float, float, float],
+    grade: float,
     steer_rad: float,
     h: float,
 ) -> VehicleState:
     """Advance the plant by h [s] under applied brake torques [N m] (>= 0), road mu per
-    wheel and front steering angle. Rear-wheel drive with the clutch open while braking:
-    T_e = 0 in eq. 5-6.
+    wheel, road grade (rise over run) and front steering angle. Rear-wheel drive with the
+    clutch open while braking: T_e = 0 in eq. 5-6. The weight's slope component
+    g sin(theta) decelerates the body uphill and accelerates it downhill.
     """
-    t, x, y, psi, vx, vy, r, omegas, ax_lt, ay_lt, _, path = state
-    fzs = wheel_loads(params, ax_lt, ay_lt)
+    t, x, y, psi, vx, vy, r, omegas, ax_lt, ay_lt, _, path, _ = state
+    fzs = wheel_loads(params, ax_lt, ay_lt, grade)
     fx_body = fy_body = mz = 0.0
     new_omega = np.empty(4)
     for i in range(4):
@@ -197,7 +214,7 @@ def step(
     m = params.mass_kg
     ax = (fx_body + aero_drag(params, vx)) / m
     ay = fy_body / m
-    vx_new = vx + h * (ax + r * vy)
+    vx_new = vx + h * (ax - GRAVITY * math.sin(grade_angle(grade)) + r * vy)
     vy_new = vy + h * (ay - r * vx)
     r_new = r + h * mz / params.yaw_inertia_kgm2
     psi_new = psi + h * r_new
@@ -217,6 +234,7 @@ def step(
         ay + (ay_lt - ay) * decay,
         ax,
         path + 0.5 * h * (math.hypot(vx, vy) + math.hypot(vx_new, vy_new)),
+        ay,
     )
 
 
@@ -243,18 +261,20 @@ def slips(state: VehicleState, params: VehicleParams, steer_rad: float = 0.0) ->
 # (a NamedTuple argument costs microseconds to pass into compiled code; an array does not)
 
 #: VehicleState's fields in order, omega spread over four entries.
-STATE_VECTOR_SIZE = 15
+STATE_VECTOR_SIZE = 16
 
 
 def state_vector(state: VehicleState) -> np.ndarray:
-    """The state as a float vector (t, x, y, psi, vx, vy, r, omega x 4, ax_lt, ay_lt, ax, path)."""
+    """The state as a float vector (t, x, y, psi, vx, vy, r, omega x 4, ax_lt, ay_lt, ax, path, ay)."""
     return np.array([*state[:7], *state.omega, *state[8:]], dtype=float)
 
 
 @compiled
 def state_from_vector(v: np.ndarray) -> VehicleState:
     """The VehicleState a state vector holds."""
-    return VehicleState(v[0], v[1], v[2], v[3], v[4], v[5], v[6], (v[7], v[8], v[9], v[10]), v[11], v[12], v[13], v[14])
+    return VehicleState(
+        v[0], v[1], v[2], v[3], v[4], v[5], v[6], (v[7], v[8], v[9], v[10]), v[11], v[12], v[13], v[14], v[15]
+    )
 
 
 @compiled
@@ -269,22 +289,23 @@ def step_vector(
     p: np.ndarray,
     brake_torque: tuple[float, float, float, float],
     mu: tuple[float, float, float, float],
+    grade: float,
     steer_rad: float,
     h: float,
 ) -> None:
     """``step`` on a state vector, in place, with the parameters as a vector."""
-    s = step(state_from_vector(v), params_from_vector(p), brake_torque, mu, steer_rad, h)
+    s = step(state_from_vector(v), params_from_vector(p), brake_torque, mu, grade, steer_rad, h)
     v[0], v[1], v[2], v[3], v[4], v[5], v[6] = s.t, s.x, s.y, s.psi, s.vx, s.vy, s.r
     v[7], v[8], v[9], v[10] = s.omega
-    v[11], v[12], v[13], v[14] = s.ax_lt, s.ay_lt, s.ax, s.path
+    v[11], v[12], v[13], v[14], v[15] = s.ax_lt, s.ay_lt, s.ax, s.path, s.ay
 
 
 @compiled
-def observe_vector(v: np.ndarray, p: np.ndarray, steer_rad: float) -> tuple[float, ...]:
+def observe_vector(v: np.ndarray, p: np.ndarray, steer_rad: float, grade: float) -> tuple[float, ...]:
     """What the plant shows at a state vector: Fz [N], slip (eq. 7) and the reference slip
     -lambda*(Fz) (eq. 38) of the four wheels, as one flat 12-tuple."""
     s, params = state_from_vector(v), params_from_vector(p)
-    f0, f1, f2, f3 = wheel_loads(params, s.ax_lt, s.ay_lt)
+    f0, f1, f2, f3 = wheel_loads(params, s.ax_lt, s.ay_lt, grade)
     s0, s1, s2, s3 = slips(s, params, steer_rad)
     return (
         f0,

@@ -32,9 +32,16 @@ def run(
     gains: tuple[float, float] | None = None,
     plant_step_s: float | None = None,
     tire_model_error: float = 0.0,
+    truth_inputs: bool = False,
 ) -> RunResult:
     """One offline stop, computed once per session."""
-    cfg = RunConfig(controller=controller, actuator=actuator, gains=gains, tire_model_error=tire_model_error)
+    cfg = RunConfig(
+        controller=controller,
+        actuator=actuator,
+        gains=gains,
+        tire_model_error=tire_model_error,
+        truth_inputs=truth_inputs,
+    )
     if plant_step_s is not None:
         cfg = RunConfig(**{**cfg.__dict__, "plant_step_s": plant_step_s})
     return simulate(scenario(name), cfg)

@@ -11,6 +11,7 @@ import can
 import pytest
 
 from abs_hil.contract import codec as c
+from abs_hil.contract.messages import Truth
 from abs_hil.controllers.base import BrakeCommand, Measurement
 from abs_hil.nodes.bus import BusSpec, open_bus
 from abs_hil.nodes.controller_node import LISTEN, ControllerService, ServiceConfig
@@ -41,6 +42,9 @@ def test_lockstep_over_the_bus_equals_the_quantised_offline_loop(name: str, algo
     assert bus["plant"]["missing_commands"] == 0 and bus["plant"]["abs_lost_at_s"] is None
 
 
+FRONT, END = c.SENSOR_MESSAGES.index("WheelSpeedsFront"), c.SENSOR_MESSAGES.index(c.CYCLE_END)
+
+
 class Harness:
     """A controller service on a private virtual channel, plus a handle to talk to it."""
 
@@ -69,7 +73,8 @@ class Harness:
         self.peer.shutdown()
 
     def cycle(self, step: int, corrupt: int | None = None) -> None:
-        frames = c.sensor_frames(self.codec, step, (100.0,) * 4, 36.0, -9.0, (3000.0, 3000.0, 2400.0, 2400.0))
+        truth = Truth(36.0, -9.0, (3000.0, 3000.0, 2400.0, 2400.0))
+        frames = c.sensor_frames(self.codec, step, (100.0,) * 4, (-9.0, 0.0), 0.0, truth)
         if corrupt is not None:
             data = bytearray(frames[corrupt].data)
             data[4] ^= 0xFF
@@ -98,9 +103,9 @@ def test_a_corrupt_sensor_frame_is_counted_and_no_command_follows() -> None:
     with Harness(hold_cycles=0) as h:
         h.cycle(0)
         assert len(h.commands()) == 1
-        h.cycle(1, corrupt=3)  # VehicleReference with a bad CRC
+        h.cycle(1, corrupt=END)  # InertialSensor with a bad CRC: the cycle never completes
         assert h.commands() == []
-        h.cycle(2, corrupt=0)  # WheelLoads corrupted: the cycle is incomplete
+        h.cycle(2, corrupt=FRONT)  # WheelSpeedsFront corrupted: the cycle is incomplete
         assert h.commands() == []
     s = h.service.summary()
     assert s["rejections"][c.CRC] == 2 and s["incomplete_cycles"] == 1 and s["commands_sent"] == 1
@@ -109,8 +114,8 @@ def test_a_corrupt_sensor_frame_is_counted_and_no_command_follows() -> None:
 def test_a_wheel_frame_lost_for_one_cycle_is_held_and_the_command_follows() -> None:
     with Harness() as h:
         h.cycle(0)
-        h.cycle(1, corrupt=0)  # WheelLoads corrupted: cycle 0's loads stand in
-        h.cycle(2, corrupt=0)  # again: cycle 0's are two cycles old, so no command
+        h.cycle(1, corrupt=FRONT)  # WheelSpeedsFront corrupted: cycle 0's speeds stand in
+        h.cycle(2, corrupt=FRONT)  # again: cycle 0's are two cycles old, so no command
         assert len(h.commands()) == 2
     s = h.service.summary()
     assert s["held_frames"] == 1 and s["incomplete_cycles"] == 1 and s["commands_sent"] == 2

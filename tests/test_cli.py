@@ -184,4 +184,5 @@ def test_run_on_the_embedded_default_bus() -> None:
 def test_busload_command() -> None:
     p = abs_hil("busload", "--format", "json")
     assert p.returncode == 0
-    assert json.loads(p.stdout)["total_worst_pct"] <= 70.0
+    report = json.loads(p.stdout)
+    assert report["total_worst_pct"] < 100.0 and report["without_truth_worst_pct"] <= 70.0

@@ -69,9 +69,9 @@ def test_commands_stay_within_driver_demand_and_actuator() -> None:
 
 def test_lag_actuator_smc_iaca_is_the_papers_order() -> None:
     """docs/physics.md: the paper's IACA (2-3e5 N m) fits an ~18 kN m/s slew-limited actuator."""
-    r = run("high_mu", "smc", actuator="lag")
+    r = run("high_mu", "smc", actuator="lag", truth_inputs=True)
     assert 1.5e5 < r.kpis.iaca_nm < 4.5e5
-    assert run("high_mu", "smc").kpis.iaca_nm > 20 * r.kpis.iaca_nm
+    assert run("high_mu", "smc", truth_inputs=True).kpis.iaca_nm > 20 * r.kpis.iaca_nm
 
 
 def test_run_is_deterministic() -> None:

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from abs_hil.contract import codec as c
 from abs_hil.contract.busload import bus_load, frame_bits
+from abs_hil.contract.messages import Truth
 from abs_hil.controllers.base import BrakeCommand, Measurement
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,10 +36,24 @@ def test_every_message_is_e2e_protected_with_cycle_times() -> None:
         assert msg.cycle_time or msg.name == "RunControl"
 
 
-def test_bus_load_at_1khz_is_at_most_70_percent() -> None:
+def test_bus_load_at_1khz_fits_and_the_ecu_traffic_leaves_30_percent() -> None:
+    """With the bench's truth on the bus a 1 kHz loop still fits a 1 Mbit/s bus at worst-case
+    stuffing; what the ECU itself sends and reads (a vehicle bus's share) stays under 70 %."""
     report = bus_load(c.load_database(DBC), 1000.0, 1e6)
-    assert report["total_worst_pct"] <= 70.0
+    assert report["total_worst_pct"] < 100.0
+    assert report["without_truth_worst_pct"] <= 70.0
+    assert {r["message"] for r in report["messages"] if r["bench_truth"]} == set(c.TRUTH_MESSAGES)
     assert frame_bits(8, worst_case=True) == 135 and frame_bits(8, worst_case=False) == 111
+
+
+def cycle(tx: c.Codec, step: int, omega: tuple, v: float, a: float, fz: tuple, yaw_rate: float = 0.0) -> list:
+    """One sensor cycle's frames: the sensors read omega, the accelerometer a (and 0
+    laterally); the truth is v, a, fz."""
+    return c.sensor_frames(tx, step, omega, (a, 0.0), yaw_rate, Truth(v, a, fz))
+
+
+FRONT = c.SENSOR_MESSAGES.index("WheelSpeedsFront")
+LOADS = c.SENSOR_MESSAGES.index("WheelLoads")
 
 
 # the DBC's ranges (beyond them the sender saturates: test_sensor_values_saturate_at_the_dbc_range)
@@ -61,27 +76,60 @@ def test_sensor_cycle_round_trip_within_half_a_bit(omega, v, a, fz, step) -> Non
     assembler = c.SensorAssembler(0.001)
     assembler.feed(rx.decode(c.driver_demand_frame(tx, (2500.0, 2500.0, 1500.0, 1500.0))))
     out = None
-    for frame in c.sensor_frames(tx, step, omega, v, a, fz):
+    for frame in cycle(tx, step, omega, v, a, fz, yaw_rate=0.5):
         out = assembler.feed(rx.decode(frame))
     assert out is not None and rx.rejected == 0
     m, counter, _ = out
     assert all(abs(x - y) <= 0.5 / 4096 + 1e-12 for x, y in zip(m.omega, omega, strict=True))
-    assert abs(m.v_ref - v) <= 0.5 / 8192 + 1e-12
-    assert abs(m.a_ref - a) <= 0.001 + 1e-12
-    assert all(abs(x - y) <= 0.5 for x, y in zip(m.fz, fz, strict=True))
-    assert m.t == pytest.approx((step % 65536) * 0.001)
+    assert abs(m.accel[0] - a) <= 0.001 + 1e-12 and m.accel[1] == 0.0 and abs(m.yaw_rate - 0.5) <= 0.00005
+    assert abs(m.truth.v_ref - v) <= 0.5 / 8192 + 1e-12
+    assert abs(m.truth.a_ref - a) <= 0.001 + 1e-12
+    assert all(abs(x - y) <= 0.5 for x, y in zip(m.truth.fz, fz, strict=True))
+    assert m.t == 0.0 and assembler.plant_step == step % 65536  # the ECU's clock starts with the run
     assert m.driver_torque == (2500.0, 2500.0, 1500.0, 1500.0)
-    assert counter == tx.last_tx_counter("VehicleReference")
+    assert counter == tx.last_tx_counter(c.CYCLE_END) == tx.last_tx_counter("VehicleReference")
+
+
+def test_the_ecu_clock_counts_cycles_on_the_inertial_sensor_counter() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    assembler = c.SensorAssembler(0.002)
+    assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
+    times = []
+    for step in range(40):
+        frames = cycle(tx, step, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)
+        if step == 20:
+            continue  # a whole cycle lost
+        for frame in frames:
+            out = assembler.feed(rx.decode(frame))
+        times.append(out[0].t)
+    assert times[:20] == [pytest.approx(0.002 * k) for k in range(20)]
+    assert times[20] == pytest.approx(0.002 * 21)  # the lost cycle still counts
+
+
+def test_the_truth_is_required_only_with_truth_inputs() -> None:
+    for need_truth, complete in ((False, True), (True, False)):
+        tx, rx = c.Codec(DBC), c.Codec(DBC)
+        assembler = c.SensorAssembler(0.001, need_truth=need_truth)
+        assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
+        frames = cycle(tx, 1, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)
+        out = None
+        for name, frame in zip(c.SENSOR_MESSAGES, frames, strict=True):
+            if name not in c.TRUTH_MESSAGES:  # the truth frames lost
+                out = assembler.feed(rx.decode(frame))
+        assert (out is not None) == complete
+        if complete:
+            assert out[0].truth is None
 
 
 def test_sensor_values_saturate_at_the_dbc_range() -> None:
     tx, rx = c.Codec(DBC), c.Codec(DBC)
     assembler = c.SensorAssembler(0.001)
     assembler.feed(rx.decode(c.driver_demand_frame(tx, (2500.0,) * 4)))
-    for frame in c.sensor_frames(tx, 1, (300.0, 1.0, 1.0, 1.0), 120.0, 0.0, (9000.0,) * 4):
+    for frame in cycle(tx, 1, (300.0, 1.0, 1.0, 1.0), 120.0, 80.0, (9000.0,) * 4):
         out = assembler.feed(rx.decode(frame))
     m = out[0]
-    assert rx.rejected == 0 and m.omega[0] == 250.0 and m.v_ref == 100.0 and m.fz == (8000.0,) * 4
+    assert rx.rejected == 0 and m.omega[0] == 250.0 and m.accel[0] == 65.534
+    assert m.truth.v_ref == 100.0 and m.truth.fz == (8000.0,) * 4
 
 
 @given(st.tuples(*[st.floats(-100.0, 5000.0)] * 4), st.integers(0, 15))
@@ -94,7 +142,7 @@ def test_torque_command_round_trip_rounds_and_saturates(torques, sensor_counter)
 
 
 def fresh_frame(tx: c.Codec) -> can.Message:
-    return c.sensor_frames(tx, 1, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)[1]
+    return cycle(tx, 1, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)[FRONT]
 
 
 @pytest.mark.parametrize("byte", range(8))
@@ -184,9 +232,10 @@ def test_incomplete_cycle_is_never_filled_in() -> None:
     tx, rx = c.Codec(DBC), c.Codec(DBC)
     assembler = c.SensorAssembler(0.001)
     assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
-    frames = c.sensor_frames(tx, 1, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)
-    for frame in frames[1:]:  # WheelLoads lost
-        assert assembler.feed(rx.decode(frame)) is None
+    frames = cycle(tx, 1, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)
+    for k, frame in enumerate(frames):
+        if k != FRONT:  # WheelSpeedsFront lost
+            assert assembler.feed(rx.decode(frame)) is None
     assert assembler.incomplete == 1
 
 
@@ -196,17 +245,20 @@ def test_a_missing_frame_is_held_for_at_most_hold_cycles() -> None:
     assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
     outs = []
     for step, lose in ((1, False), (2, True), (3, True), (4, False), (5, False)):
-        frames = c.sensor_frames(tx, step, (50.0 + step,) * 4, 17.0, -9.0, (3000.0 + step,) * 4)
+        frames = cycle(tx, step, (50.0 + step,) * 4, 17.0, -9.0, (3000.0 + step,) * 4)
         out = None
-        for frame in frames[1:] if lose else frames:  # WheelLoads lost in cycles 2 and 3
+        for k, frame in enumerate(frames):
+            if lose and k == FRONT:  # WheelSpeedsFront lost in cycles 2 and 3
+                continue
             d = rx.decode(frame)
             if d is not None:
                 out = assembler.feed(d)
         outs.append(out)
-    assert outs[1][0].fz == outs[0][0].fz == (3001.0,) * 4 and outs[1][0].omega == (52.0,) * 4  # held one cycle
+    # held one cycle: the front wheels' last speeds, the rear ones' new
+    assert outs[1][0].omega == (51.0, 51.0, 52.0, 52.0) and outs[1][0].truth.fz == (3002.0,) * 4
     assert outs[2] is None  # two cycles old: not held
     assert outs[3] is None and rx.rejections[c.SKIPPED] == 1  # three lost in a row: E2E resynchronises
-    assert outs[4][0].fz == (3005.0,) * 4
+    assert outs[4][0].omega == (55.0,) * 4
     assert assembler.held == 1 and assembler.incomplete == 2
 
 
@@ -215,14 +267,14 @@ def test_quantiser_matches_the_codec_path() -> None:
     m = Measurement(
         0.123,
         (100.00001, 99.5, 80.3, 80.2),
-        35.123456,
-        -9.1234,
-        (3800.4, 3800.6, 1500.2, 1499.9),
+        (-9.1234, 0.3),
+        0.01234,
         (2500.0, 2500.0, 1500.0, 1500.0),
+        Truth(35.123456, -9.1234, (3800.4, 3800.6, 1500.2, 1499.9)),
     )
     out = q.measurement(m)
-    assert out.t == m.t
-    assert out.fz == (3800.0, 3801.0, 1500.0, 1500.0)
+    assert out.t == 0.123 and out.accel == (-9.124, 0.3) and out.yaw_rate == pytest.approx(0.0123)
+    assert out.truth.fz == (3800.0, 3801.0, 1500.0, 1500.0)
     assert q.command(BrakeCommand((1.4, 1.6, 4000.2, -3.0))).brake_torque == (1.0, 2.0, 4000.0, 0.0)
 
 

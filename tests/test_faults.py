@@ -230,7 +230,11 @@ def test_the_bus_witness_sees_the_plant_silent_within_a_run_only(tmp_path: Path)
     frames += [(102.5, "RunControl", start)]  # the next plant's start ends the killed one's silence
     _write_log(tmp_path / "bus.blf", frames)
     witness = bus_witness(tmp_path / "bus.blf", None)
-    assert witness == {"warning_lamp_frames": 1, "sensor_silence_max_ms": pytest.approx(500.0, abs=0.01)}
+    assert witness == {
+        "warning_lamp_frames": 1,
+        "sensor_silence_max_ms": pytest.approx(500.0, abs=0.01),
+        "abs_off_frames": 0,
+    }
     _write_log(tmp_path / "short.blf", frames[:-2])
     assert bus_witness(tmp_path / "short.blf", None)["sensor_silence_max_ms"] == pytest.approx(31.0, abs=0.01)
 

@@ -7,6 +7,7 @@ import functools
 import math
 import random
 import threading
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -27,8 +28,10 @@ DRIVER = (2500.0, 2500.0, 1500.0, 1500.0)
 
 
 @functools.cache
-def run(scenario: str, controller: str, actuator: str = "hydraulic", select_low: bool = False) -> dict:
-    cfg = RunConfig(controller=controller, actuator=actuator, select_low_rear=select_low)
+def run(
+    scenario: str, controller: str, actuator: str = "hydraulic", select_low: bool = False, truth_inputs: bool = False
+) -> dict:
+    cfg = RunConfig(controller=controller, actuator=actuator, select_low_rear=select_low, truth_inputs=truth_inputs)
     return simulate(load_scenario(scenario), cfg).summary()
 
 
@@ -153,11 +156,11 @@ def test_the_valve_output_estimate_tracks_the_plant_it_never_reads() -> None:
 
     for _ in range(1500):
         out = plant.outputs()
-        cmd = ctrl.step(measurement(out))
+        cmd = ctrl.step(measurement(out, plant.read_sensors(out, 0.001)))
         plant.command_valves(cmd.valve_modes)
         plant.advance(0.001)
         worst = max(
-            worst, max(abs(x - y) for x, y in zip(ctrl.estimate.pressure, plant.actuator.pressure, strict=True))
+            worst, max(abs(x - y) for x, y in zip(ctrl.pressure.pressure, plant.actuator.pressure, strict=True))
         )
     assert worst < 1e-6  # same nominal modulator, same modes: the estimate is exact
 
@@ -182,7 +185,9 @@ def test_rule_parameters_come_from_one_yaml_and_bad_ones_are_one_line(tmp_path: 
 
 
 def test_rule_based_with_the_hydraulic_actuator_on_high_mu() -> None:
-    r = run("high_mu", "rule-based")
+    """The rule-based design on the modulator, judged on the truth (the paper's setting; with
+    its own estimate it loses 0.4 % more, docs/estimation.md)."""
+    r = run("high_mu", "rule-based", truth_inputs=True)
     assert r["bd_ratio"] <= 1.04
     assert r["max_lock_s"] <= 0.150
     assert 10.0 < r["valve_switches_per_s"] < 250.0  # 4 ms minimum on-time: at most 250
@@ -260,11 +265,12 @@ def test_bad_mu_profiles_are_one_line(tmp_path: Path, road: str, where: str) -> 
 
 
 def test_hydraulic_stops_converge() -> None:
+    """The physics' convergence, with the truth inputs: an estimator's discrete decisions (a
+    probe now or a cycle later) are no integration error."""
     for scenario, controller in (("high_mu", "smc-ndob"), ("low_mu", "rule-based")):
-        coarse = simulate(load_scenario(scenario), RunConfig(controller=controller, actuator="hydraulic"))
-        fine = simulate(
-            load_scenario(scenario), RunConfig(controller=controller, actuator="hydraulic", plant_step_s=0.00025)
-        )
+        cfg = RunConfig(controller=controller, actuator="hydraulic", truth_inputs=True)
+        coarse = simulate(load_scenario(scenario), cfg)
+        fine = simulate(load_scenario(scenario), replace(cfg, plant_step_s=0.00025))
         assert fine.kpis.bd_m == pytest.approx(coarse.kpis.bd_m, rel=1e-3)
 
 

@@ -13,6 +13,7 @@ from netns import ABS_HIL, in_netns, needs_netns
 
 from abs_hil.contract import codec as c
 from abs_hil.contract.codec import Codec
+from abs_hil.contract.messages import Truth
 from abs_hil.tools.inject import FaultModel, FaultSpec
 from abs_hil.tools.intruder import WIRE_BURST_S, Intruder
 
@@ -147,7 +148,7 @@ def test_foreign_frames_and_replays() -> None:
         time.sleep(0.1)
         sender = Codec()
         for step in range(20):  # the genuine sender, 1 ms apart
-            node.send(c.sensor_frames(sender, step, (50.0,) * 4, 15.0, -9.0, (3000.0,) * 4)[1])
+            node.send(c.sensor_frames(sender, step, (50.0,) * 4, (-9.0, 0.0), 0.0, Truth(15.0, -9.0, (3000.0,) * 4))[2])
             time.sleep(0.001)
         time.sleep(0.1)
         stop.set()

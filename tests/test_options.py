@@ -65,6 +65,7 @@ def test_every_controller_option_reaches_the_controller_process(algo: str) -> No
         tire_model_error=0.15,
         select_low_rear=True,
         rule_params=RULES,
+        truth_inputs=True,
     )
     cfg = ServiceConfig(
         algo=algo,
@@ -75,7 +76,7 @@ def test_every_controller_option_reaches_the_controller_process(algo: str) -> No
         spin_us=55.0,
         dbc=str(DEFAULT_DBC),
     )
-    assert len(flagged(cfg)) == 6 and len(flagged(cfg.controller)) == 5
+    assert len(flagged(cfg)) == 6 and len(flagged(cfg.controller)) == 6
     args = build_parser().parse_args(["controller", *controller_args(BUS, "low_mu", cfg)])
     assert service_config(args, sc) == cfg
 

@@ -70,7 +70,9 @@ def test_coast_loses_speed_only_through_the_resistances() -> None:
 
 
 def test_straight_braking_stays_straight() -> None:
-    s = run("high_mu", "smc-ndob").series
+    """A symmetric car under symmetric control (the truth inputs: no probe releases one rear
+    wheel) brakes without a trace of yaw."""
+    s = run("high_mu", "smc-ndob", truth_inputs=True).series
     assert abs(s["psi"]).max() < 1e-9
     assert abs(s["yaw_rate"]).max() < 1e-9
 
@@ -79,7 +81,7 @@ def test_steering_turns_the_vehicle_left() -> None:
     p = VehicleParams()
     state = vehicle.initial_state(p, 20.0)
     for _ in range(2000):
-        state = vehicle.step(state, p, (0.0,) * 4, (1.0,) * 4, math.radians(2.0), 0.0005)
+        state = vehicle.step(state, p, (0.0,) * 4, (1.0,) * 4, 0.0, math.radians(2.0), 0.0005)
     assert state.r > 0.0 and state.psi > 0.0 and state.y > 0.0
 
 

@@ -30,22 +30,40 @@ class LogRun:
     rejections: dict[str, int] = field(default_factory=dict)
     foreign: int = 0
     runs_in_log: int = 1
+    inputs: str | None = None  # the controller's inputs as its estimate frames state them
 
 
 class _Builder:
     def __init__(self) -> None:
         self.rows: list[tuple] = []  # (step, omega, vx, ax, fz)
         self.commands: dict[int, tuple[float, ...]] = {}
+        self.speed_estimates: dict[int, float] = {}  # row -> the controller's estimate
+        self.load_estimates: dict[int, tuple[float, ...]] = {}
+        self.rows_by_counter: dict[int, int] = {}
+        self.estimate_row: int | None = None
         self.last_counter: int | None = None
         self.step_base = 0
         self.last_raw_step: int | None = None
+        self.mode: int | None = None
 
     def add_cycle(self, raw_step: int, counter: int, omega: tuple, vx: float, ax: float, fz: tuple) -> None:
         if self.last_raw_step is not None and raw_step < self.last_raw_step:
             self.step_base += 65536  # PlantStep wrapped
         self.last_raw_step = raw_step
+        self.rows_by_counter[counter] = len(self.rows)
         self.rows.append((self.step_base + raw_step, omega, vx, ax, fz))
         self.last_counter = counter
+
+    def add_estimate(self, d: c.Decoded) -> None:
+        if d.name == "AbsVehicleEstimate":
+            self.estimate_row = self.rows_by_counter.get(int(d.signals["SensorCounter"]))
+            self.mode = int(d.signals["EstimationMode"])
+            if self.estimate_row is not None:
+                self.speed_estimates[self.estimate_row] = float(d.signals["EstimatedSpeed"])
+        elif self.estimate_row is not None:
+            self.load_estimates[self.estimate_row] = tuple(
+                float(d.signals[f"EstimatedLoad_{w}"]) for w in c.WHEEL_SUFFIX
+            )
 
 
 def load_run(path: str | Path, codec: c.Codec, r_eff_m: float, rate_hz: float, mu: float, run: int = -1) -> LogRun:
@@ -69,14 +87,18 @@ def load_run(path: str | Path, codec: c.Codec, r_eff_m: float, rate_hz: float, m
             controller = int(d.signals["Algorithm"])
             continue
         b = runs[-1]
+        if d.name in c.ESTIMATE_MESSAGES:
+            b.add_estimate(d)
+            continue
         if d.name == "BrakeTorqueCommand":
             if int(d.signals["SensorCounter"]) == b.last_counter and b.rows:
                 b.commands[len(b.rows) - 1] = c.command_torques(d)
             continue
         out = assembler.feed(d)
-        if out is not None:
+        if out is not None and out[0].truth is not None and assembler.plant_step is not None:
             m, counter, _ = out
-            b.add_cycle(int(d.signals["PlantStep"]), counter, m.omega, m.v_ref, m.a_ref, m.fz)
+            truth = m.truth
+            b.add_cycle(assembler.plant_step, counter, m.omega, truth.v_ref, truth.a_ref, truth.fz)
     chosen = [b for b in runs if b.rows]
     builder = chosen[run] if chosen else _Builder()
     series = _series(builder, r_eff_m, rate_hz, mu)
@@ -89,6 +111,7 @@ def load_run(path: str | Path, codec: c.Codec, r_eff_m: float, rate_hz: float, m
         dict(codec.rejections),
         codec.foreign,
         len(chosen),
+        None if builder.mode is None else {v: k for k, v in c.ESTIMATION_MODES.items()}[builder.mode],
     )
 
 
@@ -108,6 +131,11 @@ def _series(b: _Builder, r_eff_m: float, rate_hz: float, mu: float) -> dict[str,
     omega_v = vx / r_eff_m
     slip = np.vectorize(wheel_slip, otypes=[float])(omega, omega_v[:, None]) if n else omega
     x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * np.diff(t))]) if n else vx
+    v_est, fz_est = np.full(n, np.nan), np.full((n, 4), np.nan)
+    for row, v in b.speed_estimates.items():
+        v_est[row] = v
+    for row, loads in b.load_estimates.items():
+        fz_est[row] = loads
     return {
         "t": t,
         "x": x,
@@ -121,4 +149,6 @@ def _series(b: _Builder, r_eff_m: float, rate_hz: float, mu: float) -> dict[str,
         "command": command,
         "fz": fz,
         "mu": np.full((n, 4), mu),
+        "v_est": v_est,
+        "fz_est": fz_est,
     }

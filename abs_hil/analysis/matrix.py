@@ -1,5 +1,6 @@
 """The regulation matrix of ``abs-hil report``: every controller on every shipped scenario
-with every actuator, one table per scenario (runs spread over the CPU's cores)."""
+with every actuator, with the controller's own estimates and with the bench's truth inputs
+side by side, one table per scenario (runs spread over the CPU's cores)."""
 
 from __future__ import annotations
 
@@ -21,14 +22,22 @@ COLUMNS = (
     ("max_yaw_rate_dps", "max yaw rate [deg/s]", "{:.2f}"),
     ("heading_deviation_deg", "heading deviation [deg]", "{:.2f}"),
     ("max_lock_s", "longest lock [s]", "{:.3f}"),
+    ("speed_error_p99", "speed estimate p99", "{:.2%}"),
+    ("load_error_p99", "load estimate p99", "{:.2%}"),
 )
 
 
-def run_one(job: tuple[str, str, str]) -> dict:
-    """One cell of the matrix: a scenario, a controller, an actuator (select-low at the rear)."""
-    scenario, controller, actuator = job
-    cfg = RunConfig(controller=controller, actuator=actuator, select_low_rear=True)
-    return simulate(load_scenario(scenario), cfg).summary()
+def run_one(job: tuple[str, str, str, bool]) -> dict:
+    """One cell of the matrix: a scenario, a controller, an actuator (select-low at the rear),
+    estimated or truth inputs; the estimate's p99 errors (during ABS above 10 km/h) flattened
+    into the row."""
+    scenario, controller, actuator, truth_inputs = job
+    cfg = RunConfig(controller=controller, actuator=actuator, select_low_rear=True, truth_inputs=truth_inputs)
+    row = simulate(load_scenario(scenario), cfg).summary()
+    errors = row["estimation"] or {}
+    row["speed_error_p99"] = errors.get("speed", {}).get("rel_p99")
+    row["load_error_p99"] = errors.get("wheel_load", {}).get("rel_p99")
+    return row
 
 
 def _cell(row: dict, key: str, fmt: str) -> str:
@@ -38,7 +47,7 @@ def _cell(row: dict, key: str, fmt: str) -> str:
 
 def build_matrix(out_dir: str | Path, workers: int | None = None) -> dict:
     """Run the matrix; write matrix.md and matrix.json into out_dir."""
-    jobs = [(s, c, a) for s in shipped_scenarios() for c in CONTROLLERS for a in ACTUATORS]
+    jobs = [(s, c, a, t) for s in shipped_scenarios() for c in CONTROLLERS for a in ACTUATORS for t in (False, True)]
     with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
         rows = list(pool.map(run_one, jobs))
     out = Path(out_dir)
@@ -51,18 +60,19 @@ def build_matrix(out_dir: str | Path, workers: int | None = None) -> dict:
         "the mu under it (after a mu jump, the jump's own bound; on split mu it ignores the yaw "
         "moment that a stable stop must avoid). A wheel is locked when its slip is below -0.9 above "
         "the exit speed. BD is the path over ground until the speed over ground reaches the exit speed. "
-        "Torque controllers drive the hydraulic actuator through their valve output.",
+        "Torque controllers drive the hydraulic actuator through their valve output. Each controller "
+        "runs on its own estimates (estimated) and on the plant's truth (truth inputs, bench only).",
     ]
     for scenario in shipped_scenarios():
         sc = load_scenario(scenario)
         lines += ["", f"## {scenario}: {sc.description}", ""]
-        lines.append("| controller | actuator | " + " | ".join(label for _, label, _ in COLUMNS) + " |")
-        lines.append("| --- | --- |" + " --- |" * len(COLUMNS))
+        lines.append("| controller | actuator | inputs | " + " | ".join(label for _, label, _ in COLUMNS) + " |")
+        lines.append("| --- | --- | --- |" + " --- |" * len(COLUMNS))
         for row in (r for r in rows if r["scenario"] == scenario):
             cells = " | ".join(_cell(row, key, fmt) for key, _, fmt in COLUMNS)
             if row["below_bound"]:  # never silently: such a stop cannot be right
                 cells += " **below the physical bound**"
-            lines.append(f"| {row['controller']} | {row['actuator']} | {cells} |")
+            lines.append(f"| {row['controller']} | {row['actuator']} | {row['inputs']} | {cells} |")
     (out / "matrix.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     (out / "matrix.json").write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
     return {"markdown": str(out / "matrix.md"), "runs": rows}

@@ -59,6 +59,8 @@ def run(args: argparse.Namespace) -> int:
         folder = Path(tmp)
         sections: list[tuple[str, Callable[[], object]]] = [
             ("offline", lambda: b.offline_speed(cfg)),
+            ("offline_estimation", lambda: b.offline_with_estimation(cfg)),
+            ("estimator", lambda: b.estimator_cost(cfg)),
             ("batch", lambda: b.batch_throughput(cfg)),
             ("codec", lambda: b.codec_throughput(cfg)),
             ("decode_log", lambda: b.decode_log(cfg)),
@@ -107,6 +109,8 @@ def format_text(r: dict) -> str:
     elif offline:
         lines.append(f"offline: {_kv(offline)}")
     for name in (
+        "offline_estimation",
+        "estimator",
         "batch",
         "codec",
         "decode_log",

@@ -39,7 +39,11 @@ def run(args: argparse.Namespace) -> int:
     for r in report["messages"]:
         print(
             f"{r['message']:20} {r['id']:>5} {r['cycle_ms']:8g} {r['frames_per_s']:9g} "
-            f"{r['load_worst_pct']:8.2f} {r['load_nominal_pct']:9.2f}"
+            f"{r['load_worst_pct']:8.2f} {r['load_nominal_pct']:9.2f}" + ("  (bench truth)" if r["bench_truth"] else "")
         )
     print(f"{'total':20} {'':>5} {'':>8} {'':>9} {report['total_worst_pct']:8.2f} {report['total_nominal_pct']:9.2f}")
+    print(
+        f"{'without the truth':20} {'':>5} {'':>8} {'':>9} {report['without_truth_worst_pct']:8.2f} "
+        f"{report['without_truth_nominal_pct']:9.2f}"
+    )
     return 0

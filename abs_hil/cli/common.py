@@ -198,6 +198,12 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FRACTION",
         help="scale the controller's nominal tire model by 1+FRACTION (e.g. 0.15), a robustness study",
     )
+    parser.add_argument(
+        "--truth-inputs",
+        action="store_true",
+        help="bench only: hand the controller the plant's true speed, acceleration and wheel loads instead "
+        "of its estimates (the paper's setting; named so in every summary and log)",
+    )
 
 
 def scenario_from(args: argparse.Namespace) -> Scenario:

@@ -55,7 +55,12 @@ def load_log_result(args: argparse.Namespace) -> tuple[RunResult, LogRun]:
         raise CliError(f"{args.log}: has no stop number {args.run}") from None
     if log.cycles < 2:
         raise CliError(f"{args.log}: no sensor cycles of the contract found (is this an abs-hil bus log?)")
-    cfg = RunConfig(controller=log.controller or "unknown", actuator="from log", control_period_s=1.0 / args.rate)
+    cfg = RunConfig(
+        controller=log.controller or "unknown",
+        actuator="from log",
+        control_period_s=1.0 / args.rate,
+        truth_inputs=log.inputs == "truth_inputs",
+    )
     result = result_from(scenario, cfg, None, log.series, time.perf_counter() - start)
     result.extra = {
         "log": {

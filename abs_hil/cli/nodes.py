@@ -72,6 +72,7 @@ def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfi
         output=args.output,
         select_low_rear=args.select_low,
         rule_params=args.rule_params,
+        truth_inputs=args.truth_inputs,
     )
     return ServiceConfig(
         algo=args.controller,

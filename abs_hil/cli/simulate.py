@@ -53,6 +53,7 @@ def run_config(args: argparse.Namespace) -> RunConfig:
         output=args.output,
         select_low_rear=args.select_low,
         rule_params=args.rule_params,
+        truth_inputs=args.truth_inputs,
     )
 
 
@@ -76,6 +77,7 @@ def format_text(summary: dict) -> str:
     ]
     if summary.get("valve_switches_per_s") is not None:
         lines.insert(-1, f"  valves            {summary['valve_switches_per_s']:.1f} switches/s per wheel")
+    lines.insert(1, "  inputs            " + inputs_text(summary))
     if summary["bd_ratio"] < 1.0:
         lines.append(
             "  WARNING: the braking distance is below the physical bound (every tyre at its peak force): "
@@ -84,6 +86,31 @@ def format_text(summary: dict) -> str:
     if not summary["reached_exit"]:
         lines.append("  WARNING: the exit speed was not reached within the scenario's max_time_s")
     return "\n".join(lines)
+
+
+def inputs_text(summary: dict) -> str:
+    """What the controller's inputs were and, estimated, how far off (p99 during ABS above 10 km/h)."""
+    if summary.get("inputs") != "estimated":
+        return "truth inputs (bench only: the plant's true speed and loads)"
+    text = "estimated"
+    errors = summary.get("estimation") or {}
+    speed, load = errors.get("speed", {}), errors.get("wheel_load", {})
+    if speed.get("samples") and load.get("samples"):
+        text += f" (p99 error: speed {100 * speed['rel_p99']:.2f} %, wheel load {100 * load['rel_p99']:.2f} %)"
+    lost = [
+        w
+        for w, at in zip(
+            ("FL", "FR", "RL", "RR"),
+            (summary.get("sensor_monitoring") or {}).get("wheel_sensor_lost_at_s", (None,) * 4),
+            strict=True,
+        )
+        if at is not None
+    ]
+    if lost:
+        text += f"; wheel sensor lost: {', '.join(lost)}"
+    if (summary.get("sensor_monitoring") or {}).get("inertial_fault_at_s") is not None:
+        text += "; inertial sensor faulty"
+    return text
 
 
 def report_result(result: RunResult, args: argparse.Namespace) -> None:

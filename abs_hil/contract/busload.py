@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from abs_hil.contract.codec import COMMAND_MESSAGES
+from abs_hil.contract.codec import COMMAND_MESSAGES, TRUTH_MESSAGES
 
 #: The control-cycle messages carry GenMsgCycleTime = this; they follow --rate.
 CONTROL_CYCLE_MS = 1
@@ -16,8 +16,10 @@ def frame_bits(dlc: int, worst_case: bool) -> int:
 
 
 def bus_load(db, rate_hz: float, bitrate: float) -> dict:
-    """Per-message and total load [%] of the DBC's cyclic messages. The command messages
-    are alternatives (a controller outputs torque or valve modes): only the first counts."""
+    """Per-message and total load [%] of the DBC's cyclic messages, and the share without
+    the bench's truth (what a vehicle bus would carry of the ECU's traffic). The command
+    messages are alternatives (a controller outputs torque or valve modes): only the first
+    counts."""
     rows = []
     for msg in sorted(db.messages, key=lambda m: m.frame_id):
         cycle = msg.cycle_time
@@ -32,12 +34,16 @@ def bus_load(db, rate_hz: float, bitrate: float) -> dict:
                 "frames_per_s": per_s,
                 "load_worst_pct": round(100.0 * per_s * frame_bits(msg.length, True) / bitrate, 2),
                 "load_nominal_pct": round(100.0 * per_s * frame_bits(msg.length, False) / bitrate, 2),
+                "bench_truth": msg.name in TRUTH_MESSAGES,
             }
         )
+    ecu = [r for r in rows if not r["bench_truth"]]
     return {
         "rate_hz": rate_hz,
         "bitrate": bitrate,
         "messages": rows,
         "total_worst_pct": round(sum(r["load_worst_pct"] for r in rows), 2),
         "total_nominal_pct": round(sum(r["load_nominal_pct"] for r in rows), 2),
+        "without_truth_worst_pct": round(sum(r["load_worst_pct"] for r in ecu), 2),
+        "without_truth_nominal_pct": round(sum(r["load_nominal_pct"] for r in ecu), 2),
     }

@@ -22,7 +22,7 @@ import can
 import cantools
 from fastcrc import crc8
 
-from abs_hil.contract.messages import BrakeCommand, Measurement
+from abs_hil.contract.messages import BrakeCommand, Measurement, Truth, VehicleEstimate
 from abs_hil.core.hydraulics import VALVE_MODES
 
 #: The bus contract shipped with abs-hil (override with --dbc or ABS_HIL_DBC).
@@ -39,6 +39,17 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     "WheelSpeedsRear": ("WheelSpeed_RL", "WheelSpeed_RR"),
     "VehicleReference": ("VehicleSpeed", "VehicleAccel", "PlantStep"),
     "WheelLoads": tuple(f"WheelLoad_{w}" for w in WHEEL_SUFFIX),
+    "InertialSensor": ("LongAccel", "LatAccel", "YawRate"),
+    "AbsVehicleEstimate": (
+        "EstimatedSpeed",
+        "EstimatedAccel",
+        "EstimationMode",
+        "WheelSensorFaults",
+        "InertialFault",
+        "AbsOff",
+        "SensorCounter",
+    ),
+    "AbsLoadEstimate": tuple(f"EstimatedLoad_{w}" for w in WHEEL_SUFFIX),
     "DriverBrakeDemand": ("DriverTorqueFront", "DriverTorqueRear", "BrakePedal"),
     "ControllerStatus": (
         "Algorithm",
@@ -57,7 +68,14 @@ E2E_SIGNALS = ("CRC", "Counter")
 OPTIONAL_SIGNALS: dict[str, dict[str, int]] = {"RunControl": {"CyclePeriod": 0}}
 
 #: The frames of one sensor cycle, in the order the plant sends them; the last completes it.
-SENSOR_MESSAGES = ("WheelLoads", "WheelSpeedsFront", "WheelSpeedsRear", "VehicleReference")
+SENSOR_MESSAGES = ("WheelLoads", "VehicleReference", "WheelSpeedsFront", "WheelSpeedsRear", "InertialSensor")
+#: Of those, the bench's truth (no ECU has it; a controller reads it only with --truth-inputs).
+TRUTH_MESSAGES = ("WheelLoads", "VehicleReference")
+#: The frame that completes a cycle; commands answer its counter.
+CYCLE_END = "InertialSensor"
+#: The controller's estimate frames, sent every this many control cycles.
+ESTIMATE_MESSAGES = ("AbsVehicleEstimate", "AbsLoadEstimate")
+ESTIMATE_EVERY_CYCLES = 10
 COMMAND_MESSAGES = ("BrakeTorqueCommand", "ValveModeCommand")
 
 #: Rejection causes, as counted and reported.
@@ -94,8 +112,10 @@ CONTROLLER_STATES = value_table("ControllerStatus", "ControllerState")
 OUTPUT_MODES = value_table("ControllerStatus", "OutputMode")
 PLANT_STATES = value_table("PlantStatus", "PlantState")
 PLANT_MODES = value_table("PlantStatus", "PlantMode")
+ESTIMATION_MODES = value_table("AbsVehicleEstimate", "EstimationMode")
 #: ControllerStatus.FaultFlags bits.
 FAULT_SENSOR_TIMEOUT, FAULT_CRC, FAULT_COUNTER, FAULT_DLC, FAULT_RANGE, FAULT_FOREIGN = (1, 2, 4, 8, 16, 32)
+FAULT_WHEEL_SENSOR, FAULT_INERTIAL_SENSOR = (64, 128)
 FAULT_BY_CAUSE = {
     CRC: FAULT_CRC,
     REPEATED: FAULT_COUNTER,
@@ -348,14 +368,19 @@ class Codec:
 
 
 def sensor_signals(
-    step: int, omega: tuple[float, ...], v_ref: float, a_ref: float, fz: tuple[float, ...]
+    step: int,
+    omega: tuple[float, ...],
+    accel: tuple[float, float],
+    yaw_rate: float,
+    truth: Truth,
 ) -> dict[str, dict[str, float]]:
-    """Signal values of one sensor cycle, per message."""
+    """Signal values of one sensor cycle, per message: the sensors' readings and the truth."""
     return {
-        "WheelLoads": {f"WheelLoad_{w}": f for w, f in zip(WHEEL_SUFFIX, fz, strict=True)},
+        "WheelLoads": {f"WheelLoad_{w}": f for w, f in zip(WHEEL_SUFFIX, truth.fz, strict=True)},
+        "VehicleReference": {"VehicleSpeed": truth.v_ref, "VehicleAccel": truth.a_ref, "PlantStep": step % 65536},
         "WheelSpeedsFront": {"WheelSpeed_FL": omega[0], "WheelSpeed_FR": omega[1]},
         "WheelSpeedsRear": {"WheelSpeed_RL": omega[2], "WheelSpeed_RR": omega[3]},
-        "VehicleReference": {"VehicleSpeed": v_ref, "VehicleAccel": a_ref, "PlantStep": step % 65536},
+        "InertialSensor": {"LongAccel": accel[0], "LatAccel": accel[1], "YawRate": yaw_rate},
     }
 
 
@@ -373,16 +398,34 @@ def sensor_frames(
     codec: Codec,
     step: int,
     omega: tuple[float, ...],
-    v_ref: float,
-    a_ref: float,
-    fz: tuple[float, ...],
+    accel: tuple[float, float],
+    yaw_rate: float,
+    truth: Truth,
     protect: bool = True,
 ) -> list[can.Message]:
-    """The four frames of one sensor cycle, VehicleReference last."""
-    values = sensor_signals(step, omega, v_ref, a_ref, fz)
+    """The frames of one sensor cycle, InertialSensor last."""
+    values = sensor_signals(step, omega, accel, yaw_rate, truth)
     return [
         codec.encode(name, clamp_to_signal(codec, name, values[name]), protect=protect, checked=False)
         for name in SENSOR_MESSAGES
+    ]
+
+
+def estimate_frames(codec: Codec, sensor_counter: int, estimate: VehicleEstimate) -> list[can.Message]:
+    """The controller's estimate frames for one cycle."""
+    vehicle = {
+        "EstimatedSpeed": estimate.v_ref,
+        "EstimatedAccel": estimate.a_ref,
+        "EstimationMode": estimate.mode,
+        "WheelSensorFaults": estimate.wheel_faults,
+        "InertialFault": int(estimate.inertial_fault),
+        "AbsOff": int(estimate.abs_off),
+        "SensorCounter": sensor_counter,
+    }
+    loads = {f"EstimatedLoad_{w}": round(f) for w, f in zip(WHEEL_SUFFIX, estimate.fz, strict=True)}
+    return [
+        codec.encode("AbsVehicleEstimate", clamp_to_signal(codec, "AbsVehicleEstimate", vehicle), checked=False),
+        codec.encode("AbsLoadEstimate", clamp_to_signal(codec, "AbsLoadEstimate", loads), checked=False),
     ]
 
 
@@ -430,27 +473,35 @@ def driver_torque_from(decoded: Decoded) -> tuple[float, float, float, float]:
 
 
 class SensorAssembler:
-    """Collects the four frames of one sensor cycle into a controller Measurement.
+    """Collects the frames of one sensor cycle into a controller Measurement.
 
-    The cycle is complete when VehicleReference arrives and the other three frames with the
-    same alive counter have arrived since the previous cycle. A frame that is missing (lost
-    or rejected) may be substituted by that message's last accepted value if it is at most
-    ``hold_cycles`` cycles old (counted in ``held``), as an ECU substitutes a last valid
-    value; otherwise the cycle is incomplete (counted) and no command follows.
+    The cycle is complete when InertialSensor arrives and the wheel-speed frames with the same
+    alive counter have arrived since the previous cycle; the truth frames (VehicleReference,
+    WheelLoads) are added where they came, and required only with ``need_truth`` (the
+    bench-only ``--truth-inputs``). A frame that is missing (lost or rejected) may be
+    substituted by that message's last accepted value if it is at most ``hold_cycles``
+    cycles old (counted in ``held``), as an ECU substitutes a last valid value; otherwise the
+    cycle is incomplete (counted) and no command follows. Time is the ECU's own: the cycles
+    since the run began, counted on InertialSensor's alive counter.
     """
 
-    def __init__(self, control_period_s: float, hold_cycles: int = 0) -> None:
+    def __init__(self, control_period_s: float, hold_cycles: int = 0, need_truth: bool = False) -> None:
         self.control_period_s = control_period_s
         self.hold_cycles = hold_cycles
+        self.need_truth = need_truth
         self.driver_torque: tuple[float, float, float, float] | None = None
         self._parts: dict[str, Decoded] = {}
         self._last: dict[str, Decoded] = {}
         self.incomplete = 0
         self.held = 0
+        self.plant_step: int | None = None  # the truth's PlantStep of the last complete cycle
+        self._cycle = -1  # cycles since the run began
+        self._last_counter: int | None = None
 
     def reset(self) -> None:
         self._parts.clear()
         self._last.clear()
+        self._cycle, self._last_counter = -1, None
 
     def _part(self, name: str, counter: int) -> Decoded | None:
         """This cycle's frame of ``name``, or its held last value, or None."""
@@ -469,32 +520,40 @@ class SensorAssembler:
             return None
         if d.name not in SENSOR_MESSAGES:
             return None
-        if d.name != "VehicleReference":
+        if d.name != CYCLE_END:
             self._parts[d.name] = self._last[d.name] = d
             return None
-        found = {name: self._part(name, d.counter) for name in SENSOR_MESSAGES if name != "VehicleReference"}
+        self._cycle += 1 if self._last_counter is None else (d.counter - self._last_counter) % 16
+        self._last_counter = d.counter
+        front, rear = self._part("WheelSpeedsFront", d.counter), self._part("WheelSpeedsRear", d.counter)
+        loads, reference = self._part("WheelLoads", d.counter), self._part("VehicleReference", d.counter)
         self._parts = {}
-        if any(p is None for p in found.values()) or self.driver_torque is None:
+        has_truth = loads is not None and reference is not None
+        if front is None or rear is None or self.driver_torque is None or (self.need_truth and not has_truth):
             self.incomplete += 1
             return None
-        parts: dict[str, Decoded] = found  # type: ignore[assignment]
-        self.held += sum(p.counter != d.counter for p in parts.values())
+        used = (front, rear, loads, reference) if (self.need_truth and has_truth) else (front, rear)
+        self.held += sum(p.counter != d.counter for p in used if p is not None)
+        truth = None
+        if has_truth:
+            r = reference.signals  # type: ignore[union-attr]
+            fz = tuple(float(loads.signals[f"WheelLoad_{w}"]) for w in WHEEL_SUFFIX)  # type: ignore[union-attr]
+            truth = Truth(r["VehicleSpeed"], r["VehicleAccel"], fz)  # type: ignore[arg-type]
+            self.plant_step = int(r["PlantStep"])
         s = d.signals
         omega = (
-            parts["WheelSpeedsFront"].signals["WheelSpeed_FL"],
-            parts["WheelSpeedsFront"].signals["WheelSpeed_FR"],
-            parts["WheelSpeedsRear"].signals["WheelSpeed_RL"],
-            parts["WheelSpeedsRear"].signals["WheelSpeed_RR"],
+            front.signals["WheelSpeed_FL"],
+            front.signals["WheelSpeed_FR"],
+            rear.signals["WheelSpeed_RL"],
+            rear.signals["WheelSpeed_RR"],
         )
-        fz = tuple(float(parts["WheelLoads"].signals[f"WheelLoad_{w}"]) for w in WHEEL_SUFFIX)  # an integer signal
-        step = int(s["PlantStep"])
         m = Measurement(
-            step * self.control_period_s,
+            self._cycle * self.control_period_s,
             omega,
-            s["VehicleSpeed"],
-            s["VehicleAccel"],
-            fz,  # type: ignore[arg-type]
+            (s["LongAccel"], s["LatAccel"]),
+            s["YawRate"],
             self.driver_torque,
+            truth,
         )
         return m, d.counter, d.timestamp
 
@@ -509,16 +568,17 @@ class Quantiser:
         self._step = 0
 
     def measurement(self, m: Measurement) -> Measurement:
+        assert m.truth is not None, "the plant always sends its truth"
         assembler = SensorAssembler(self.control_period_s)
         assembler.feed(self.codec.decode(driver_demand_frame(self.codec, m.driver_torque)))
         step = round(m.t / self.control_period_s)
         out = None
-        for frame in sensor_frames(self.codec, step, m.omega, m.v_ref, m.a_ref, m.fz, protect=False):
+        for frame in sensor_frames(self.codec, step, m.omega, m.accel, m.yaw_rate, m.truth, protect=False):
             decoded = self.codec.decode(frame, verify=False)
             assert decoded is not None, "a frame the codec itself encoded failed its own checks"
             out = assembler.feed(decoded)
         assert out is not None
-        return Measurement(m.t, *out[0][1:])
+        return Measurement(step * self.control_period_s, *out[0][1:])  # the ECU's own clock, as on the bus
 
     def command(self, command: BrakeCommand) -> BrakeCommand:
         decoded = self.codec.decode(torque_command_frame(self.codec, 0, command, protect=False), verify=False)

@@ -1,9 +1,16 @@
 """The controller interface shared by the offline loop and the CAN service.
 
-A controller sees what a test-rig ECU gets (the paper's assumptions): the four wheel
-speeds, the reference vehicle speed and acceleration (ground truth), the wheel loads and
-the driver's brake demand. It returns one brake torque per wheel. It never sees the road
-mu or the plant's internal state.
+A controller sees what an ABS ECU has: the four wheel-speed sensors, the inertial sensor,
+the driver's brake demand and its own nominal vehicle data. Each cycle its estimator
+(estimation.py) turns them into the vehicle speed and acceleration and the wheel loads the
+control laws need, and monitors the sensors; the law returns one brake torque per wheel.
+It never sees the road mu or the plant's state; only the bench-only ``truth_inputs``
+hands it the plant's true speed, acceleration and loads instead of its estimates.
+
+Sensor faults, as production ABS reacts to them: one wheel sensor lost, ABS goes on with
+the other three and the lost wheel, released for a moment (it may have locked before the
+fault was found), takes its axle partner's command (select-low on that axle); more than one
+lost, ABS is off and the driver's demand brakes (base braking).
 """
 
 from __future__ import annotations
@@ -12,7 +19,9 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from abs_hil.contract.messages import BrakeCommand, Measurement
+from abs_hil.contract.messages import BrakeCommand, Measurement, Truth, VehicleEstimate
+from abs_hil.controllers.estimation import NominalVehicle, VehicleEstimator
+from abs_hil.core import hydraulics as hy
 from abs_hil.core.actuators import ActuatorParams
 
 
@@ -40,6 +49,9 @@ class ControllerConfig:
     valve_boundary_layer: float = 0.2  # valve output: the SMC's boundary layer [slip] (see smc_brake_torque)
     # rule-based: its YAML (default: the shipped rule_based.yaml)
     rule_params: str | None = field(default=None, metadata={"flag": "--rule-params"})
+    nominal: NominalVehicle = field(default_factory=NominalVehicle)  # the ECU's own vehicle data
+    # bench only: the plant's true speed, acceleration and loads instead of the estimates
+    truth_inputs: bool = field(default=False, metadata={"flag": "--truth-inputs"})
 
     @property
     def tire_model_scale(self) -> float:
@@ -55,22 +67,47 @@ class Controller(ABC):
 
     def __init__(self, config: ControllerConfig) -> None:
         self.config = config
+        self.estimator = VehicleEstimator(config)
         self.reset()
 
-    def reset(self) -> None:  # noqa: B027 - stateless controllers need no reset
+    def reset(self) -> None:
         """Forget all state (a new stop begins)."""
+        self.estimator.reset()
+        self.estimate: VehicleEstimate | None = None
+        self._applied: tuple[float, ...] = (0.0,) * 4
+        self.restart()
+
+    def restart(self) -> None:  # noqa: B027 - stateless laws need no reset
+        """Forget the law's own state."""
+
+    def step(self, m: Measurement) -> BrakeCommand:
+        """This cycle's brake command from this cycle's measurement: estimate, then control,
+        then the reaction to lost sensors."""
+        estimate = self.estimate = self.estimator.update(m, self._applied)
+        if estimate.abs_off:
+            command = BrakeCommand(m.driver_torque, (hy.APPLY,) * 4)  # base braking: valves at rest
+        else:
+            command = self.control(m, estimate, self.estimator.caps)
+        self._applied = command.brake_torque
+        return command
 
     @abstractmethod
-    def step(self, m: Measurement) -> BrakeCommand:
-        """Compute this cycle's brake command from this cycle's measurement."""
+    def control(self, m: Measurement, estimate: VehicleEstimate, caps: tuple[float, ...]) -> BrakeCommand:
+        """The law: this cycle's command from the measurement and the estimate; ``caps`` limits
+        each wheel's torque (0 on a wheel the estimator probes or has just lost the sensor
+        of), and a wheel whose sensor is lost takes its axle partner's command."""
 
     def warm_up(self) -> None:
         """One step on a typical measurement, then ``reset``: compiled code loads now rather
         than in the first real cycle."""
         omega = 20.0 / self.config.r_eff_m
-        self.step(Measurement(0.0, (omega,) * 4, 20.0, -5.0, (3000.0,) * 4, (1000.0,) * 4))
+        truth = Truth(20.0, -5.0, (3000.0,) * 4)
+        m = Measurement(0.0, (omega,) * 4, (-5.0, 0.0), 0.0, (1000.0,) * 4, truth)
+        self.step(m)
+        self.step(m._replace(t=self.config.control_period_s))
         self.reset()
 
-    def applied(self, brake_torque: tuple[float, ...]) -> None:  # noqa: B027 - only observers use it
+    def applied(self, brake_torque: tuple[float, ...]) -> None:
         """The torque the actuator is estimated to deliver for the last command (a valve
-        output's pressure estimate), for controllers whose observer needs the true input."""
+        output's pressure estimate): what the observer and the sensor monitoring must see."""
+        self._applied = tuple(brake_torque)

@@ -19,8 +19,10 @@ from typing import NamedTuple
 import numpy as np
 import yaml
 
+from abs_hil.contract.messages import VehicleEstimate
 from abs_hil.controllers.axles import front_allowance_nm
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
+from abs_hil.controllers.smc import blind_wheel_torque
 from abs_hil.controllers.valves import PressureEstimate
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.compiled import compiled
@@ -78,6 +80,7 @@ class RuleSlots(NamedTuple):
     yaw_limit: int = 1  # the axle coordination: yaw moment limitation (1 on, 0 off)
     select_low: int = 1  # select-low on the rear axle (1 on, 0 off)
     deadband: int = 1  # the valve deadband [bar]
+    gain: int = 4  # the brake gain per wheel [N m/bar]
 
 
 class RuleMemory(NamedTuple):
@@ -112,6 +115,7 @@ def rule_vector(p: RuleParams, config: ControllerConfig) -> np.ndarray:
         yaw_limit=float(c.yaw_moment_limit),
         select_low=float(c.select_low_rear),
         deadband=c.valve_deadband_bar,
+        gain=(c.hydraulics.brake_gain_front_nm_per_bar,) * 2 + (c.hydraulics.brake_gain_rear_nm_per_bar,) * 2,
     )
 
 
@@ -158,10 +162,16 @@ def rule_modes(
     pressure: np.ndarray,
     allowance_bar: float,
     rules: np.ndarray,
+    caps: tuple[float, float, float, float],
+    lost: int,
+    fz: tuple[float, float, float, float],
 ) -> tuple[int, int, int, int]:
     """One period of the logic: the valve mode of each wheel from its slip and filtered
     acceleration; with pressure memory, a dump remembers where it began, and re-apply near
-    that pressure goes in steps; then the axles are coordinated. Updates ``memory``."""
+    that pressure goes in steps; a wheel whose sensor is lost (bit i of ``lost``) takes its
+    axle partner's mode but builds no more pressure than a blind wheel may take; then the
+    axles are coordinated, and a wheel capped at 0 (the estimator's probe) dumps. Updates
+    ``memory``."""
     dt, r_eff = rules[RULES.period], rules[RULES.r_eff]
     omega_v = v_ref / r_eff
     modes = np.empty(4, dtype=np.int64)
@@ -185,8 +195,16 @@ def rule_modes(
             mode = hy.APPLY if into < rules[RULES.reapply_apply] - 1e-12 else hy.HOLD
             row[MEMORY.pulse_t] += dt
         modes[i] = mode
+    for i in range(4):
+        if lost >> i & 1:  # its partner's mode (FL-FR, RL-RR: pairs 0-1, 2-3), but no more than
+            modes[i] = modes[i ^ 1]  # a blind wheel may take
+            limit = blind_wheel_torque(a_ref, fz[i], r_eff) / rules[RULES.gain + i]  # [bar]
+            if modes[i] == hy.APPLY and pressure[i] >= limit:
+                modes[i] = hy.DUMP if pressure[i] > limit + rules[RULES.deadband] else hy.HOLD
     coordinate_axle_modes(modes, pressure, allowance_bar, rules)
     for i in range(4):
+        if caps[i] <= 0.0:
+            modes[i] = hy.DUMP
         memory[i, MEMORY.mode] = modes[i]
     return modes[0], modes[1], modes[2], modes[3]
 
@@ -198,19 +216,29 @@ class RuleBased(Controller):
 
     name = "rule-based"
 
-    def reset(self) -> None:
+    def restart(self) -> None:
         c = self.config
         self.params = load_rule_params(c.rule_params)
         self._rules = rule_vector(self.params, c)
-        self.estimate = PressureEstimate(c)
+        self.pressure = PressureEstimate(c)
         self._memory = np.zeros((4, size(RuleMemory)))
         self._memory[:, MEMORY.omega_prev] = self._memory[:, MEMORY.lock_bar] = math.nan
         self._memory[:, MEMORY.mode] = hy.APPLY
 
-    def step(self, m: Measurement) -> BrakeCommand:
-        c = self.config
-        allowance_bar = front_allowance_nm(m.t, c) / self.estimate.gain[0]
-        pressure = self.estimate.pressure
-        modes = rule_modes(self._memory, m.omega, m.v_ref, m.a_ref, pressure, allowance_bar, self._rules)
-        self.estimate.advance(modes, m.driver_torque, c.control_period_s)
-        return BrakeCommand(self.estimate.torque, modes)  # type: ignore[arg-type]
+    def control(self, m: Measurement, estimate: VehicleEstimate, caps: tuple[float, ...]) -> BrakeCommand:
+        c, e = self.config, estimate
+        allowance_bar = front_allowance_nm(m.t, c) / self.pressure.gain[0]
+        modes = rule_modes(
+            self._memory,
+            e.omega,
+            e.v_ref,
+            e.a_ref,
+            self.pressure.pressure,
+            allowance_bar,
+            self._rules,
+            caps,
+            e.wheel_faults,
+            e.fz,
+        )
+        self.pressure.advance(modes, m.driver_torque, c.control_period_s)
+        return BrakeCommand(self.pressure.torque, modes)  # type: ignore[arg-type]

@@ -9,6 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from abs_hil.contract.messages import VehicleEstimate
 from abs_hil.controllers.axles import coordinate_axle_torques, front_allowance_nm
 from abs_hil.controllers.base import BrakeCommand, Controller, Measurement
 from abs_hil.core.compiled import compiled
@@ -95,6 +96,18 @@ class SmcParams(NamedTuple):
 
 
 MEMORY, PARAMS = offsets(SmcMemory), offsets(SmcParams)
+#: A wheel whose sensor is lost is braked with at most this share of the torque the road
+#: under the car takes at its deceleration.
+BLIND_SHARE = 0.7
+
+
+@compiled
+def blind_wheel_torque(a_ref: float, fz: float, r_eff: float) -> float:
+    """The most a wheel without a sensor may be braked [N m]: ``BLIND_SHARE`` of what the road
+    takes from it at the car's deceleration (mu = |a| / g, times its load and radius). Without
+    feedback of its own it must stay well on the stable side of the tyre's peak, where a
+    torque above the road's would lock it."""
+    return BLIND_SHARE * abs(a_ref) / 9.81 * fz * r_eff
 
 
 @compiled
@@ -108,11 +121,15 @@ def smc_wheels(
     a_ref: float,
     allowance_nm: float,
     params: np.ndarray,
+    caps: tuple[float, float, float, float],
+    lost: int,
 ) -> tuple[float, float, float, float]:
     """One control period of SMC (with the NDOB unless the pole is negative) for the four
-    wheels: their brake torques in [0, min(driver, T_max)] [N m], the axles coordinated
-    (front difference within ``allowance_nm``); ``memory`` (4 x 4, the columns above) is
-    updated."""
+    wheels: their brake torques in [0, min(driver, T_max)] [N m]; a wheel whose sensor is
+    lost (bit i of ``lost``) takes its axle partner's, but no more than ``blind_wheel_torque``,
+    before the axles are coordinated
+    (front difference within ``allowance_nm``); then each within its cap (the estimator's
+    probe). ``memory`` (4 x 4, the columns above) is updated."""
     j, r_eff, ts = params[PARAMS.wheel_inertia], params[PARAMS.r_eff], params[PARAMS.period]
     tire_scale, boundary_layer = params[PARAMS.tire_scale], params[PARAMS.boundary_layer]
     observer_pole, t_max = params[PARAMS.observer_pole], params[PARAMS.max_torque]
@@ -145,10 +162,14 @@ def smc_wheels(
         memory[i, MEMORY.slip_prev] = slip
         memory[i, MEMORY.torque_prev] = torque
         out[i] = torque
+    for i in range(4):
+        if lost >> i & 1:
+            out[i] = min(out[i ^ 1], blind_wheel_torque(a_ref, fz[i], r_eff))
     if params[PARAMS.yaw_limit] or params[PARAMS.select_low]:
         coordinate_axle_torques(out, allowance_nm, params[PARAMS.yaw_limit] != 0.0, params[PARAMS.select_low] != 0.0)
-        for i in range(4):
-            memory[i, MEMORY.torque_prev] = out[i]
+    for i in range(4):
+        out[i] = min(out[i], caps[i])
+        memory[i, MEMORY.torque_prev] = out[i]
     return out[0], out[1], out[2], out[3]
 
 
@@ -159,7 +180,7 @@ class SlidingMode(Controller):
     uses_gains = True
     uses_observer = False
 
-    def reset(self) -> None:
+    def restart(self) -> None:
         c = self.config
         pole = math.exp(-2.0 * math.pi * c.observer_bandwidth_hz * c.control_period_s)
         self._params = pack(
@@ -180,6 +201,7 @@ class SlidingMode(Controller):
         self._memory[:, MEMORY.torque_prev] = 0.0
 
     def applied(self, brake_torque: tuple[float, ...]) -> None:
+        super().applied(brake_torque)
         self._memory[:, MEMORY.torque_prev] = brake_torque
 
     @property
@@ -187,10 +209,21 @@ class SlidingMode(Controller):
         """The observer's current disturbance estimates [1/s] (zero without the observer)."""
         return tuple(self._memory[:, MEMORY.d_hat].tolist())
 
-    def step(self, m: Measurement) -> BrakeCommand:
+    def control(self, m: Measurement, estimate: VehicleEstimate, caps: tuple[float, ...]) -> BrakeCommand:
+        e = estimate
         allowance_nm = front_allowance_nm(m.t, self.config)
         torque = smc_wheels(
-            self._memory, m.omega, m.fz, m.driver_torque, self._gains, m.v_ref, m.a_ref, allowance_nm, self._params
+            self._memory,
+            e.omega,
+            e.fz,
+            m.driver_torque,
+            self._gains,
+            e.v_ref,
+            e.a_ref,
+            allowance_nm,
+            self._params,
+            caps,
+            e.wheel_faults,
         )
         return BrakeCommand(torque)
 

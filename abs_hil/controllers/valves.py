@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from abs_hil.contract.messages import VehicleEstimate
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.actuators import HydraulicActuator
@@ -102,20 +103,21 @@ def valve_output_modes(
 
 
 class ValveOutput(Controller):
-    """Any torque controller, commanding valves: ``make_controller(name, cfg, output="valve")``."""
+    """Any torque controller, commanding valves: ``make_controller(name, cfg, output="valve")``.
+    The estimate is its own; the law (and its reaction to lost sensors) the inner one's."""
 
     def __init__(self, inner: Controller, config: ControllerConfig) -> None:
         self.inner = inner
         self.name = inner.name
         super().__init__(config)
 
-    def reset(self) -> None:
+    def restart(self) -> None:
         c = self.config
         self.inner.reset()
-        self.estimate = PressureEstimate(c)
+        self.pressure = PressureEstimate(c)
         self._params = pack(
             ValveSlots,
-            gain=self.estimate.gain,
+            gain=self.pressure.gain,
             deadband=c.valve_deadband_bar,
             min_mode=c.valve_min_mode_s,
             period=c.control_period_s,
@@ -123,11 +125,10 @@ class ValveOutput(Controller):
         self._memory = np.zeros((size(ValveMemory), 4))
         self._memory[MEMORY.mode] = hy.APPLY
 
-    def step(self, m: Measurement) -> BrakeCommand:
-        c = self.config
-        demand = self.inner.step(m).brake_torque
-        modes = valve_output_modes(demand, self.estimate.pressure, self._memory, self._params)
-        self.estimate.advance(modes, m.driver_torque, c.control_period_s)
-        torque = self.estimate.torque
+    def control(self, m: Measurement, estimate: VehicleEstimate, caps: tuple[float, ...]) -> BrakeCommand:
+        demand = self.inner.control(m, estimate, caps).brake_torque
+        modes = valve_output_modes(demand, self.pressure.pressure, self._memory, self._params)
+        self.pressure.advance(modes, m.driver_torque, self.config.control_period_s)
+        torque = self.pressure.torque
         self.inner.applied(torque)  # its observer must see what the valves deliver
         return BrakeCommand(torque, modes)

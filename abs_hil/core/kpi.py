@@ -119,3 +119,49 @@ def compute_kpis(
         heading_deviation_deg=float(np.degrees(np.abs(psi[: k + 1]).max())) if psi is not None else 0.0,
         max_yaw_rate_dps=float(np.degrees(np.abs(yaw_rate[: k + 1]).max())) if yaw_rate is not None else 0.0,
     )
+
+
+#: Estimation errors are judged above this speed (10 km/h): below it, ABS hands over.
+ESTIMATION_MIN_SPEED_MPS = 10.0 / 3.6
+
+
+def _error_stats(error: np.ndarray, truth: np.ndarray) -> dict:
+    """p50, p99 and max of |error|, absolute and relative to the truth."""
+    if error.size == 0:
+        return {"samples": 0}
+    absolute, relative = np.abs(error), np.abs(error) / np.maximum(np.abs(truth), 1e-9)
+    pct = (50.0, 99.0)
+    a50, a99 = np.percentile(absolute, pct)
+    r50, r99 = np.percentile(relative, pct)
+    return {
+        "samples": int(error.size),
+        "abs_p50": round(float(a50), 4),
+        "abs_p99": round(float(a99), 4),
+        "abs_max": round(float(absolute.max()), 4),
+        "rel_p50": round(float(r50), 5),
+        "rel_p99": round(float(r99), 5),
+        "rel_max": round(float(relative.max()), 5),
+    }
+
+
+def abs_activity(t: np.ndarray, command: np.ndarray, driver: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """The samples judged for estimation: from the first cycle the controller commanded less
+    than the driver asked on any wheel (ABS active; for a controller that never does, the
+    whole stop) while above 10 km/h."""
+    reduced = np.flatnonzero((command < driver - 1.0).any(axis=1))
+    start = float(t[reduced[0]]) if reduced.size else float(t[0])
+    return (t >= start) & (speed > ESTIMATION_MIN_SPEED_MPS)
+
+
+def estimation_errors(
+    window: np.ndarray, v_true: np.ndarray, v_est: np.ndarray, fz_true: np.ndarray, fz_est: np.ndarray
+) -> dict:
+    """The estimate's errors in the window: vehicle speed [m/s] and wheel load [N] (all four
+    wheels' samples pooled), p50/p99/max absolute and relative. Samples without an estimate
+    (NaN: a bus that carries it every 10th cycle) are left out."""
+    speed = window & np.isfinite(v_est)
+    loads = window[:, None] & np.isfinite(fz_est)
+    return {
+        "speed": _error_stats(v_est[speed] - v_true[speed], v_true[speed]),
+        "wheel_load": _error_stats(fz_est[loads] - fz_true[loads], fz_true[loads]),
+    }

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import can
 
 from abs_hil.contract import codec as c
+from abs_hil.contract.messages import VehicleEstimate
 from abs_hil.controllers import Controller, ControllerConfig, gains_for, make_controller
 from abs_hil.nodes.realtime import no_gc_pauses
 from abs_hil.nodes.stats import Histogram
@@ -65,7 +66,7 @@ class ControllerService:
         self.codec = codec or c.Codec(cfg.dbc)
         self.control_period_s = cfg.controller.control_period_s  # until a RunControl states the plant's
         self.controller: Controller = make_controller(cfg.algo, cfg.controller, cfg.output)
-        self.assembler = c.SensorAssembler(self.control_period_s, cfg.hold_cycles)
+        self.assembler = c.SensorAssembler(self.control_period_s, cfg.hold_cycles, cfg.controller.truth_inputs)
         self.state = "passive"
         self.run_id = 0
         self.cycles = 0
@@ -205,6 +206,18 @@ class ControllerService:
         self.commands_sent += 1
         if rx_timestamp:
             self.latency.add(time.time() - rx_timestamp)
+        if self.cycles % c.ESTIMATE_EVERY_CYCLES == 1 and self.controller.estimate is not None:
+            self._send_estimate(sensor_counter, self.controller.estimate)
+
+    def _send_estimate(self, sensor_counter: int, estimate: VehicleEstimate) -> None:
+        """The controller's estimate and its sensor verdicts, for the bench (after the command:
+        it costs the loop nothing)."""
+        for frame in c.estimate_frames(self.codec, sensor_counter, estimate):
+            try:
+                self.bus.send(frame)
+                self.frames_sent += 1
+            except can.CanError:
+                self.send_errors += 1
 
     @property
     def watchdog_s(self) -> float:
@@ -240,7 +253,7 @@ class ControllerService:
         self.control_period_s = period_s
         config = dataclasses.replace(self.cfg.controller, control_period_s=period_s)
         self.controller = make_controller(self.cfg.algo, config, self.cfg.output)
-        self.assembler = c.SensorAssembler(period_s, self.cfg.hold_cycles)
+        self.assembler = c.SensorAssembler(period_s, self.cfg.hold_cycles, self.cfg.controller.truth_inputs)
 
     def _go_passive(self, silence_s: float) -> None:
         self.detection_delays.add(silence_s)
@@ -254,12 +267,19 @@ class ControllerService:
         flags = self._flags_since_status
         if self._timed_out and self.in_run:
             flags |= c.FAULT_SENSOR_TIMEOUT
+        estimate = self.controller.estimate
+        if estimate is not None and estimate.wheel_faults:
+            flags |= c.FAULT_WHEEL_SENSOR
+        if estimate is not None and estimate.inertial_fault:
+            flags |= c.FAULT_INERTIAL_SENSOR
         self._flags_since_status = 0
         frame = self.codec.encode(
             "ControllerStatus",
             {
                 "Algorithm": c.ALGORITHMS.get(self.cfg.algo, 0),
-                "ControllerState": c.CONTROLLER_STATES[self.state],
+                "ControllerState": c.CONTROLLER_STATES[
+                    "fault" if self.state == "active" and estimate is not None and estimate.abs_off else self.state
+                ],
                 "OutputMode": c.OUTPUT_MODES[self.cfg.output],
                 "WarningLamp": 1 if flags else 0,
                 "FaultFlags": flags,
@@ -281,6 +301,8 @@ class ControllerService:
             "algo": self.cfg.algo,
             "output": self.cfg.output,
             "gains": gains_for(self.cfg.algo, list(self.cfg.controller.gains)),
+            "inputs": "truth inputs" if self.cfg.controller.truth_inputs else "estimated",
+            "sensor_monitoring": self.controller.estimator.diagnostics(),
             "control_period_s": self.control_period_s,
             "cycles": self.cycles,
             "commands_sent": self.commands_sent,

@@ -1,12 +1,14 @@
 """The offline closed loop: plant and controller in one process, no bus, deterministic.
 
-Each control period: read the plant, run the controller, hand the command to the
-actuator, integrate the plant for one period at its finer step. One row per period is
-recorded: the state at the period's start with the torque applied just before it.
+Each control period: read the plant's sensors, run the controller (its estimator, then its
+law), hand the command to the actuator, integrate the plant for one period at its finer
+step. One row per period is recorded: the state at the period's start with the torque
+applied just before it, and the controller's estimate of it.
 """
 
 from __future__ import annotations
 
+import math
 import operator
 import time
 from array import array
@@ -15,14 +17,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from abs_hil.contract.codec import Quantiser
+from abs_hil.contract.messages import Truth, VehicleEstimate
 from abs_hil.controllers import VALVE_NATIVE, BrakeCommand, ControllerConfig, Measurement, gains_for, make_controller
-from abs_hil.core.kpi import Kpis, compute_kpis
+from abs_hil.core.kpi import Kpis, abs_activity, compute_kpis, estimation_errors
 from plant_emulator.bounds import bd_min
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
 from plant_emulator.scenario import Scenario
+from plant_emulator.sensors import SensorReadings
 
 WHEEL_SERIES = ("omega", "slip", "slip_ref", "brake_torque", "command", "fz", "mu")
 SCALAR_SERIES = ("t", "x", "vx", "speed", "ax", "yaw_rate", "psi")
+#: The controller's estimate, recorded beside the truth (NaN where none was seen).
+ESTIMATE_SERIES = ("v_est", "fz_est")
+#: What a summary calls the controller's inputs.
+INPUTS = ("estimated", "truth inputs")
 OUTPUT_WHEEL_SERIES = tuple(name for name in WHEEL_SERIES if name != "command")  # the plant's, per wheel
 _scalars_of = operator.attrgetter(*SCALAR_SERIES)
 _wheels_of = operator.attrgetter(*OUTPUT_WHEEL_SERIES)
@@ -42,6 +50,7 @@ class RunConfig:
     output: str | None = None  # "torque" or "valve"; None: valve for the hydraulic actuator
     select_low_rear: bool = False
     rule_params: str | None = None  # the rule-based controller's YAML
+    truth_inputs: bool = False  # bench only: the controller gets the plant's truth, not its estimates
 
     @property
     def resolved_output(self) -> str:
@@ -89,8 +98,19 @@ class RunResult:
             "plant_step_s": self.config.plant_step_s,
             "tire_model_error": self.config.tire_model_error,
             "quantised": self.config.quantise,
+            "inputs": INPUTS[self.config.truth_inputs],
+            "estimation": self.estimation_errors(),
             **self.extra,
         }
+
+    def estimation_errors(self) -> dict | None:
+        """The controller's estimation errors during ABS activity above 10 km/h (None with truth
+        inputs, where it estimates nothing)."""
+        if self.config.truth_inputs:
+            return None
+        s = self.series
+        window = abs_activity(s["t"], s["command"], np.asarray(self.scenario.driver_torque_nm), s["vx"])
+        return estimation_errors(window, s["vx"], s["v_est"], s["fz"], s["fz_est"])
 
 
 def default_gains(scenario: Scenario, controller: str) -> tuple[float, float]:
@@ -98,25 +118,29 @@ def default_gains(scenario: Scenario, controller: str) -> tuple[float, float]:
     return scenario.gains.get(controller, scenario.gains.get("smc-ndob", ControllerConfig().gains))
 
 
-def measurement(out: PlantOutputs) -> Measurement:
-    """What the controller gets from the plant (the paper's measurement assumptions)."""
-    return Measurement(out.t, out.omega, out.vx, out.ax, out.fz, out.driver_torque)
+def measurement(out: PlantOutputs, sensors: SensorReadings) -> Measurement:
+    """What the controller gets: the sensors' readings, the driver's demand, and the truth
+    the bench carries beside them."""
+    truth = Truth(out.vx, out.ax, out.fz)
+    return Measurement(out.t, sensors.omega, sensors.accel, sensors.yaw_rate, out.driver_torque, truth)
 
 
 def controller_config(scenario: Scenario, cfg: RunConfig, gains: tuple[float, float]) -> ControllerConfig:
-    """The controller's nominal knowledge of the vehicle plus its tuning."""
-    v = scenario.vehicle
+    """The controller's tuning; its vehicle data are its own nominal ones (ControllerConfig's),
+    not the plant's."""
     return ControllerConfig(
         gains=gains,
         control_period_s=cfg.control_period_s,
-        wheel_inertia_kgm2=v.wheel_inertia_kgm2,
-        r_eff_m=v.r_eff_m,
         max_torque_nm=scenario.actuator.max_torque_nm,
         tire_model_error=cfg.tire_model_error,
         select_low_rear=cfg.select_low_rear,
         hydraulics=scenario.actuator,  # the ECU is calibrated for this car's modulator
         rule_params=cfg.rule_params,
+        truth_inputs=cfg.truth_inputs,
     )
+
+
+NO_ESTIMATE = (math.nan,) * 5
 
 
 class Recorder:
@@ -128,14 +152,24 @@ class Recorder:
         self._scalar_rows = array("d")  # SCALAR_SERIES, row after row
         self._wheel_rows = array("d")  # OUTPUT_WHEEL_SERIES, four values each, row after row
         self._commands = array("d")
+        self._estimates = array("d")  # v_est, fz_est x 4
         self.rows = 0
 
-    def add(self, out: PlantOutputs, command: tuple[float, ...]) -> None:
+    def add(self, out: PlantOutputs, command: tuple[float, ...], estimate: VehicleEstimate | None = None) -> None:
         self._scalar_rows.extend(_scalars_of(out))
         omega, slip, slip_ref, brake_torque, fz, mu = _wheels_of(out)
         self._wheel_rows.extend(omega + slip + slip_ref + brake_torque + fz + mu)  # one extend: each costs ~0.5 us
         self._commands.extend(command)
+        self._estimates.extend(NO_ESTIMATE if estimate is None else (estimate.v_ref, *estimate.fz))
         self.rows += 1
+
+    def set_estimate(self, row: int, v_ref: float | None = None, fz: tuple[float, ...] | None = None) -> None:
+        """Record the controller's estimate of an earlier row (it comes over the bus later)."""
+        at = row * len(NO_ESTIMATE)
+        if v_ref is not None:
+            self._estimates[at] = v_ref
+        if fz is not None:
+            self._estimates[at + 1 : at + 5] = array("d", fz)
 
     def series(self) -> dict[str, np.ndarray]:
         scalars = np.array(self._scalar_rows, dtype=float).reshape(self.rows, len(SCALAR_SERIES))
@@ -143,7 +177,12 @@ class Recorder:
         series = {name: np.ascontiguousarray(scalars[:, k]) for k, name in enumerate(SCALAR_SERIES)}
         series |= {name: np.ascontiguousarray(wheels[:, k]) for k, name in enumerate(OUTPUT_WHEEL_SERIES)}
         series["command"] = np.array(self._commands, dtype=float).reshape(self.rows, 4)
-        return {name: series[name] for name in (*SCALAR_SERIES, *WHEEL_SERIES)}
+        estimates = np.array(self._estimates, dtype=float).reshape(self.rows, 5)
+        series["v_est"], series["fz_est"] = (
+            np.ascontiguousarray(estimates[:, 0]),
+            np.ascontiguousarray(estimates[:, 1:]),
+        )
+        return {name: series[name] for name in (*SCALAR_SERIES, *WHEEL_SERIES, *ESTIMATE_SERIES)}
 
 
 def result_from(
@@ -200,17 +239,18 @@ def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
     start = time.perf_counter()
     for _ in range(n_max + 1):
         out = plant.outputs()
-        m = measurement(out)
+        m = measurement(out, plant.read_sensors(out, cfg.control_period_s))
         if quantiser:
             m = quantiser.measurement(m)
         command = controller.step(m)
         if quantiser:
             command = quantiser.command(command)
-        recorder.add(out, command.brake_torque)
+        recorder.add(out, command.brake_torque, controller.estimate)
         if plant.stopped:
             break
         apply_and_advance(plant, command, cfg.control_period_s)
     wall_s = time.perf_counter() - start
     result = result_from(scenario, cfg, gains_for(cfg.controller, gains), recorder.series(), wall_s)
     result.extra["valve_switches_per_s"] = valve_switch_rate(plant, result.kpis.stop_time_s)
+    result.extra["sensor_monitoring"] = controller.estimator.diagnostics()
     return result

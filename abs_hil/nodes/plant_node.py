@@ -33,14 +33,14 @@ from dataclasses import dataclass, field
 import can
 
 from abs_hil.contract import codec as c
-from abs_hil.contract.messages import BrakeCommand
+from abs_hil.contract.messages import TRUTH_INPUTS, BrakeCommand, Truth
 from abs_hil.nodes.loop import Recorder, RunConfig, RunResult, apply_and_advance, result_from, valve_switch_rate
 from abs_hil.nodes.realtime import host_cpu_ticks, host_steal_pct, no_gc_pauses
 from abs_hil.nodes.stats import Histogram
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
 from plant_emulator.scenario import Scenario
 
-LISTEN = ("RunControl", "BrakeTorqueCommand", "ValveModeCommand", "ControllerStatus")
+LISTEN = ("RunControl", "BrakeTorqueCommand", "ValveModeCommand", "ControllerStatus", *c.ESTIMATE_MESSAGES)
 #: A step this much past its deadline counts as late.
 LATE_S = 0.0002
 #: Fallback episodes listed one by one in the summary (the rest are only counted).
@@ -131,7 +131,13 @@ class PlantNode:
         self.stale_commands = 0  # valid commands not applied: for another cycle (lockstep), too old (realtime)
         self.late_commands = 0  # of those, realtime ones for the right cycle that came after the deadline
         self._published_at = 0.0
-        self._counter = 0  # the VehicleReference counter of the cycle last published
+        self._counter = 0  # the InertialSensor counter of the cycle last published
+        self._rows_by_counter: dict[int, int] = {}  # the recorder's row of each recent cycle, by counter
+        self._estimate_row: int | None = None  # the row the last AbsVehicleEstimate was for
+        self.estimates_received = 0
+        self.controller_inputs: int | None = None  # EstimationMode, as the controller reports it
+        self.controller_wheel_faults = 0  # WheelSensorFaults, as last reported
+        self.controller_inertial_fault = False
         self.controller_seen = False
         self.controller_algo: int | None = None
         self._command: tuple[float, ...] = scenario.driver_torque_nm
@@ -181,11 +187,31 @@ class PlantNode:
             self._send(c.driver_demand_frame(self.codec, self.scenario.driver_torque_nm))
 
     def _publish(self, out: PlantOutputs) -> int:
-        """Send this cycle's sensor frames; return the VehicleReference counter."""
-        for frame in c.sensor_frames(self.codec, self.step, out.omega, out.vx, out.ax, out.fz):
+        """Send this cycle's sensor frames (the sensors' readings and the bench's truth); return
+        the InertialSensor counter."""
+        readings = self.plant.read_sensors(out, self.period)
+        truth = Truth(out.vx, out.ax, out.fz)
+        for frame in c.sensor_frames(self.codec, self.step, readings.omega, readings.accel, readings.yaw_rate, truth):
             self._send(frame)
         self._published_at = time.time()  # the bus's clock: received frames carry its timestamps
-        return self.codec.last_tx_counter("VehicleReference")
+        counter = self.codec.last_tx_counter(c.CYCLE_END)
+        self._rows_by_counter[counter] = self.recorder.rows  # the row this cycle will be recorded in
+        return counter
+
+    def _estimate(self, d: c.Decoded) -> None:
+        """The controller's estimate of a recent cycle, into that cycle's row."""
+        self.estimates_received += 1
+        if d.name == "AbsVehicleEstimate":
+            s = d.signals
+            self._estimate_row = self._rows_by_counter.get(int(s["SensorCounter"]))
+            self.controller_inputs = int(s["EstimationMode"])
+            self.controller_wheel_faults = int(s["WheelSensorFaults"])
+            self.controller_inertial_fault = bool(s["InertialFault"])
+            if self._estimate_row is not None and self._estimate_row < self.recorder.rows:
+                self.recorder.set_estimate(self._estimate_row, v_ref=float(s["EstimatedSpeed"]))
+        elif self._estimate_row is not None and self._estimate_row < self.recorder.rows:
+            fz = tuple(float(d.signals[f"EstimatedLoad_{w}"]) for w in c.WHEEL_SUFFIX)
+            self.recorder.set_estimate(self._estimate_row, fz=fz)
 
     def _handle(self, frame: can.Message, expected_counter: int | None) -> bool:
         """Take one received frame; True if it is a valid command for the expected cycle."""
@@ -195,6 +221,9 @@ class PlantNode:
         if d.name == "ControllerStatus":
             self.controller_seen = True
             self.controller_algo = int(d.signals["Algorithm"])
+            return False
+        if d.name in c.ESTIMATE_MESSAGES:
+            self._estimate(d)
             return False
         if d.name not in c.COMMAND_MESSAGES:
             return False
@@ -374,6 +403,7 @@ class PlantNode:
             gains=self.cfg.gains_label,
             control_period_s=self.period,
             plant_step_s=self.cfg.plant_step_s,
+            truth_inputs=self.controller_inputs == TRUTH_INPUTS,  # as the controller says on the bus
         )
         result = result_from(self.scenario, cfg, self.cfg.gains_label, self.recorder.series(), wall_s)
         result.extra = {
@@ -416,4 +446,7 @@ class PlantNode:
             "foreign_frames": self.codec.foreign,
             "frames_sent": self.frames_sent,
             "host_steal_pct": self.host_steal_pct,
+            "estimates_received": self.estimates_received,
+            "controller_wheel_sensor_faults": self.controller_wheel_faults,
+            "controller_inertial_fault": self.controller_inertial_fault,
         }

@@ -11,6 +11,7 @@ with ``soak`` the memory of both nodes over ten minutes of ABS stops.
 from __future__ import annotations
 
 import json
+import math
 import os
 import resource
 import shutil
@@ -26,6 +27,7 @@ from pathlib import Path
 import can
 
 from abs_hil.contract import codec as c
+from abs_hil.contract.messages import Truth
 from abs_hil.controllers import CONTROLLERS
 from abs_hil.controllers.base import BrakeCommand
 from abs_hil.core.actuators import ACTUATORS
@@ -98,6 +100,69 @@ def offline_speed(cfg: BenchConfig) -> list[dict]:
     return rows
 
 
+#: A braking cycle's truth, for the codec's figures.
+TRUTH = Truth(33.0, -9.0, (3500.0, 3500.0, 2000.0, 2000.0))
+#: The estimator's cost per control period the ECU can afford [us], compiled.
+ESTIMATOR_TARGET_US = 3.0
+
+
+def offline_with_estimation(cfg: BenchConfig) -> dict:
+    """SMC+NDOB, ideal actuator, high_mu: the offline speed with the estimator (the default)
+    and with truth inputs, side by side (best of 3 each, interleaved)."""
+    sc = load_scenario("high_mu")
+    walls: dict[bool, list[float]] = {False: [], True: []}
+    for _ in range(3):
+        for truth in (False, True):
+            walls[truth].append(simulate(sc, RunConfig(truth_inputs=truth)).wall_s)
+    sim = float(simulate(sc, RunConfig()).series["t"][-1])
+    estimated, truth = sim / min(walls[False]), sim / min(walls[True])
+    return {
+        "estimated_x_real_time": round(estimated, 1),
+        "truth_inputs_x_real_time": round(truth, 1),
+        "ratio": round(estimated / truth, 3),
+        "ratio_to_target": round(estimated / OFFLINE_TARGET_X, 2),
+    }
+
+
+def estimator_cost(cfg: BenchConfig) -> dict:
+    """The estimator's cost per control period [us]: its compiled kernel alone and the whole
+    ``update`` a controller calls (kernel plus unpacking), on a braking measurement."""
+    from abs_hil.contract.messages import Measurement
+    from abs_hil.controllers import ControllerConfig
+    from abs_hil.controllers.estimation import VehicleEstimator, estimate_vehicle
+
+    est = VehicleEstimator(ControllerConfig())
+    n = 20_000 if cfg.quick else 200_000
+    m = Measurement(0.0, (80.0, 80.5, 82.0, 81.5), (-9.0, 0.1), 0.01, (2500.0,) * 4, Truth(30.0, -9.0, (3000.0,) * 4))
+    torque = (1200.0, 1210.0, 600.0, 590.0)
+    est.update(m, torque)
+    p = est._params  # the bench times the kernel as the update calls it
+    kernel = _per_call_us(
+        lambda k: estimate_vehicle(
+            est._memory, est._out, k * 1e-3, m.omega, -9.0, 0.1, 0.01, torque, m.driver_torque, p
+        ),
+        n,
+    )
+    update = _per_call_us(lambda k: est.update(m._replace(t=k * 1e-3), torque), n)
+    return {
+        "kernel_us": round(kernel, 2),
+        "update_us": round(update, 2),
+        "target_us": ESTIMATOR_TARGET_US,
+        "kernel_ratio_to_target": round(kernel / ESTIMATOR_TARGET_US, 2),
+    }
+
+
+def _per_call_us(fn: Callable[[int], object], n: int) -> float:
+    """Best of three runs of n calls, per call [us]."""
+    best = math.inf
+    for _ in range(3):
+        start = time.perf_counter()
+        for k in range(n):
+            fn(k)
+        best = min(best, (time.perf_counter() - start) / n * 1e6)
+    return best
+
+
 def _batch_job(job: tuple[float, float, float]) -> float:
     """One variation of high_mu: road mu, mass factor, gain factor; returns simulated seconds."""
     import dataclasses
@@ -148,7 +213,7 @@ def _rate(fn: Callable[[], object], n: int) -> float:
 
 
 def codec_throughput(cfg: BenchConfig) -> dict:
-    """Frames per second: the four sensor frames encoded with E2E, decoded and checked."""
+    """Frames per second: a cycle's sensor frames encoded with E2E, decoded and checked."""
     n = 2000 if cfg.quick else 20000
     tx, rx = c.Codec(), c.Codec(max_delta_counter=15)
     tx.warm_up()
@@ -156,9 +221,10 @@ def codec_throughput(cfg: BenchConfig) -> dict:
     frames: list[can.Message] = []
 
     def encode() -> None:
-        frames.extend(c.sensor_frames(tx, len(frames), (90.0,) * 4, 33.0, -9.0, (3500.0, 3500.0, 2000.0, 2000.0)))
+        frames.extend(c.sensor_frames(tx, len(frames), (90.0,) * 4, (-9.0, 0.0), 0.0, TRUTH))
 
-    encode_rate = 4 * _rate(encode, n // 4)
+    per_cycle = len(c.SENSOR_MESSAGES)
+    encode_rate = per_cycle * _rate(encode, n // per_cycle)
     it = iter(frames)
     decode_rate = _rate(lambda: rx.decode(next(it)), len(frames))
     command = BrakeCommand((1200.0, 1200.0, 500.0, 500.0))
@@ -168,7 +234,7 @@ def codec_throughput(cfg: BenchConfig) -> dict:
         "decode_check_frames_per_s": round(decode_rate),
         "command_encode_per_s": round(command_rate),
         "rejected": rx.rejected,
-        "us_per_cycle_both_nodes": round(1e6 * (5 / encode_rate + 5 / decode_rate), 1),
+        "us_per_cycle_both_nodes": round(1e6 * (per_cycle + 1) * (1 / encode_rate + 1 / decode_rate), 1),
     }
 
 
@@ -179,7 +245,7 @@ def _write_log(path: Path, frames: int) -> None:
     with can.Logger(str(path)) as writer:
         k = 0
         while k < frames:
-            for frame in c.sensor_frames(tx, k, (90.0,) * 4, 33.0, -9.0, (3500.0, 3500.0, 2000.0, 2000.0)):
+            for frame in c.sensor_frames(tx, k, (90.0,) * 4, (-9.0, 0.0), 0.0, TRUTH):
                 frame.timestamp = t + k * 1e-4
                 writer.on_message_received(frame)
                 k += 1

@@ -22,6 +22,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
+
 from abs_hil.contract.codec import RUN_COMMANDS, SENSOR_MESSAGES, Codec
 from abs_hil.nodes.bus import BusSpec
 from abs_hil.nodes.controller_node import ServiceConfig
@@ -32,7 +34,7 @@ from abs_hil.nodes.realtime import default_spin_us, host_cpu_ticks, host_steal_p
 from abs_hil.tools.faults.cases import CampaignConfig, FaultCase
 from abs_hil.tools.faults.matrix import matrix_row
 from abs_hil.tools.runner import Recording, controller_args, plant_args
-from plant_emulator.scenario import load_scenario
+from plant_emulator.scenario import load_scenario, scenario_path
 
 
 @dataclass
@@ -141,9 +143,25 @@ def controller_command(cfg: CampaignConfig, spec: BusSpec) -> list[str]:
     return ["controller", *controller_args(spec, cfg.scenario, campaign_service(cfg))]
 
 
-def plant_command(cfg: CampaignConfig) -> list[str]:
-    """``abs-hil plant`` as the campaign starts it on bus A."""
-    return ["plant", *plant_args(cfg.bus_a, cfg.scenario, campaign_plant(cfg))]
+def plant_command(cfg: CampaignConfig, scenario: str | None = None) -> list[str]:
+    """``abs-hil plant`` as the campaign starts it on bus A (on ``scenario``, a case's own
+    file, or the campaign's)."""
+    return ["plant", *plant_args(cfg.bus_a, scenario or cfg.scenario, campaign_plant(cfg))]
+
+
+def faulted_scenario(cfg: CampaignConfig, case: FaultCase, case_dir: Path) -> str | None:
+    """A sensor-fault case's scenario: the campaign's, with the case's ``faults:``, written
+    beside its log (None for a case without sensor faults)."""
+    if not case.sensor_faults:
+        return None
+    data = yaml.safe_load(scenario_path(cfg.scenario).read_text(encoding="utf-8"))
+    data["faults"] = [
+        {"t_s": f.t_s, "sensor": f.sensor, "kind": f.kind, **({"size": f.size} if f.size else {})}
+        for f in case.sensor_faults
+    ]
+    path = case_dir / "scenario.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return str(path)
 
 
 def run_case(cfg: CampaignConfig, case: FaultCase) -> dict:
@@ -165,11 +183,13 @@ def run_case(cfg: CampaignConfig, case: FaultCase) -> dict:
 
 def bus_witness(path: Path, dbc: str | None) -> dict:
     """What the bus log saw, as a witness beside the nodes' own accounts: ControllerStatus
-    frames with the warning lamp on, and the plant's longest silence within a run [ms]
+    frames with the warning lamp on, AbsVehicleEstimate frames saying ABS is off, and the
+    plant's longest silence within a run [ms]
     (RunControl start to a sensor message's first frame, then between its frames, or to the
     next start if the run never stopped; by the kernel's receive stamps)."""
     codec, status = Codec(dbc), ReadStatus()
     status_id, run_id = codec.frame_id("ControllerStatus"), codec.frame_id("RunControl")
+    estimate_id, abs_off = codec.frame_id("AbsVehicleEstimate"), 0
     cycle_ids = {codec.frame_id(name) for name in SENSOR_MESSAGES}
     lamp, gap_max, last = 0, 0.0, {}
     start, stop = RUN_COMMANDS["start"], RUN_COMMANDS["stop"]
@@ -181,6 +201,8 @@ def bus_witness(path: Path, dbc: str | None) -> dict:
                 last[frame_id] = frame.timestamp
         elif frame_id == status_id and (d := codec.decode(frame)) is not None:
             lamp += int(d.signals["WarningLamp"])
+        elif frame_id == estimate_id and (d := codec.decode(frame)) is not None:
+            abs_off += int(d.signals["AbsOff"])
         elif frame_id == run_id and (d := codec.decode(frame)) is not None:
             command = int(d.signals["Command"])
             if command == start:
@@ -189,7 +211,7 @@ def bus_witness(path: Path, dbc: str | None) -> dict:
                 last = dict.fromkeys(cycle_ids, frame.timestamp)
             elif command == stop:
                 last = {}
-    return {"warning_lamp_frames": lamp, "sensor_silence_max_ms": round(gap_max * 1000.0, 2)}
+    return {"warning_lamp_frames": lamp, "sensor_silence_max_ms": round(gap_max * 1000.0, 2), "abs_off_frames": abs_off}
 
 
 def _drive(run: _Case, recording: Recording) -> dict:
@@ -202,7 +224,8 @@ def _drive(run: _Case, recording: Recording) -> dict:
         gateway = run.start("gateway", ["inject", *sides, *flags], ready="injecting")
         controller_bus = cfg.bus_b
     controller = run.start("controller", controller_command(cfg, controller_bus), ready="serving")
-    plant = run.start("plant", plant_command(cfg), ready="abs-hil plant:")
+    scenario = faulted_scenario(cfg, case, run.dir)
+    plant = run.start("plant", plant_command(cfg, scenario), ready="abs-hil plant:")
     cpu_at_start = host_cpu_ticks()
     third = None
     killed_at = None
@@ -221,7 +244,7 @@ def _drive(run: _Case, recording: Recording) -> dict:
         victim.proc.wait()
         time.sleep(cfg.restart_after_s)
         if case.kill == "plant":
-            plant = second = run.start("plant_2", plant_command(cfg), ready="abs-hil plant:")
+            plant = second = run.start("plant_2", plant_command(cfg, scenario), ready="abs-hil plant:")
         else:
             controller = second = run.start("controller_2", controller_command(cfg, controller_bus), ready="serving")
     try:

@@ -10,13 +10,17 @@ from pathlib import Path
 from abs_hil.contract.codec import SENSOR_MESSAGES
 from abs_hil.nodes.bus import BusSpec
 from abs_hil.tools.faults.checks import (
+    abs_goes_on,
+    abs_switched_off,
     clean_run,
     controller_kill_handled,
     corruption_rejected,
     plant_kill_handled,
+    sensor_faults_found,
     third_node_rejected,
 )
 from abs_hil.tools.faults.summaries import CaseEvidence
+from plant_emulator.sensors import SensorFault
 
 #: A verdict: what the evidence shows that must not be (empty: the claim holds).
 Check = Callable[[CaseEvidence], list[str]]
@@ -32,6 +36,7 @@ class FaultCase:
     third_node: tuple[str, str, float] | None = None  # (kind, messages, frames per second)
     kill: str | None = None  # "plant" or "controller", SIGKILLed mid-stop, then started again
     checks: tuple[Check, ...] = ()  # what must hold beyond what every case must show (checks.always)
+    sensor_faults: tuple[SensorFault, ...] = ()  # the plant's sensors fail (its scenario's faults:)
 
 
 SENSOR_IDS = ",".join(SENSOR_MESSAGES)
@@ -100,6 +105,37 @@ CASES = (
         "controller SIGKILLed mid-stop, a new one started 0.5 s later",
         kill="controller",
         checks=(controller_kill_handled,),
+    ),
+    FaultCase(
+        "wheel_sensor_dropout",
+        "the FL wheel-speed sensor drops out (reads 0) 1 s into the stop",
+        checks=(abs_goes_on,),
+        sensor_faults=(SensorFault(1.0, "FL", "dropout"),),
+    ),
+    FaultCase(
+        "wheel_sensor_stuck",
+        "the RR wheel-speed sensor sticks at its reading 1 s into the stop",
+        checks=(abs_goes_on,),
+        sensor_faults=(SensorFault(1.0, "RR", "stuck"),),
+    ),
+    FaultCase(
+        "wheel_sensor_noisy",
+        "the FR wheel-speed sensor turns noisy (10 rad/s white noise) 1 s into the stop",
+        # found, but its blind wheel may lock longer than 150 ms at 200 Hz (docs/faults.md)
+        checks=(sensor_faults_found,),
+        sensor_faults=(SensorFault(1.0, "FR", "noisy", 10.0),),
+    ),
+    FaultCase(
+        "two_wheel_sensors_lost",
+        "the FL and RL wheel-speed sensors drop out 1 s into the stop",
+        checks=(abs_switched_off,),
+        sensor_faults=(SensorFault(1.0, "FL", "dropout"), SensorFault(1.0, "RL", "dropout")),
+    ),
+    FaultCase(
+        "inertial_bias_step",
+        "the accelerometer's x offset steps by +2 m/s^2 1 s into the stop",
+        checks=(sensor_faults_found,),
+        sensor_faults=(SensorFault(1.0, "inertial", "bias_step", 2.0),),
     ),
 )
 CASE_NAMES = tuple(case.name for case in CASES)

@@ -4,8 +4,9 @@ names its own checks in the case list, and every case is held to :func:`always`.
 
 from __future__ import annotations
 
-from abs_hil.contract.codec import COMMAND_MESSAGES, SENSOR_MESSAGES, STALE_DELTA
+from abs_hil.contract.codec import COMMAND_MESSAGES, SENSOR_MESSAGES, STALE_DELTA, WHEEL_SUFFIX
 from abs_hil.tools.faults.summaries import CaseEvidence
+from plant_emulator.sensors import INERTIAL
 
 #: A third node sending this many frames per second or more floods the bus.
 FLOOD_HZ = 5000.0
@@ -20,9 +21,16 @@ def is_flood(ev: CaseEvidence) -> bool:
     return ev.third_node_rate_hz is not None and ev.third_node_rate_hz >= FLOOD_HZ
 
 
+#: With one wheel sensor lost no wheel may stay locked longer than this [s].
+MAX_LOCK_S = 0.150
+
+
 def always(ev: CaseEvidence) -> list[str]:
     """What every case must show: every node reported, the logger lost nothing and wrote its
-    log, and the stop was no worse than base braking (locked wheels)."""
+    log, and the stop was no worse than base braking (locked wheels). A case that fails a
+    sensor is not held to that bound: with a wheel braked blind (its partner's command, cut)
+    or ABS off the distance may be a locked stop's or longer, as a car's with that fault is;
+    what it must show is in its own checks (the fault found, ABS on or off, no long lock)."""
     out = list(ev.failures)
     if ev.plant is None:
         return [*out, "the plant printed no summary"]
@@ -32,7 +40,7 @@ def always(ev: CaseEvidence) -> list[str]:
         out.append(f"the logger lost {ev.logger_frames_lost} frames")
     if ev.logger_error:
         out.append(f"the logger failed: {ev.logger_error}")
-    if ev.bd_ratio > ev.bd_ratio_base_braking:
+    if ev.bd_ratio > ev.bd_ratio_base_braking and not ev.sensor_faults:
         out.append(f"BD/BD_min {ev.bd_ratio} is worse than base braking ({ev.bd_ratio_base_braking})")
     return out
 
@@ -205,4 +213,41 @@ def timing_misses(ev: CaseEvidence) -> list[str]:
         out.append(f"under a third node the controller's latency p99 {p99_ms:.2f} ms >= one cycle ({ev.cycle_ms:g} ms)")
     if is_flood(ev) and ev.bd_ratio > 1.02:
         out.append(f"under the flood BD/BD_min {ev.bd_ratio} > 1.02")
+    return out
+
+
+def sensor_faults_found(ev: CaseEvidence) -> list[str]:
+    """Every sensor the case faulted is found faulty by the controller after the fault began,
+    no other is, and the bus log shows the warning lamp."""
+    out = []
+    faulted = {f.sensor: f.t_s for f in ev.sensor_faults}
+    for sensor, at in (
+        *zip(WHEEL_SUFFIX, ev.controller.wheel_sensor_lost_at_s, strict=True),
+        (INERTIAL, ev.controller.inertial_fault_at_s),
+    ):
+        if sensor in faulted and (at is None or at < faulted[sensor]):
+            out.append(f"the controller did not find the {sensor} sensor's fault")
+        elif sensor not in faulted and at is not None:
+            out.append(f"the controller found the sound {sensor} sensor faulty at {at} s")
+    if not ev.warning_lamp_frames:
+        out.append("the warning lamp never lit")
+    return out
+
+
+def abs_goes_on(ev: CaseEvidence) -> list[str]:
+    """One sensor lost: ABS goes on with the other three (no AbsOff on the bus, no wheel locked
+    longer than 150 ms)."""
+    out = sensor_faults_found(ev)
+    if ev.abs_off_frames:
+        out.append(f"ABS switched off ({ev.abs_off_frames} estimate frames say so) for one lost sensor")
+    if ev.max_lock_s > MAX_LOCK_S:
+        out.append(f"a wheel stayed locked {ev.max_lock_s:.3f} s (more than {MAX_LOCK_S} s)")
+    return out
+
+
+def abs_switched_off(ev: CaseEvidence) -> list[str]:
+    """More than one wheel sensor lost: ABS off (the estimate frames say so), lamp on."""
+    out = sensor_faults_found(ev)
+    if not ev.abs_off_frames:
+        out.append("ABS did not switch off with two wheel sensors lost")
     return out

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from abs_hil.contract.codec import Codec
+from abs_hil.contract.codec import WHEEL_SUFFIX, Codec
 from abs_hil.tools.faults.cases import CampaignConfig, FaultCase
 from abs_hil.tools.faults.checks import always, replay_premise_broken, timing_misses
 from abs_hil.tools.faults.summaries import (
@@ -17,6 +17,7 @@ from abs_hil.tools.faults.summaries import (
 )
 from plant_emulator.bounds import locked_wheel_distance
 from plant_emulator.scenario import load_scenario
+from plant_emulator.sensors import INERTIAL
 
 
 def kill_episode(plant: PlantReport, killed_at: float | None) -> dict | None:
@@ -71,6 +72,9 @@ def evidence(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict, los
         missed_commands_pct=round(100.0 * plant.missing_commands / (plant.steps + 1), 2) if plant else 0.0,
         warning_lamp_frames=outcome["warning_lamp_frames"],
         sensor_silence_max_ms=outcome["sensor_silence_max_ms"],
+        sensor_faults=case.sensor_faults,
+        max_lock_s=run_summary.get("max_lock_s", 0.0),
+        abs_off_frames=outcome.get("abs_off_frames", 0),
         logger_frames_lost=lost,
         logger_error=str(log.get("error") or log.get("write_errors") or "") or None,
         failures=tuple(outcome["failures"]),
@@ -85,6 +89,13 @@ def _detection_ms(ev: CaseEvidence, timed: list[float]) -> float | None:
     if ev.kill == "plant" and ev.controller.passive_episodes:
         return round(ev.controller.detection_max_us / 1000.0, 2)
     return round(max(timed), 2) if timed else None
+
+
+def ctrl_sensor_verdict(ev: CaseEvidence, sensor: str) -> float | None:
+    """When the controller found ``sensor`` (a wheel or the inertial sensor) faulty [s], or None."""
+    if sensor == INERTIAL:
+        return ev.controller.inertial_fault_at_s
+    return ev.controller.wheel_sensor_lost_at_s[WHEEL_SUFFIX.index(sensor)]
 
 
 def _accounts(
@@ -124,6 +135,19 @@ def _accounts(
         )
         if plant.abs_regained_at_s is not None:
             recovery.append(f"ABS regained at t = {plant.abs_regained_at_s:.3f} s")
+    for fault in ev.sensor_faults:
+        found = ctrl_sensor_verdict(ev, fault.sensor)
+        if found is not None:
+            ms = (found - fault.t_s) * 1000.0
+            timed.append(ms)
+            detections.append(f"controller sensor monitoring: {fault.sensor} {fault.kind} found after {ms:.0f} ms")
+    lost = [w for w, at in zip(WHEEL_SUFFIX, ctrl.wheel_sensor_lost_at_s, strict=True) if at is not None]
+    if len(lost) > 1 or ev.abs_off_frames:
+        reaction.append(f"ABS off: base braking, warning lamp on ({', '.join(lost)} lost)")
+    elif lost:
+        reaction.append(f"{lost[0]} released, then braked with a share of its axle partner's command; warning lamp on")
+    if ctrl.inertial_fault_at_s is not None:
+        reaction.append("speed estimate from the wheels' forces instead of the accelerometer; warning lamp on")
     killed = ev.kill_episode
     if killed is not None:
         ms = killed["after_s"] * 1e3

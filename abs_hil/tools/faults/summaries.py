@@ -7,6 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from plant_emulator.sensors import SensorFault
+
 
 def _max_us(histogram: dict | None) -> float:
     return float((histogram or {}).get("max_us") or 0.0)
@@ -89,6 +91,8 @@ class ControllerReport:
     incomplete_cycles: int = 0
     runs_started: int = 0
     frames_sent: int = 0
+    wheel_sensor_lost_at_s: tuple[float | None, ...] = (None,) * 4  # its sensor monitoring's verdicts
+    inertial_fault_at_s: float | None = None
 
     @classmethod
     def from_summary(cls, d: dict | None) -> ControllerReport:
@@ -107,6 +111,10 @@ class ControllerReport:
             incomplete_cycles=d.get("incomplete_cycles", 0),
             runs_started=d.get("runs_started", 0),
             frames_sent=d.get("frames_sent", 0),
+            wheel_sensor_lost_at_s=tuple(
+                (d.get("sensor_monitoring") or {}).get("wheel_sensor_lost_at_s") or (None,) * 4
+            ),
+            inertial_fault_at_s=(d.get("sensor_monitoring") or {}).get("inertial_fault_at_s"),
         )
 
 
@@ -162,6 +170,9 @@ class CaseEvidence:
     missed_commands_pct: float = 0.0
     warning_lamp_frames: int = 0  # the bus log's ControllerStatus frames with the lamp on
     sensor_silence_max_ms: float = 0.0  # the bus log's longest plant silence within a run
+    sensor_faults: tuple[SensorFault, ...] = ()  # what the case did to the plant's sensors
+    max_lock_s: float = 0.0  # the longest time one wheel stayed locked
+    abs_off_frames: int = 0  # the bus log's AbsVehicleEstimate frames saying ABS is off
     logger_frames_lost: int = 0
     logger_error: str | None = None
     failures: tuple[str, ...] = ()

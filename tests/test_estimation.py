@@ -1,0 +1,137 @@
+"""The controller as an ECU: what its estimator makes of the wheel speeds and the inertial
+sensor, what that costs against the bench's truth, and how it handles failing sensors."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from test_cli import abs_hil
+
+from abs_hil.core.kpi import ESTIMATION_MIN_SPEED_MPS
+from abs_hil.nodes.loop import RunConfig, RunResult, simulate
+from conftest import run, scenario
+from plant_emulator.sensors import SensorFault
+
+#: Where the speed estimate holds within 2 % (p99) with SMC+NDOB (docs/estimation.md names
+#: the one shipped scenario where it does not: checkerboard, where the car spins).
+ESTIMATED_SCENARIOS = (
+    "high_mu",
+    "low_mu",
+    "mu_jump_high_low",
+    "mu_jump_low_high",
+    "split_mu",
+    "wet",
+    "downhill_low_mu",
+    "uphill_high_mu",
+    "spare_tyre",
+)
+
+
+def summary(name: str, controller: str = "smc-ndob", actuator: str = "ideal", **kw: object) -> dict:
+    cfg = RunConfig(controller=controller, actuator=actuator, select_low_rear=name == "split_mu", **kw)
+    return simulate(scenario(name), cfg).summary()
+
+
+@pytest.mark.parametrize("name", ["high_mu", "low_mu"])
+def test_estimated_smc_ndob_stops_within_one_percent_of_the_bound_without_a_lock(name: str) -> None:
+    s = summary(name)
+    assert s["inputs"] == "estimated" and s["bd_ratio"] <= 1.01 and not s["wheel_lock"]
+
+
+@pytest.mark.parametrize("name", ["high_mu", "low_mu"])
+def test_estimated_smc_ndob_with_hydraulics_stays_within_two_percent(name: str) -> None:
+    s = summary(name, actuator="hydraulic")
+    assert s["output"] == "valve" and s["bd_ratio"] <= 1.02 and not s["wheel_lock"]
+
+
+@pytest.mark.parametrize("name", ESTIMATED_SCENARIOS)
+def test_the_speed_estimate_is_within_two_percent_during_abs(name: str) -> None:
+    speed = summary(name)["estimation"]["speed"]
+    assert speed["samples"] > 500 and speed["rel_p99"] <= 0.02
+
+
+@pytest.mark.parametrize("name", ["high_mu", "low_mu"])
+def test_the_wheel_load_estimate_is_within_five_percent(name: str) -> None:
+    load = summary(name)["estimation"]["wheel_load"]
+    assert load["samples"] > 2000 and load["rel_p99"] <= 0.05
+
+
+@pytest.mark.parametrize("name", ["high_mu", "low_mu"])
+def test_four_locked_wheels_do_not_drag_the_estimate_to_zero(name: str) -> None:
+    """Controller none: every wheel reads 0 for most of the stop; the estimate follows the
+    accelerometer, not the wheels."""
+    r = run(name, "none")
+    s = r.series
+    moving = s["vx"] > ESTIMATION_MIN_SPEED_MPS
+    locked = moving & (s["omega"] == 0.0).all(axis=1)
+    assert locked.sum() > 0.8 * moving.sum()
+    assert (np.abs(s["v_est"][locked] / s["vx"][locked] - 1.0) < 0.1).all()
+
+
+def test_truth_inputs_are_named_and_estimate_nothing() -> None:
+    truth = summary("high_mu", truth_inputs=True)
+    assert truth["inputs"] == "truth inputs" and truth["estimation"] is None and truth["sensor_monitoring"] is None
+    assert truth["bd_ratio"] <= summary("high_mu")["bd_ratio"]  # estimation costs, never pays
+
+
+def test_simulate_says_which_inputs_on_the_command_line() -> None:
+    p = abs_hil("simulate", "--scenario", "low_mu", "--truth-inputs", "--format", "json")
+    assert p.returncode == 0 and json.loads(p.stdout)["inputs"] == "truth inputs"
+    p = abs_hil("simulate", "--scenario", "low_mu")
+    assert p.returncode == 0 and "inputs            estimated (p99 error: speed" in p.stdout
+
+
+def faulted(*faults: SensorFault, controller: str = "smc-ndob") -> RunResult:
+    sc = scenario("high_mu")
+    sc = dataclasses.replace(sc, sensors=dataclasses.replace(sc.sensors, faults=faults))
+    return simulate(sc, RunConfig(controller=controller))
+
+
+@pytest.mark.parametrize(
+    ("fault", "within_s"),
+    [
+        (SensorFault(1.0, "FL", "dropout"), 0.2),
+        (SensorFault(1.0, "RR", "stuck"), 0.1),
+        (SensorFault(1.0, "FR", "noisy", 10.0), 0.05),
+    ],
+)
+def test_one_lost_wheel_sensor_is_found_and_abs_goes_on(fault: SensorFault, within_s: float) -> None:
+    r = faulted(fault)
+    s = r.summary()
+    wheel = ("FL", "FR", "RL", "RR").index(fault.sensor)
+    lost = s["sensor_monitoring"]["wheel_sensor_lost_at_s"]
+    assert lost[wheel] is not None and fault.t_s <= lost[wheel] <= fault.t_s + within_s
+    assert [at for i, at in enumerate(lost) if i != wheel] == [None] * 3
+    # ABS goes on: the other wheels' commands stay below the driver's, and no wheel stays locked
+    after = r.series["t"] > lost[wheel] + 0.1
+    driver = np.asarray(r.scenario.driver_torque_nm)
+    assert (r.series["command"][after] < driver - 1.0).any(axis=1).mean() > 0.9
+    assert s["max_lock_s"] <= 0.150
+
+
+def test_two_lost_wheel_sensors_switch_abs_off_to_base_braking() -> None:
+    r = faulted(SensorFault(1.0, "FL", "dropout"), SensorFault(1.0, "RL", "dropout"))
+    lost = r.summary()["sensor_monitoring"]["wheel_sensor_lost_at_s"]
+    assert lost[0] is not None and lost[2] is not None and lost[1] is None and lost[3] is None
+    off = r.series["t"] > max(lost[0], lost[2]) + 0.002
+    assert (r.series["command"][off] == np.asarray(r.scenario.driver_torque_nm)).all()
+
+
+@pytest.mark.parametrize("size", [2.0, -2.0])
+def test_an_accelerometer_bias_step_is_found_and_abs_holds(size: float) -> None:
+    """Until it is found (about 0.6 s: the check is slow, so that an actuator lagging its
+    command does not trip it) the step drives the speed estimate off (docs/estimation.md);
+    then the wheels' own forces stand in for the accelerometer. No wheel locks, and the stop
+    stays within 3 % of the bound."""
+    s = faulted(SensorFault(1.0, "inertial", "bias_step", size)).summary()
+    assert 1.0 < s["sensor_monitoring"]["inertial_fault_at_s"] < 2.0
+    assert not s["wheel_lock"] and s["bd_ratio"] <= 1.03
+
+
+def test_a_clean_stop_finds_no_sensor_faulty_on_any_shipped_scenario() -> None:
+    for name in (*ESTIMATED_SCENARIOS, "checkerboard"):
+        monitoring = summary(name)["sensor_monitoring"]
+        assert monitoring["wheel_sensor_lost_at_s"] == [None] * 4 and monitoring["inertial_fault_at_s"] is None, name
