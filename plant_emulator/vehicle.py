@@ -109,6 +109,13 @@ def wheel_loads(
 
 
 @compiled
+def planar_speed(vx: float, vy: float) -> float:
+    """The length of a velocity (vx, vy) [m/s], as sqrt(vx^2 + vy^2): the same to the bit
+    compiled and in plain Python (CPython's math.hypot rounds otherwise than C's)."""
+    return math.sqrt(vx * vx + vy * vy)
+
+
+@compiled
 def corner_kinematics(
     vx: float, vy: float, r: float, x_i: float, y_i: float, steer_rad: float, r_eff_m: float
 ) -> tuple[float, float]:
@@ -120,7 +127,7 @@ def corner_kinematics(
     """
     vxi, vyi = vx - r * y_i, vy + r * x_i
     alpha = steer_rad - math.atan2(vyi, vxi)
-    return alpha, math.hypot(vxi, vyi) * math.cos(alpha) / r_eff_m
+    return alpha, planar_speed(vxi, vyi) * math.cos(alpha) / r_eff_m
 
 
 @compiled
@@ -233,7 +240,7 @@ def step(
         ax + (ax_lt - ax) * decay,
         ay + (ay_lt - ay) * decay,
         ax,
-        path + 0.5 * h * (math.hypot(vx, vy) + math.hypot(vx_new, vy_new)),
+        path + 0.5 * h * (planar_speed(vx, vy) + planar_speed(vx_new, vy_new)),
         ay,
     )
 

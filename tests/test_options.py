@@ -75,8 +75,9 @@ def test_every_controller_option_reaches_the_controller_process(algo: str) -> No
         output="valve",
         spin_us=55.0,
         dbc=str(DEFAULT_DBC),
+        send_estimates=True,
     )
-    assert len(flagged(cfg)) == 6 and len(flagged(cfg.controller)) == 6
+    assert len(flagged(cfg)) == 7 and len(flagged(cfg.controller)) == 6
     args = build_parser().parse_args(["controller", *controller_args(BUS, "low_mu", cfg)])
     assert service_config(args, sc) == cfg
 

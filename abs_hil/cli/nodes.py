@@ -82,6 +82,7 @@ def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfi
         spin_us=args.spin,
         output=cfg.resolved_output,
         dbc=args.dbc,
+        send_estimates=getattr(args, "send_estimates", False) or args.command == "run",
     )
 
 
@@ -212,6 +213,12 @@ def add_controller_node_arguments(parser: argparse.ArgumentParser) -> None:
         default=1,
         metavar="N",
         help="replace a sensor frame missing from a cycle by its last value if at most N cycles old (default 1)",
+    )
+    parser.add_argument(
+        "--send-estimates",
+        action="store_true",
+        help="send the controller's estimate to the bench every status period (AbsVehicleEstimate, "
+        "AbsLoadEstimate; abs-hil run and faults always do)",
     )
 
 

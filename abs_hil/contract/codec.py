@@ -73,9 +73,8 @@ SENSOR_MESSAGES = ("WheelLoads", "VehicleReference", "WheelSpeedsFront", "WheelS
 TRUTH_MESSAGES = ("WheelLoads", "VehicleReference")
 #: The frame that completes a cycle; commands answer its counter.
 CYCLE_END = "InertialSensor"
-#: The controller's estimate frames, sent every this many control cycles.
+#: The controller's estimate frames, sent with its status.
 ESTIMATE_MESSAGES = ("AbsVehicleEstimate", "AbsLoadEstimate")
-ESTIMATE_EVERY_CYCLES = 10
 COMMAND_MESSAGES = ("BrakeTorqueCommand", "ValveModeCommand")
 
 #: Rejection causes, as counted and reported.

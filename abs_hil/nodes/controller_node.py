@@ -47,10 +47,12 @@ class ServiceConfig:
     hold_cycles: int = field(default=1, metadata={"flag": "--hold-cycles"})
     # or "valve": ValveModeCommand from the controller's pressure estimate
     output: str = field(default="torque", metadata={"flag": "--output"})
-    status_period_s: float = 0.02
+    status_period_s: float = 0.02  # ControllerStatus and the estimate frames
     # realtime plant: poll, not sleep, from this long before a sensor cycle is due
     spin_us: float = field(default=0.0, metadata={"flag": "--spin"})
     dbc: str | None = field(default=None, metadata={"flag": "--dbc"})
+    # send its estimate to the bench (AbsVehicleEstimate, AbsLoadEstimate) with its status
+    send_estimates: bool = field(default=False, metadata={"flag": "--send-estimates"})
 
     @property
     def spin_s(self) -> float:
@@ -92,6 +94,7 @@ class ControllerService:
         self._sent_payloads: dict[bytes, None] = {}
         self._own_command_ids = {self.codec.frame_id(n) for n in c.COMMAND_MESSAGES}
         self.plant_mode = "realtime"  # as the plant announces it in PlantStatus
+        self._estimate_counter: int | None = None  # the sensor cycle the last estimate is of
 
     # --- the loop -------------------------------------------------------------------
     def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
@@ -206,12 +209,11 @@ class ControllerService:
         self.commands_sent += 1
         if rx_timestamp:
             self.latency.add(time.time() - rx_timestamp)
-        if self.cycles % c.ESTIMATE_EVERY_CYCLES == 1 and self.controller.estimate is not None:
-            self._send_estimate(sensor_counter, self.controller.estimate)
+        self._estimate_counter = sensor_counter
 
     def _send_estimate(self, sensor_counter: int, estimate: VehicleEstimate) -> None:
-        """The controller's estimate and its sensor verdicts, for the bench (after the command:
-        it costs the loop nothing)."""
+        """The controller's estimate of the last cycle and its sensor verdicts, for the bench
+        (with the status, between cycles: it costs the loop nothing)."""
         for frame in c.estimate_frames(self.codec, sensor_counter, estimate):
             try:
                 self.bus.send(frame)
@@ -293,6 +295,9 @@ class ControllerService:
             self.frames_sent += 1
         except can.CanError:
             self.send_errors += 1
+        estimating = self.cfg.send_estimates and self.state == "active" and self._estimate_counter is not None
+        if estimating and self.controller.estimate is not None:
+            self._send_estimate(self._estimate_counter, self.controller.estimate)
 
     def summary(self) -> dict:
         """What the service did: cycles, rejections by cause, latency (sensor rx -> command tx)."""

@@ -443,6 +443,7 @@ class PlantNode:
             "lateness": self.lateness.summary_us() if self.cfg.mode == "realtime" else None,
             "rejections": {cause: self.codec.rejections.get(cause, 0) for cause in c.REJECTION_CAUSES},
             "rejected_total": self.codec.rejected,
+            "rejections_by_message": {f"{m}: {cause}": n for (m, cause), n in self.codec.rejections_by_message.items()},
             "foreign_frames": self.codec.foreign,
             "frames_sent": self.frames_sent,
             "host_steal_pct": self.host_steal_pct,

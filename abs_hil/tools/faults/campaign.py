@@ -123,6 +123,7 @@ def campaign_service(cfg: CampaignConfig) -> ServiceConfig:
         output=run.resolved_output,
         spin_us=default_spin_us(),
         dbc=cfg.dbc,
+        send_estimates=True,
     )
 
 
