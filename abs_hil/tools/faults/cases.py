@@ -15,6 +15,7 @@ from abs_hil.tools.faults.checks import (
     clean_run,
     controller_kill_handled,
     corruption_rejected,
+    no_long_lock,
     plant_kill_handled,
     sensor_faults_found,
     third_node_rejected,
@@ -106,6 +107,7 @@ CASES = (
         kill="controller",
         checks=(controller_kill_handled,),
     ),
+    # a blind wheel (dropout, noise) may lock longer than 150 ms at 200 Hz: docs/faults.md
     FaultCase(
         "wheel_sensor_dropout",
         "the FL wheel-speed sensor drops out (reads 0) 1 s into the stop",
@@ -115,14 +117,13 @@ CASES = (
     FaultCase(
         "wheel_sensor_stuck",
         "the RR wheel-speed sensor sticks at its reading 1 s into the stop",
-        checks=(abs_goes_on,),
+        checks=(abs_goes_on, no_long_lock),
         sensor_faults=(SensorFault(1.0, "RR", "stuck"),),
     ),
     FaultCase(
         "wheel_sensor_noisy",
         "the FR wheel-speed sensor turns noisy (10 rad/s white noise) 1 s into the stop",
-        # found, but its blind wheel may lock longer than 150 ms at 200 Hz (docs/faults.md)
-        checks=(sensor_faults_found,),
+        checks=(abs_goes_on,),
         sensor_faults=(SensorFault(1.0, "FR", "noisy", 10.0),),
     ),
     FaultCase(

@@ -235,14 +235,19 @@ def sensor_faults_found(ev: CaseEvidence) -> list[str]:
 
 
 def abs_goes_on(ev: CaseEvidence) -> list[str]:
-    """One sensor lost: ABS goes on with the other three (no AbsOff on the bus, no wheel locked
-    longer than 150 ms)."""
+    """One sensor lost: it is found, and ABS goes on with the other three (no AbsOff on the
+    bus)."""
     out = sensor_faults_found(ev)
     if ev.abs_off_frames:
         out.append(f"ABS switched off ({ev.abs_off_frames} estimate frames say so) for one lost sensor")
-    if ev.max_lock_s > MAX_LOCK_S:
-        out.append(f"a wheel stayed locked {ev.max_lock_s:.3f} s (more than {MAX_LOCK_S} s)")
     return out
+
+
+def no_long_lock(ev: CaseEvidence) -> list[str]:
+    """No wheel stayed locked longer than 150 ms."""
+    if ev.max_lock_s > MAX_LOCK_S:
+        return [f"a wheel stayed locked {ev.max_lock_s:.3f} s (more than {MAX_LOCK_S} s)"]
+    return []
 
 
 def abs_switched_off(ev: CaseEvidence) -> list[str]:
