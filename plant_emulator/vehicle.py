@@ -20,10 +20,10 @@ from typing import NamedTuple
 import numpy as np
 
 from abs_hil.core.compiled import compiled
+from abs_hil.core.loads import GRAVITY, transferred_wheel_loads
 from abs_hil.core.slip import slip_scale, wheel_slip
 from abs_hil.core.tire import pacejka_coefficients, reference_slip_eq38, tire_force_x_and_slope, tire_force_y
 
-GRAVITY = 9.81
 WHEELS = ("FL", "FR", "RL", "RR")
 
 
@@ -98,14 +98,11 @@ def wheel_loads(
     grade) plus longitudinal and lateral load transfer. The accelerations are specific forces
     (tire forces and drag over the mass): on a grade the weight's slope component acts at the
     CG just as an acceleration does, so they are what transfers load."""
-    m, h, ell = params.mass_kg, params.cg_height_m, params.lf_m + params.lr_m
+    p = params
     g_normal = GRAVITY * math.cos(grade_angle(grade))
-    front = m * (g_normal * params.lr_m - ax_mps2 * h) / (2.0 * ell)
-    rear = m * (g_normal * params.lf_m + ax_mps2 * h) / (2.0 * ell)
-    lateral = m * ay_mps2 * h / (2.0 * params.tw_m)
-    df, dr = lateral * params.roll_share_front, lateral * (1.0 - params.roll_share_front)
-    lo = params.fz_min_n
-    return max(front - df, lo), max(front + df, lo), max(rear - dr, lo), max(rear + dr, lo)
+    return transferred_wheel_loads(
+        p.mass_kg, p.cg_height_m, p.lf_m, p.lr_m, p.tw_m, p.roll_share_front, p.fz_min_n, g_normal, ax_mps2, ay_mps2
+    )
 
 
 @compiled

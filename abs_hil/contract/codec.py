@@ -540,6 +540,7 @@ class SensorAssembler:
             truth = Truth(r["VehicleSpeed"], r["VehicleAccel"], fz)  # type: ignore[arg-type]
             self.plant_step = int(r["PlantStep"])
         s = d.signals
+        held = (0b0011 if front.counter != d.counter else 0) | (0b1100 if rear.counter != d.counter else 0)
         omega = (
             front.signals["WheelSpeed_FL"],
             front.signals["WheelSpeed_FR"],
@@ -553,6 +554,7 @@ class SensorAssembler:
             s["YawRate"],
             self.driver_torque,
             truth,
+            held,
         )
         return m, d.counter, d.timestamp
 

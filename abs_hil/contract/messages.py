@@ -25,6 +25,7 @@ class Measurement(NamedTuple):
     yaw_rate: float  # rad/s, the inertial sensor's yaw rate
     driver_torque: tuple[float, float, float, float]  # N m, the driver's brake demand per wheel
     truth: Truth | None = None  # the bench's truth, where the bus carries it
+    held: int = 0  # bit i: wheel i's reading is its frame's last value, held over a lost frame
 
 
 class BrakeCommand(NamedTuple):

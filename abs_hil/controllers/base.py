@@ -75,6 +75,9 @@ class Controller(ABC):
         self.estimator.reset()
         self.estimate: VehicleEstimate | None = None
         self._applied: tuple[float, ...] = (0.0,) * 4
+        # the modulator is in its failsafe (over the bus: the plant says it brakes on the
+        # driver's demand, not on our commands), so what the wheels get is the driver's torque
+        self.actuator_bypassed = False
         self.restart()
 
     def restart(self) -> None:  # noqa: B027 - stateless laws need no reset
@@ -83,12 +86,15 @@ class Controller(ABC):
     def step(self, m: Measurement) -> BrakeCommand:
         """This cycle's brake command from this cycle's measurement: estimate, then control,
         then the reaction to lost sensors."""
-        estimate = self.estimate = self.estimator.update(m, self._applied)
+        estimate = self.estimate = self.estimator.update(m, self._applied, self.actuator_bypassed)
         if estimate.abs_off:
             command = BrakeCommand(m.driver_torque, (hy.APPLY,) * 4)  # base braking: valves at rest
         else:
             command = self.control(m, estimate, self.estimator.caps)
-        self._applied = command.brake_torque
+        if self.actuator_bypassed:
+            self.applied(m.driver_torque)  # the observer and the monitoring must see what brakes
+        else:
+            self._applied = command.brake_torque
         return command
 
     @abstractmethod

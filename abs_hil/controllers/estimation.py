@@ -35,12 +35,14 @@ import numpy as np
 from abs_hil.contract.messages import ESTIMATED, TRUTH_INPUTS, WHEELS_ONLY, Measurement, VehicleEstimate
 from abs_hil.core.compiled import compiled
 from abs_hil.core.layout import offsets, pack, size
+from abs_hil.core.loads import GRAVITY, transferred_wheel_loads
 from abs_hil.core.tire import tire_force_x
 
 if TYPE_CHECKING:
     from abs_hil.controllers.base import ControllerConfig
 
-GRAVITY = 9.81
+#: The nominal wheel load never drops below this [N] (no wheel lift).
+NOMINAL_FZ_MIN_N = 50.0
 KMH = 1.0 / 3.6
 #: A wheel's spike that implies a road force beyond this many times its load is implausible.
 IMPLAUSIBLE_FORCE = 1.5
@@ -58,6 +60,9 @@ BLIND_OFFSET_PRIOR_MPS2 = 0.5
 LOST_RELEASE_S = 0.06
 #: The speed estimate's floor [m/s]: the slip of a stopped car is not defined.
 MIN_SPEED_MPS = 0.05
+#: At most this many periods are predicted through a gap of lost cycles: the most the
+#: sensor frames' 4-bit alive counter can tell.
+MAX_GAP_PERIODS = 15
 #: The lateral velocity estimate forgets over this long [s] (nothing measures it).
 LATERAL_LEAK_S = 1.0
 #: Above this yaw rate [rad/s] the front wheels do not measure the vehicle's speed.
@@ -124,7 +129,9 @@ class EstimatorMemory(NamedTuple):
     """The estimator's state (slot widths)."""
 
     started: int = 1
-    blind_until: int = 1  # a blind start releases every wheel until then, or until one is read [s]
+    run_start_seen: int = 1  # 1: the ECU saw the stop begin (so it was cruising just before)
+    blind_until: int = 1  # a blind start releases its wheels until then, or until one is read [s]
+    blind_wheels: int = 1  # bit i: wheel i is released in the blind start
     v: int = 1  # speed estimate [m/s]
     b: int = 1  # offset estimate [m/s^2]
     p_vv: int = 1  # covariance
@@ -147,6 +154,7 @@ class EstimatorMemory(NamedTuple):
     virtual_t: int = 1  # how long the residual has been beyond the threshold [s]
     inertial_fault: int = 1
     inertial_fault_t: int = 1  # when it was found [s] (nan: not)
+    t_prev: int = 1  # the last cycle's time [s]
     omega_prev: int = 4  # per wheel: the last reading [rad/s]
     omega_prev2: int = 4  # the one before [rad/s]
     torque_prev2: int = 4  # the torque applied the period before last [N m]
@@ -156,6 +164,8 @@ class EstimatorMemory(NamedTuple):
     jumps: int = 4  # leaky count of implausible steps
     lost: int = 4  # 1: the sensor is lost
     lost_t: int = 4  # when it was lost [s] (nan: not)
+    held: int = 4  # 1: this cycle's reading is a held last value (its frame was lost), or a
+    # cycle was lost before it: it is no new sample, so it is neither judged nor used
 
 
 PARAMS, MEMORY = offsets(EstimatorParams), offsets(EstimatorMemory)
@@ -180,15 +190,32 @@ OUT = offsets(EstimateOut)
 def nominal_wheel_loads(params: np.ndarray, fx_mps2: float, fy_mps2: float) -> tuple[float, float, float, float]:
     """Fz of FL, FR, RL, RR [N] from the nominal vehicle data and the specific forces: the
     static split plus longitudinal and lateral load transfer."""
-    m, h = params[PARAMS.mass], params[PARAMS.cg_height]
-    lf, lr = params[PARAMS.lf], params[PARAMS.lr]
-    ell = lf + lr
-    front = m * (GRAVITY * lr - fx_mps2 * h) / (2.0 * ell)
-    rear = m * (GRAVITY * lf + fx_mps2 * h) / (2.0 * ell)
-    lateral = m * fy_mps2 * h / (2.0 * params[PARAMS.tw])
-    share = params[PARAMS.roll_share_front]
-    df, dr = lateral * share, lateral * (1.0 - share)
-    return max(front - df, 50.0), max(front + df, 50.0), max(rear - dr, 50.0), max(rear + dr, 50.0)
+    return transferred_wheel_loads(
+        params[PARAMS.mass],
+        params[PARAMS.cg_height],
+        params[PARAMS.lf],
+        params[PARAMS.lr],
+        params[PARAMS.tw],
+        params[PARAMS.roll_share_front],
+        NOMINAL_FZ_MIN_N,
+        GRAVITY,
+        fx_mps2,
+        fy_mps2,
+    )
+
+
+#: A wheel whose sensor is lost is braked with at most this share of the torque the road
+#: under the car takes at its deceleration.
+BLIND_SHARE = 0.7
+
+
+@compiled
+def blind_wheel_torque(a_ref: float, fz: float, r_eff: float) -> float:
+    """The most a wheel without a sensor may be braked [N m]: ``BLIND_SHARE`` of what the road
+    takes from it at the car's deceleration (mu = |a| / g, times its load and radius). Without
+    feedback of its own it must stay well on the stable side of the tyre's peak, where a
+    torque above the road's would lock it."""
+    return BLIND_SHARE * abs(a_ref) / GRAVITY * fz * r_eff
 
 
 @compiled
@@ -216,7 +243,9 @@ def start_estimate(
     g sin(theta), as an ECU learns it while driving). An ECU that starts while the car
     already brakes (it was restarted: the accelerometer reads a deceleration, or the wheels
     disagree) knows neither: the fastest wheel is a lower bound, and it releases every
-    wheel until one rolls free and can be read (a *blind start*, at most ``BLIND_START_S``)."""
+    wheel until one rolls free and can be read (a *blind start*, at most ``BLIND_START_S``).
+    One that saw the stop begin and lost only its first cycles has braked for a few cycles
+    only: it releases just the rear wheels, and the front wheels stay controlled."""
     r_eff = params[PARAMS.r_eff]
     speeds = np.sort(np.array(omega)) * r_eff
     median = 0.5 * (speeds[1] + speeds[2])
@@ -232,9 +261,11 @@ def start_estimate(
         memory[MEMORY.p_bb] = params[PARAMS.offset_prior] ** 2
     else:
         memory[MEMORY.v], memory[MEMORY.b] = max(speeds[3], MIN_SPEED_MPS), 0.0
-        memory[MEMORY.p_vv] = BLIND_SPEED_SIGMA_MPS**2  # it may be much faster than any wheel
         memory[MEMORY.p_bb] = BLIND_OFFSET_PRIOR_MPS2**2
+        memory[MEMORY.p_vv] = BLIND_SPEED_SIGMA_MPS**2  # it may be much faster than any wheel
         memory[MEMORY.blind_until] = t_s + BLIND_START_S
+        # seen from the start, it brakes only since a few cycles: the rear wheels alone find the speed
+        memory[MEMORY.blind_wheels] = 12.0 if memory[MEMORY.run_start_seen] else 15.0
     memory[MEMORY.p_vb] = 0.0
     memory[MEMORY.accel_prev] = memory[MEMORY.accel_ref] = accel_x
     memory[MEMORY.fx_load], memory[MEMORY.fy_load] = accel_x, accel_y
@@ -265,7 +296,7 @@ def monitor_wheels(
     mu = max(abs(memory[MEMORY.accel_ref]) / GRAVITY, 0.05)
     fz = nominal_wheel_loads(params, memory[MEMORY.fx_load], memory[MEMORY.fy_load])
     for i in range(4):
-        if memory[MEMORY.lost + i]:
+        if memory[MEMORY.lost + i] or memory[MEMORY.held + i]:
             continue
         others = 0.0
         for k in range(4):
@@ -313,9 +344,10 @@ def virtual_specific_force(
     force = 0.0
     for i in range(4):
         w = omega[i]
-        if memory[MEMORY.lost + i] or w <= 0.0 or w * r_eff < 0.4 * v:
+        w_prev = memory[MEMORY.omega_prev + i]  # 0 after a held reading: no step to judge
+        if memory[MEMORY.lost + i] or memory[MEMORY.held + i] or w_prev <= 0.0 or w <= 0.0 or w * r_eff < 0.4 * v:
             return 0.0, False
-        dw = (w - memory[MEMORY.omega_prev + i]) / ts
+        dw = (w - w_prev) / ts
         force -= (torque_prev[i] + j * dw) / r_eff
     return (force - params[PARAMS.drag] * v * v) / params[PARAMS.mass], True
 
@@ -377,9 +409,14 @@ def predict_speed(
 
 @compiled
 def wheel_usable(memory: np.ndarray, i: int) -> bool:
-    """Whether wheel i's reading may inform the speed estimate: not lost, not frozen this
-    cycle, no implausible step pending."""
-    return not memory[MEMORY.lost + i] and memory[MEMORY.same_t + i] == 0.0 and memory[MEMORY.jumps + i] < 0.5
+    """Whether wheel i's reading may inform the speed estimate: a new sample, not lost, not
+    frozen this cycle, no implausible step pending."""
+    return (
+        not memory[MEMORY.lost + i]
+        and not memory[MEMORY.held + i]
+        and memory[MEMORY.same_t + i] == 0.0
+        and memory[MEMORY.jumps + i] < 0.5
+    )
 
 
 @compiled
@@ -481,14 +518,16 @@ def read_free_wheels(memory: np.ndarray, omega: tuple, yaw_rate: float, torque_p
 
 
 @compiled
-def run_probe(memory: np.ndarray, probe_read: bool, driver: tuple, t_s: float, params: np.ndarray) -> None:
+def run_probe(
+    memory: np.ndarray, probe_read: bool, driver: tuple, t_s: float, bypassed: bool, params: np.ndarray
+) -> None:
     """Start or end a probe: when the estimate has become too uncertain, release a rear
     wheel until it has been read (or for at most ``probe_max``)."""
     ts, v = params[PARAMS.period], memory[MEMORY.v]
     k = int(memory[MEMORY.probe_wheel])
     if k >= 0:
         memory[MEMORY.probe_t] += ts
-        if probe_read or memory[MEMORY.probe_t] >= params[PARAMS.probe_max] or memory[MEMORY.lost + k]:
+        if probe_read or bypassed or memory[MEMORY.probe_t] >= params[PARAMS.probe_max] or memory[MEMORY.lost + k]:
             memory[MEMORY.probe_wheel] = -1.0
             memory[MEMORY.probe_end] = t_s
         return
@@ -499,6 +538,7 @@ def run_probe(memory: np.ndarray, probe_read: bool, driver: tuple, t_s: float, p
     uncertain = math.sqrt(memory[MEMORY.p_vv]) > params[PARAMS.probe_sigma] * v
     if (
         braking
+        and not bypassed
         and uncertain
         and lost <= 1
         and v > params[PARAMS.probe_min_speed]
@@ -524,20 +564,38 @@ def estimate_vehicle(
     yaw_rate: float,
     torque_prev: tuple,
     driver: tuple,
+    held: int,
+    bypassed: bool,
     params: np.ndarray,
 ) -> None:
-    """One control period of the estimator and the sensor monitoring; results in ``out``."""
+    """One control cycle of the estimator and the sensor monitoring; results in ``out``.
+
+    ``held``: bit i, wheel i's reading is a held last value. ``bypassed``: the modulator is
+    in its failsafe (the driver brakes every wheel): no probe can release a wheel. Over a lost cycle (``t_s`` a
+    period or more later than expected) the speed is predicted through the gap on readings
+    interpolated from the last one to this one, and no wheel's step is judged: it spans the
+    gap."""
+    ts = params[PARAMS.period]
+    periods = 1
+    if memory[MEMORY.started]:
+        periods = min(max(round((t_s - memory[MEMORY.t_prev]) / ts), 1), MAX_GAP_PERIODS)
+    for i in range(4):
+        memory[MEMORY.held + i] = 1.0 if periods > 1 or (held >> i) & 1 else 0.0
+    memory[MEMORY.t_prev] = t_s
     if not memory[MEMORY.started]:
         start_estimate(memory, t_s, omega, accel_x, accel_y, params)
     else:
         monitor_wheels(memory, omega, torque_prev, driver, t_s, params)
         virtual, valid = virtual_specific_force(memory, omega, torque_prev, params)
         monitor_inertial(memory, accel_x, virtual, valid, t_s, params)
-        predict_speed(memory, accel_x, accel_y, yaw_rate, virtual, valid, params)
+        accel_before = memory[MEMORY.accel_prev]
+        for k in range(1, periods + 1):  # through a gap: the readings in between interpolated
+            accel_k = accel_x if k == periods else accel_before + (accel_x - accel_before) * k / periods
+            predict_speed(memory, accel_k, accel_y, yaw_rate, virtual, valid, params)
+            memory[MEMORY.accel_prev] = accel_k
         correct_from_wheels(memory, omega, yaw_rate, t_s, params)
         probe_read = read_free_wheels(memory, omega, yaw_rate, torque_prev, params)
-        run_probe(memory, probe_read, driver, t_s, params)
-    ts = params[PARAMS.period]
+        run_probe(memory, probe_read, driver, t_s, bypassed, params)
     gain = -math.expm1(-ts / params[PARAMS.load_lag])
     fx = accel_x if not memory[MEMORY.inertial_fault] else memory[MEMORY.accel_ref] + memory[MEMORY.b]
     memory[MEMORY.fx_load] += (fx - memory[MEMORY.fx_load]) * gain
@@ -545,9 +603,10 @@ def estimate_vehicle(
     memory[MEMORY.accel_prev] = accel_x
     faults = 0
     for i in range(4):
-        memory[MEMORY.omega_prev2 + i] = memory[MEMORY.omega_prev + i]
+        # after a held reading the wheel's history starts again (0: no sample to compare)
+        memory[MEMORY.omega_prev2 + i] = 0.0 if memory[MEMORY.held + i] else memory[MEMORY.omega_prev + i]
         memory[MEMORY.torque_prev2 + i] = torque_prev[i]
-        memory[MEMORY.omega_prev + i] = omega[i]
+        memory[MEMORY.omega_prev + i] = 0.0 if memory[MEMORY.held + i] else omega[i]
         faults += int(memory[MEMORY.lost + i]) << i
     fz = nominal_wheel_loads(params, memory[MEMORY.fx_load], memory[MEMORY.fy_load])
     out[OUT.v], out[OUT.a] = memory[MEMORY.v], memory[MEMORY.accel_ref]
@@ -557,7 +616,7 @@ def estimate_vehicle(
         # a wheel whose sensor was just lost is released first: before it was found out it may
         # have been braked into a lock its partner's command could not undo
         released = memory[MEMORY.lost + i] and t_s - memory[MEMORY.lost_t + i] < LOST_RELEASE_S
-        blind = t_s < memory[MEMORY.blind_until]
+        blind = t_s < memory[MEMORY.blind_until] and (int(memory[MEMORY.blind_wheels]) >> i) & 1
         out[OUT.cap + i] = 0.0 if i == probe or released or blind else math.inf
         out[OUT.omega + i] = omega[i] * memory[MEMORY.radius + i]
     out[OUT.wheel_faults] = faults
@@ -571,6 +630,7 @@ class VehicleEstimator:
         c, n = config, config.nominal
         j, r_eff = c.wheel_inertia_kgm2, c.r_eff_m
         self.truth_inputs = c.truth_inputs
+        self._run_start_seen = True  # offline, every run is seen from its start
         self._params = pack(
             EstimatorParams,
             period=c.control_period_s,
@@ -604,13 +664,27 @@ class VehicleEstimator:
         )
         self.reset()
 
+    @property
+    def run_start_seen(self) -> bool:
+        """Whether the ECU saw the stop begin (a node that started mid-stop did not): it
+        decides how the estimator starts if the first cycle is not a cruise."""
+        return self._run_start_seen
+
+    @run_start_seen.setter
+    def run_start_seen(self, seen: bool) -> None:
+        self._run_start_seen = seen
+        self._memory[MEMORY.run_start_seen] = float(seen)
+
     def reset(self) -> None:
         self._memory = np.zeros(size(EstimatorMemory))
+        self._memory[MEMORY.run_start_seen] = float(self._run_start_seen)
         self._out = np.zeros(size(EstimateOut))
         self._caps: tuple[float, ...] = (math.inf,) * 4
 
-    def update(self, m: Measurement, torque_prev: tuple[float, ...]) -> VehicleEstimate:
-        """This cycle's estimate (or, with truth inputs, the truth; monitored all the same)."""
+    def update(self, m: Measurement, torque_prev: tuple[float, ...], bypassed: bool = False) -> VehicleEstimate:
+        """This cycle's estimate (or, with truth inputs, the truth; monitored all the same);
+        ``torque_prev`` is what braked the wheels over the last period, ``bypassed`` whether
+        the driver, not the controller, brakes (the modulator's failsafe)."""
         estimate_vehicle(
             self._memory,
             self._out,
@@ -621,6 +695,8 @@ class VehicleEstimator:
             m.yaw_rate,
             torque_prev,
             m.driver_torque,
+            m.held,
+            bypassed,
             self._params,
         )
         o = self._out.tolist()  # one conversion: indexing the array costs more

@@ -22,7 +22,7 @@ import yaml
 from abs_hil.contract.messages import VehicleEstimate
 from abs_hil.controllers.axles import front_allowance_nm
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
-from abs_hil.controllers.smc import blind_wheel_torque
+from abs_hil.controllers.estimation import blind_wheel_torque
 from abs_hil.controllers.valves import PressureEstimate
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.compiled import compiled

@@ -12,6 +12,7 @@ import numpy as np
 from abs_hil.contract.messages import VehicleEstimate
 from abs_hil.controllers.axles import coordinate_axle_torques, front_allowance_nm
 from abs_hil.controllers.base import BrakeCommand, Controller, Measurement
+from abs_hil.controllers.estimation import blind_wheel_torque
 from abs_hil.core.compiled import compiled
 from abs_hil.core.layout import offsets, pack, size
 from abs_hil.core.slip import wheel_slip
@@ -96,18 +97,6 @@ class SmcParams(NamedTuple):
 
 
 MEMORY, PARAMS = offsets(SmcMemory), offsets(SmcParams)
-#: A wheel whose sensor is lost is braked with at most this share of the torque the road
-#: under the car takes at its deceleration.
-BLIND_SHARE = 0.7
-
-
-@compiled
-def blind_wheel_torque(a_ref: float, fz: float, r_eff: float) -> float:
-    """The most a wheel without a sensor may be braked [N m]: ``BLIND_SHARE`` of what the road
-    takes from it at the car's deceleration (mu = |a| / g, times its load and radius). Without
-    feedback of its own it must stay well on the stable side of the tyre's peak, where a
-    torque above the road's would lock it."""
-    return BLIND_SHARE * abs(a_ref) / 9.81 * fz * r_eff
 
 
 @compiled
@@ -126,10 +115,9 @@ def smc_wheels(
 ) -> tuple[float, float, float, float]:
     """One control period of SMC (with the NDOB unless the pole is negative) for the four
     wheels: their brake torques in [0, min(driver, T_max)] [N m]; a wheel whose sensor is
-    lost (bit i of ``lost``) takes its axle partner's, but no more than ``blind_wheel_torque``,
-    before the axles are coordinated
-    (front difference within ``allowance_nm``); then each within its cap (the estimator's
-    probe). ``memory`` (4 x 4, the columns above) is updated."""
+    lost (bit i of ``lost``) takes its axle partner's before the axles are coordinated (front
+    difference within ``allowance_nm``), and after it no more than ``blind_wheel_torque``;
+    then each within its cap (the estimator's probe). ``memory`` (4 x 4, the columns above) is updated."""
     j, r_eff, ts = params[PARAMS.wheel_inertia], params[PARAMS.r_eff], params[PARAMS.period]
     tire_scale, boundary_layer = params[PARAMS.tire_scale], params[PARAMS.boundary_layer]
     observer_pole, t_max = params[PARAMS.observer_pole], params[PARAMS.max_torque]
@@ -164,10 +152,12 @@ def smc_wheels(
         out[i] = torque
     for i in range(4):
         if lost >> i & 1:
-            out[i] = min(out[i ^ 1], blind_wheel_torque(a_ref, fz[i], r_eff))
+            out[i] = out[i ^ 1]
     if params[PARAMS.yaw_limit] or params[PARAMS.select_low]:
         coordinate_axle_torques(out, allowance_nm, params[PARAMS.yaw_limit] != 0.0, params[PARAMS.select_low] != 0.0)
     for i in range(4):
+        if lost >> i & 1:  # after the coordination: the blind wheel's cap must not hold its partner back
+            out[i] = min(out[i], blind_wheel_torque(a_ref, fz[i], r_eff))
         out[i] = min(out[i], caps[i])
         memory[i, MEMORY.torque_prev] = out[i]
     return out[0], out[1], out[2], out[3]

@@ -132,3 +132,7 @@ class ValveOutput(Controller):
         torque = self.pressure.torque
         self.inner.applied(torque)  # its observer must see what the valves deliver
         return BrakeCommand(torque, modes)
+
+    def applied(self, brake_torque: tuple[float, ...]) -> None:
+        super().applied(brake_torque)
+        self.inner.applied(brake_torque)

@@ -68,6 +68,7 @@ class ControllerService:
         self.codec = codec or c.Codec(cfg.dbc)
         self.control_period_s = cfg.controller.control_period_s  # until a RunControl states the plant's
         self.controller: Controller = make_controller(cfg.algo, cfg.controller, cfg.output)
+        self.controller.estimator.run_start_seen = False  # until a RunControl start says a stop begins
         self.assembler = c.SensorAssembler(self.control_period_s, cfg.hold_cycles, cfg.controller.truth_inputs)
         self.state = "passive"
         self.run_id = 0
@@ -176,6 +177,8 @@ class ControllerService:
             return
         if d.name == "PlantStatus":
             self.plant_mode = "lockstep" if int(d.signals["PlantMode"]) == c.PLANT_MODES["lockstep"] else "realtime"
+            # the plant's modulator in its failsafe: our commands do not brake, the driver does
+            self.controller.actuator_bypassed = int(d.signals["PlantState"]) == c.PLANT_STATES["base_braking"]
             return
         complete = self.assembler.feed(d)
         if complete is None:
@@ -235,6 +238,7 @@ class ControllerService:
             if period_us and period_us / 1e6 != self.control_period_s:
                 self._adopt_period(period_us / 1e6)
             self.controller.reset()
+            self.controller.estimator.run_start_seen = command == c.RUN_COMMANDS["start"]
             self.assembler.reset()
             self.codec.resync()
             self.run_id = run_id

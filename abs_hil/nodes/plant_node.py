@@ -283,6 +283,7 @@ class PlantNode:
             self._fresh_in_a_row += 1
             if self.base_braking and self._fresh_in_a_row >= self._resume_needed():
                 self.base_braking = False
+                self._next_status = 0.0  # the controller learns it now: its commands brake again
                 if self.abs_regained_at_s is None:
                     self.abs_regained_at_s = round(sim_t, 4)  # the first recovery, after the first loss
                 if self.fallbacks and self.fallbacks[-1]["regained_at_s"] is None:
@@ -295,6 +296,7 @@ class PlantNode:
             silent = time.monotonic() - self._last_valid
             if not self.base_braking and silent > self._timeout():
                 self.base_braking = True
+                self._next_status = 0.0  # and now: the driver brakes, not its commands
                 self.fallback_episodes += 1
                 if self.abs_lost_at_s is None:
                     self.abs_lost_at_s, self.fallback_detection_s = round(sim_t, 4), silent

@@ -139,7 +139,7 @@ def estimator_cost(cfg: BenchConfig) -> dict:
     p = est._params  # the bench times the kernel as the update calls it
     kernel = _per_call_us(
         lambda k: estimate_vehicle(
-            est._memory, est._out, k * 1e-3, m.omega, -9.0, 0.1, 0.01, torque, m.driver_torque, p
+            est._memory, est._out, k * 1e-3, m.omega, -9.0, 0.1, 0.01, torque, m.driver_torque, 0, False, p
         ),
         n,
     )
