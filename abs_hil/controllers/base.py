@@ -86,15 +86,14 @@ class Controller(ABC):
     def step(self, m: Measurement) -> BrakeCommand:
         """This cycle's brake command from this cycle's measurement: estimate, then control,
         then the reaction to lost sensors."""
+        if self.actuator_bypassed:  # over the last period the driver braked, whatever we sent
+            self.applied(m.driver_torque)  # the observer and the monitoring must see what brakes
         estimate = self.estimate = self.estimator.update(m, self._applied, self.actuator_bypassed)
         if estimate.abs_off:
             command = BrakeCommand(m.driver_torque, (hy.APPLY,) * 4)  # base braking: valves at rest
         else:
             command = self.control(m, estimate, self.estimator.caps)
-        if self.actuator_bypassed:
-            self.applied(m.driver_torque)  # the observer and the monitoring must see what brakes
-        else:
-            self._applied = command.brake_torque
+        self._applied = command.brake_torque
         return command
 
     @abstractmethod
