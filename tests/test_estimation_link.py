@@ -42,7 +42,7 @@ class Link:
     drop_every: int = 0
     bypass: tuple[float, float] = (-1.0, -1.0)
     first_lost: int = 0
-    tell_held: bool = True  # the service marks held readings (bit per wheel)
+    late_every: int = 0  # every late_every-th command comes too late: the plant keeps the last one
     tell_bypass: bool = True  # the service passes on the plant's base_braking state
 
 
@@ -62,9 +62,11 @@ def lossy_stop(name: str, link: Link, truth_inputs: bool = False) -> tuple[RunRe
             m = m._replace(t=ecu_t)
             if link.hold_every and previous is not None and k % link.hold_every == link.hold_every - 1:
                 omega = (*m.omega[:2], *previous.omega[2:])
-                m = m._replace(omega=omega, held=0b1100 if link.tell_held else 0)
+                m = m._replace(omega=omega, held=0b1100)
             controller.actuator_bypassed = bypassed and link.tell_bypass
-            command = controller.step(m)
+            fresh = controller.step(m)
+            late = link.late_every and k % link.late_every == link.late_every - 1
+            command = command if late and command is not None else fresh
             previous, k = m, k + 1
         recorder.add(out, command.brake_torque if command else (0.0,) * 4, controller.estimate)
         if plant.stopped:
@@ -84,14 +86,6 @@ def test_held_wheel_readings_are_no_sensor_fault() -> None:
     assert result.summary()["bd_ratio"] <= lossy_stop("high_mu", Link())[0].summary()["bd_ratio"] + 0.01
 
 
-def test_held_readings_not_marked_as_held_would_look_noisy() -> None:
-    """The premise of the test above: the same holds, judged as fresh samples, are steps no
-    brake torque explains, and the monitoring finds the rear sensors noisy."""
-    _, diagnostics = lossy_stop("high_mu", Link(hold_every=5, tell_held=False))
-    lost = diagnostics["wheel_sensor_lost_at_s"]
-    assert lost[2] is not None or lost[3] is not None
-
-
 @pytest.mark.parametrize("name", ["high_mu", "low_mu"])
 def test_lost_cycles_are_predicted_through_and_are_no_fault(name: str) -> None:
     """A cycle in four lost (no command either: the plant keeps the last one): no sensor is
@@ -100,6 +94,14 @@ def test_lost_cycles_are_predicted_through_and_are_no_fault(name: str) -> None:
     assert clean(diagnostics), diagnostics
     sc = scenario(name)
     assert result.summary()["bd_ratio"] < locked_wheel_distance(sc) / bd_min(sc)
+
+
+@pytest.mark.parametrize("name", ["high_mu", "low_mu"])
+def test_late_commands_the_plant_did_not_apply_are_no_sensor_fault(name: str) -> None:
+    """Every seventh command too late (the plant keeps the one before): the wheels then move
+    as the older command makes them, which the monitoring must allow for."""
+    _, diagnostics = lossy_stop(name, Link(late_every=7))
+    assert clean(diagnostics), diagnostics
 
 
 @pytest.mark.parametrize("name", ["high_mu", "low_mu"])

@@ -52,6 +52,19 @@ def test_kpis_from_the_log_equal_the_live_run(suffix: str, tmpdir_module: str) -
     assert from_log["log"]["cycles"] == cycles and from_log["log"]["stopped_early"] is None
 
 
+def test_kpi_reads_the_cycle_period_from_the_log(tmp_path: Path) -> None:
+    """A 200 Hz stop: its RunControl start states the period, so kpi needs no --rate."""
+    path = tmp_path / "run200.blf"
+    plant = PlantNodeConfig(rate_hz=200.0)
+    outcome = run_in_threads(scenario("low_mu"), service_cfg("low_mu"), plant, threading.Event(), log_path=str(path))
+    assert outcome.ok
+    p = abs_hil("kpi", str(path), "--scenario", "low_mu", "--format", "json")
+    assert p.returncode == 0, p.stderr
+    from_log = json.loads(p.stdout)
+    for key in ("bd_m", "stop_time_s"):
+        assert from_log[key] == pytest.approx(outcome.summary[key], rel=0.005), key
+
+
 def test_decode_gives_one_column_per_signal_and_marks_e2e_failures(tmpdir_module: str, tmp_path: Path) -> None:
     _, path = recorded(".log", tmpdir_module)
     lines = path.read_text().splitlines()

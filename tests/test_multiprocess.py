@@ -132,7 +132,7 @@ def test_plant_killed_mid_stop_controller_goes_passive_then_serves_the_next_plan
     assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 1  # the kill (at 1 kHz a load hiccup may add more)
     detect = ctrl["watchdog_detection"]
     assert detect["max_us"] < 3 * 1000 + 50_000  # within the watchdog plus one receive wait
-    assert second["reached_exit"] and second["plant"]["rejected_total"] == 0
+    assert second["reached_exit"] and second["plant"]["rejected_total"] == 0, second["plant"]["rejections_by_message"]
 
 
 def test_controller_killed_mid_stop_plant_falls_back_to_base_braking(tmp_path) -> None:

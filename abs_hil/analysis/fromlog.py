@@ -18,6 +18,10 @@ from abs_hil.nodes.logs import ReadStatus, read_frames
 ALGORITHM_NAMES = {v: k for k, v in c.ALGORITHMS.items()}
 
 
+#: A log whose RunControl states no cycle period was recorded at this rate [Hz].
+DEFAULT_RATE_HZ = 1000.0
+
+
 @dataclass
 class LogRun:
     """One stop found in a log."""
@@ -31,6 +35,7 @@ class LogRun:
     foreign: int = 0
     runs_in_log: int = 1
     inputs: str | None = None  # the controller's inputs as its estimate frames state them
+    rate_hz: float = DEFAULT_RATE_HZ  # the plant's cycle rate the series' time is built on
 
 
 class _Builder:
@@ -45,6 +50,7 @@ class _Builder:
         self.step_base = 0
         self.last_raw_step: int | None = None
         self.mode: int | None = None
+        self.rate_hz: float | None = None  # as the run's RunControl start states it
 
     def add_cycle(self, raw_step: int, counter: int, omega: tuple, vx: float, ax: float, fz: tuple) -> None:
         if self.last_raw_step is not None and raw_step < self.last_raw_step:
@@ -66,12 +72,15 @@ class _Builder:
             )
 
 
-def load_run(path: str | Path, codec: c.Codec, r_eff_m: float, rate_hz: float, mu: float, run: int = -1) -> LogRun:
-    """Rebuild run number ``run`` (default the last) of the log at ``path``."""
+def load_run(
+    path: str | Path, codec: c.Codec, r_eff_m: float, rate_hz: float | None, mu: float, run: int = -1
+) -> LogRun:
+    """Rebuild run number ``run`` (default the last) of the log at ``path``, its time at
+    ``rate_hz`` or, if None, at the cycle its RunControl start states (else 1 kHz)."""
     status = ReadStatus()
     runs: list[_Builder] = [_Builder()]
     controller: int | None = None
-    assembler = c.SensorAssembler(1.0 / rate_hz)
+    assembler = c.SensorAssembler(1.0 / DEFAULT_RATE_HZ)  # its clock is not used here
     assembler.driver_torque = (0.0,) * 4  # the driver demand does not enter the KPIs
     for frame in read_frames(path, status):
         d = codec.decode(frame)
@@ -80,6 +89,8 @@ def load_run(path: str | Path, codec: c.Codec, r_eff_m: float, rate_hz: float, m
         if d.name == "RunControl" and int(d.signals["Command"]) == c.RUN_COMMANDS["start"]:
             if runs[-1].rows:
                 runs.append(_Builder())
+            period_us = int(d.signals["CyclePeriod"])
+            runs[-1].rate_hz = 1e6 / period_us if period_us else None
             codec.resync()
             assembler.reset()
             continue
@@ -101,6 +112,7 @@ def load_run(path: str | Path, codec: c.Codec, r_eff_m: float, rate_hz: float, m
             b.add_cycle(assembler.plant_step, counter, m.omega, truth.v_ref, truth.a_ref, truth.fz)
     chosen = [b for b in runs if b.rows]
     builder = chosen[run] if chosen else _Builder()
+    rate_hz = rate_hz or builder.rate_hz or DEFAULT_RATE_HZ
     series = _series(builder, r_eff_m, rate_hz, mu)
     return LogRun(
         series,
@@ -112,6 +124,7 @@ def load_run(path: str | Path, codec: c.Codec, r_eff_m: float, rate_hz: float, m
         codec.foreign,
         len(chosen),
         None if builder.mode is None else {v: k for k, v in c.ESTIMATION_MODES.items()}[builder.mode],
+        rate_hz,
     )
 
 

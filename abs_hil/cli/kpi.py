@@ -22,9 +22,9 @@ def add_log_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rate",
         type=positive_float,
-        default=1000.0,
+        default=None,
         metavar="HZ",
-        help="the plant's cycle rate in the log (default 1000)",
+        help="the plant's cycle rate in the log (default: as its RunControl start states it, else 1000)",
     )
     parser.add_argument(
         "--run",
@@ -58,7 +58,7 @@ def load_log_result(args: argparse.Namespace) -> tuple[RunResult, LogRun]:
     cfg = RunConfig(
         controller=log.controller or "unknown",
         actuator="from log",
-        control_period_s=1.0 / args.rate,
+        control_period_s=1.0 / log.rate_hz,
         truth_inputs=log.inputs == "truth_inputs",
     )
     result = result_from(scenario, cfg, None, log.series, time.perf_counter() - start)

@@ -157,7 +157,8 @@ class EstimatorMemory(NamedTuple):
     t_prev: int = 1  # the last cycle's time [s]
     omega_prev: int = 4  # per wheel: the last reading [rad/s]
     omega_prev2: int = 4  # the one before [rad/s]
-    torque_prev2: int = 4  # the torque applied the period before last [N m]
+    torque_prev2: int = 4  # the torque commanded the period before last [N m]
+    torque_prev3: int = 4  # and the one before that [N m]
     radius: int = 4  # tyre tolerance compensation (learned at the start)
     zero_t: int = 4  # how long a released wheel has read 0 while the car moves [s]
     same_t: int = 4  # how long the reading has been frozen [s]
@@ -289,8 +290,9 @@ def monitor_wheels(
     times its estimated load times r): such a wheel must spin up within the confirmation time.
     A frozen reading counts while the car moves; a spike no brake torque change and road
     force can explain counts always (three, and the sensor is noisy), and the count leaks
-    away. The actual brake torque is not known (an actuator lags its command): only its
-    change bounds the spike, a lag cannot make one."""
+    away. The actual brake torque is not known (an actuator lags its command, and over a bus
+    the plant keeps the last command when one comes late): the range of the last three
+    commands bounds its change, a lag or a held command cannot make a larger one."""
     ts, r_eff = params[PARAMS.period], params[PARAMS.r_eff]
     check = params[PARAMS.check_speed]
     mu = max(abs(memory[MEMORY.accel_ref]) / GRAVITY, 0.05)
@@ -309,7 +311,8 @@ def monitor_wheels(
         # change of brake torque and any road's force (IMPLAUSIBLE_FORCE times the load) can
         # explain (eq. 3-6; only while it turns: a locked wheel's brake holds it by friction)
         w_prev2 = memory[MEMORY.omega_prev2 + i]
-        change = abs(torque_prev[i] - memory[MEMORY.torque_prev2 + i]) + r_eff * IMPLAUSIBLE_FORCE * fz[i]
+        t1, t2, t3 = torque_prev[i], memory[MEMORY.torque_prev2 + i], memory[MEMORY.torque_prev3 + i]
+        change = max(t1, t2, t3) - min(t1, t2, t3) + r_eff * IMPLAUSIBLE_FORCE * fz[i]
         bound = ts * change / params[PARAMS.wheel_inertia] + 1.0
         if w > 0.0 and w_prev > 0.0 and w_prev2 > 0.0 and abs(w - 2.0 * w_prev + w_prev2) > bound:
             jumps += 1.0
@@ -605,6 +608,7 @@ def estimate_vehicle(
     for i in range(4):
         # after a held reading the wheel's history starts again (0: no sample to compare)
         memory[MEMORY.omega_prev2 + i] = 0.0 if memory[MEMORY.held + i] else memory[MEMORY.omega_prev + i]
+        memory[MEMORY.torque_prev3 + i] = memory[MEMORY.torque_prev2 + i]
         memory[MEMORY.torque_prev2 + i] = torque_prev[i]
         memory[MEMORY.omega_prev + i] = 0.0 if memory[MEMORY.held + i] else omega[i]
         faults += int(memory[MEMORY.lost + i]) << i
