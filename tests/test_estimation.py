@@ -112,6 +112,13 @@ def test_one_lost_wheel_sensor_is_found_and_abs_goes_on(fault: SensorFault, with
     assert s["max_lock_s"] <= 0.150
 
 
+@pytest.mark.xfail(strict=True, reason="known defect: a lost front sensor spins the car (docs/estimation.md)")
+@pytest.mark.parametrize("fault", [SensorFault(1.0, "FL", "dropout"), SensorFault(1.0, "FR", "noisy", 10.0)])
+def test_one_lost_front_wheel_sensor_keeps_the_car_on_its_heading(fault: SensorFault) -> None:
+    s = faulted(fault).summary()
+    assert s["heading_deviation_deg"] <= 5.0 and s["bd_ratio"] <= 1.2
+
+
 def test_two_lost_wheel_sensors_switch_abs_off_to_base_braking() -> None:
     r = faulted(SensorFault(1.0, "FL", "dropout"), SensorFault(1.0, "RL", "dropout"))
     lost = r.summary()["sensor_monitoring"]["wheel_sensor_lost_at_s"]

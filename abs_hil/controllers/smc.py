@@ -115,9 +115,9 @@ def smc_wheels(
 ) -> tuple[float, float, float, float]:
     """One control period of SMC (with the NDOB unless the pole is negative) for the four
     wheels: their brake torques in [0, min(driver, T_max)] [N m]; a wheel whose sensor is
-    lost (bit i of ``lost``) takes its axle partner's before the axles are coordinated (front
-    difference within ``allowance_nm``), and after it no more than ``blind_wheel_torque``;
-    then each within its cap (the estimator's probe). ``memory`` (4 x 4, the columns above) is updated."""
+    lost (bit i of ``lost``) takes its axle partner's, but no more than ``blind_wheel_torque``,
+    before the axles are coordinated (front difference within ``allowance_nm``); then each
+    within its cap (the estimator's probe). ``memory`` (4 x 4, the columns above) is updated."""
     j, r_eff, ts = params[PARAMS.wheel_inertia], params[PARAMS.r_eff], params[PARAMS.period]
     tire_scale, boundary_layer = params[PARAMS.tire_scale], params[PARAMS.boundary_layer]
     observer_pole, t_max = params[PARAMS.observer_pole], params[PARAMS.max_torque]
@@ -152,12 +152,11 @@ def smc_wheels(
         out[i] = torque
     for i in range(4):
         if lost >> i & 1:
-            out[i] = out[i ^ 1]
+            out[i] = min(out[i ^ 1], blind_wheel_torque(a_ref, fz[i], r_eff))
     if params[PARAMS.yaw_limit] or params[PARAMS.select_low]:
+        # after the lost wheel's cap: the yaw moment limitation holds its partner to it
         coordinate_axle_torques(out, allowance_nm, params[PARAMS.yaw_limit] != 0.0, params[PARAMS.select_low] != 0.0)
     for i in range(4):
-        if lost >> i & 1:  # after the coordination: the blind wheel's cap must not hold its partner back
-            out[i] = min(out[i], blind_wheel_torque(a_ref, fz[i], r_eff))
         out[i] = min(out[i], caps[i])
         memory[i, MEMORY.torque_prev] = out[i]
     return out[0], out[1], out[2], out[3]
