@@ -98,10 +98,18 @@ def wheel_loads(
     grade) plus longitudinal and lateral load transfer. The accelerations are specific forces
     (tire forces and drag over the mass): on a grade the weight's slope component acts at the
     CG just as an acceleration does, so they are what transfers load."""
-    p = params
     g_normal = GRAVITY * math.cos(grade_angle(grade))
     return transferred_wheel_loads(
-        p.mass_kg, p.cg_height_m, p.lf_m, p.lr_m, p.tw_m, p.roll_share_front, p.fz_min_n, g_normal, ax_mps2, ay_mps2
+        params.mass_kg,
+        params.cg_height_m,
+        params.lf_m,
+        params.lr_m,
+        params.tw_m,
+        params.roll_share_front,
+        params.fz_min_n,
+        g_normal,
+        ax_mps2,
+        ay_mps2,
     )
 
 

@@ -574,10 +574,10 @@ def estimate_vehicle(
     """One control cycle of the estimator and the sensor monitoring; results in ``out``.
 
     ``held``: bit i, wheel i's reading is a held last value. ``bypassed``: the modulator is
-    in its failsafe (the driver brakes every wheel): no probe can release a wheel. Over a lost cycle (``t_s`` a
-    period or more later than expected) the speed is predicted through the gap on readings
-    interpolated from the last one to this one, and no wheel's step is judged: it spans the
-    gap."""
+    in its failsafe (the driver brakes every wheel): no probe can release a wheel. Over a
+    lost cycle (``t_s`` a period or more later than expected) the speed is predicted through
+    the gap on readings interpolated from the last one to this one, and no wheel's step is
+    judged: it spans the gap."""
     ts = params[PARAMS.period]
     periods = 1
     if memory[MEMORY.started]:
@@ -603,7 +603,6 @@ def estimate_vehicle(
     fx = accel_x if not memory[MEMORY.inertial_fault] else memory[MEMORY.accel_ref] + memory[MEMORY.b]
     memory[MEMORY.fx_load] += (fx - memory[MEMORY.fx_load]) * gain
     memory[MEMORY.fy_load] += (accel_y - memory[MEMORY.fy_load]) * gain
-    memory[MEMORY.accel_prev] = accel_x
     faults = 0
     for i in range(4):
         # after a held reading the wheel's history starts again (0: no sample to compare)
