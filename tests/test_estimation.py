@@ -84,10 +84,12 @@ def test_simulate_says_which_inputs_on_the_command_line() -> None:
     assert p.returncode == 0 and "inputs            estimated (p99 error: speed" in p.stdout
 
 
-def faulted(*faults: SensorFault, controller: str = "smc-ndob") -> RunResult:
-    sc = scenario("high_mu")
+def faulted(
+    *faults: SensorFault, controller: str = "smc-ndob", name: str = "high_mu", actuator: str = "ideal"
+) -> RunResult:
+    sc = scenario(name)
     sc = dataclasses.replace(sc, sensors=dataclasses.replace(sc.sensors, faults=faults))
-    return simulate(sc, RunConfig(controller=controller))
+    return simulate(sc, RunConfig(controller=controller, actuator=actuator))
 
 
 @pytest.mark.parametrize(
@@ -112,11 +114,27 @@ def test_one_lost_wheel_sensor_is_found_and_abs_goes_on(fault: SensorFault, with
     assert s["max_lock_s"] <= 0.150
 
 
-@pytest.mark.xfail(strict=True, reason="known defect: a lost front sensor spins the car (docs/estimation.md)")
-@pytest.mark.parametrize("fault", [SensorFault(1.0, "FL", "dropout"), SensorFault(1.0, "FR", "noisy", 10.0)])
-def test_one_lost_front_wheel_sensor_keeps_the_car_on_its_heading(fault: SensorFault) -> None:
-    s = faulted(fault).summary()
-    assert s["heading_deviation_deg"] <= 5.0 and s["bd_ratio"] <= 1.2
+FRONT_SENSOR_FAULTS = [SensorFault(1.0, "FL", "dropout"), SensorFault(1.0, "FR", "noisy", 10.0)]
+
+
+@pytest.mark.parametrize("name", ["high_mu", "mu_jump_high_low"])
+@pytest.mark.parametrize("fault", FRONT_SENSOR_FAULTS)
+def test_one_lost_front_wheel_sensor_keeps_the_car_on_its_heading(fault: SensorFault, name: str) -> None:
+    """The degraded mode (controllers/axles.py): braked with its partner's torque, the blind
+    wheel does not lock, not even after the friction drops, and the car stays on its heading
+    with the steering wheel held straight (it spun before: 324 deg)."""
+    s = faulted(fault, name=name).summary()
+    assert s["heading_deviation_deg"] <= 5.0 and s["bd_ratio"] <= 1.2 and not s["wheel_lock"]
+
+
+@pytest.mark.parametrize("name", ["high_mu", "downhill_low_mu"])
+@pytest.mark.parametrize("fault", FRONT_SENSOR_FAULTS)
+def test_the_rule_based_abs_with_a_lost_front_sensor_does_not_spin_the_car(fault: SensorFault, name: str) -> None:
+    """Its valves leave a pressure offset within their deadband across the axle, and the car
+    drifts off its heading, but it does not spin (before the degraded mode: 294 deg on high_mu;
+    a dropout on the downhill, found late as the grade hid the road's friction: 96 deg)."""
+    s = faulted(fault, controller="rule-based", name=name, actuator="hydraulic").summary()
+    assert s["heading_deviation_deg"] < 45.0 and s["bd_ratio"] <= 1.35 and s["max_lock_s"] <= 0.150
 
 
 def test_two_lost_wheel_sensors_switch_abs_off_to_base_braking() -> None:

@@ -121,18 +121,22 @@ def test_plant_killed_mid_stop_controller_goes_passive_then_serves_the_next_plan
     p = in_netns(
         f"cd {tmp_path}; {WAIT}"
         f"{ABS_HIL} controller {BUS} --scenario low_mu --format json > c.json 2> c.err & C=$!; w serving c.err; "
-        f"{ABS_HIL} plant {BUS} --scenario low_mu --mode realtime > /dev/null 2> p1.err & P=$!; "
-        "sleep 2; kill -KILL $P; wait $P; sleep 0.5; "
-        f"{ABS_HIL} plant {BUS} --scenario low_mu --mode realtime --format json > p2.json; "
+        f"{ABS_HIL} plant {BUS} --scenario low_mu --mode realtime --rate 200 > /dev/null 2> p1.err & P=$!; "
+        # killed 2 s into its stop: on a loaded host a plant may take that long to start
+        'w "abs-hil plant" p1.err; sleep 2; kill -KILL $P; wait $P; sleep 0.5; '
+        f"{ABS_HIL} plant {BUS} --scenario low_mu --mode realtime --rate 200 --format json > p2.json; "
         "sleep 0.3; kill -INT $C; wait $C"
     )
     assert p.returncode == 0, p.stderr
     ctrl = json.loads((tmp_path / "c.json").read_text())
     second = json.loads((tmp_path / "p2.json").read_text())
-    assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 1  # the kill (at 1 kHz a load hiccup may add more)
+    assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 1  # the kill (a load hiccup may add more)
     detect = ctrl["watchdog_detection"]
-    assert detect["max_us"] < 3 * 1000 + 50_000  # within the watchdog plus one receive wait
-    assert second["reached_exit"] and second["plant"]["rejected_total"] == 0, second["plant"]["rejections_by_message"]
+    assert detect["max_us"] < 3 * 5000 + 50_000  # within the watchdog (3 cycles at 200 Hz) plus one receive wait
+    # the controller resynced to the new plant: it rejected none of its frames (with the old
+    # run's counters it would reject the new ones), and the plant none of its commands
+    assert ctrl["rejected_total"] == 0 and second["reached_exit"], ctrl["rejections"]
+    assert second["plant"]["rejected_total"] == 0, second["plant"]["rejections_by_message"]
 
 
 def test_controller_killed_mid_stop_plant_falls_back_to_base_braking(tmp_path) -> None:

@@ -48,6 +48,8 @@ class VehicleEstimate(NamedTuple):
     wheel_faults: int = 0  # bit i: wheel i's sensor is implausible (lost)
     inertial_fault: bool = False
     abs_off: bool = False  # more than one wheel sensor lost: base braking
+    decel_seen: float = 0.0  # the stop's highest deceleration so far [m/s^2] (a lost wheel's cap)
+    suspect_wheels: int = 0  # bit i: wheel i reads 0 while released and the car moves (lost, or locked)
 
 
 ESTIMATED, TRUTH_INPUTS, WHEELS_ONLY = 0, 1, 2

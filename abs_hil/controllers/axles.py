@@ -5,6 +5,16 @@ the high-mu side harder and yaw the car towards it.
 - *yaw moment limitation* on the front axle (the Giermomentaufbauverzoegerung of production
   ABS): the high-mu front wheel's torque may exceed the low-mu one's only by an allowance
   that grows with time since brake onset, so the driver has time to counter-steer.
+
+The *degraded mode*, while a wheel sensor is lost or a wheel reads 0 while released (a
+sensor dropping out looks like that before it is found out): the blind wheel takes its
+axle partner's command, and braked at its partner's peak it could lock unseen; and a car
+whose front wheels brake below their peak while the rears sit at theirs oversteers into a
+spin (the fronts keep their side force, the rears lose theirs). So both axles then run
+select-low (no front allowance: a yaw moment the driver would have to hold for the whole
+stop) at ``DEGRADED_SLIP_SHARE`` of their reference slip: the fronts below the peak, so
+that the blind wheel at its partner's torque keeps a margin to it, the rears further
+below, where the tyre keeps most of its side force.
 """
 
 from __future__ import annotations
@@ -13,6 +23,9 @@ import numpy as np
 
 from abs_hil.controllers.base import ControllerConfig
 from abs_hil.core.compiled import compiled
+
+#: In the degraded mode, the wheels run at this share of their reference slip (front, rear).
+DEGRADED_SLIP_SHARE = (0.7, 0.5)
 
 
 def front_allowance_nm(t_s: float, config: ControllerConfig) -> float:

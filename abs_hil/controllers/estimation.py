@@ -167,6 +167,7 @@ class EstimatorMemory(NamedTuple):
     lost_t: int = 4  # when it was lost [s] (nan: not)
     held: int = 4  # 1: this cycle's reading is a held last value (its frame was lost), or a
     # cycle was lost before it: it is no new sample, so it is neither judged nor used
+    decel_seen: int = 1  # the highest (filtered) deceleration of this stop [m/s^2]
 
 
 PARAMS, MEMORY = offsets(EstimatorParams), offsets(EstimatorMemory)
@@ -182,6 +183,8 @@ class EstimateOut(NamedTuple):
     omega: int = 4  # the wheel speeds, tyre tolerance compensated [rad/s]
     wheel_faults: int = 1  # bitmask
     inertial_fault: int = 1
+    decel_seen: int = 1
+    suspect: int = 1  # bitmask: wheels reading 0 while released and the car moves (lost, or locked)
 
 
 OUT = offsets(EstimateOut)
@@ -206,17 +209,19 @@ def nominal_wheel_loads(params: np.ndarray, fx_mps2: float, fy_mps2: float) -> t
 
 
 #: A wheel whose sensor is lost is braked with at most this share of the torque the road
-#: under the car takes at its deceleration.
-BLIND_SHARE = 0.7
+#: took at the highest deceleration of the stop.
+BLIND_SHARE = 0.8
 
 
 @compiled
-def blind_wheel_torque(a_ref: float, fz: float, r_eff: float) -> float:
+def blind_wheel_torque(decel_seen_mps2: float, fz: float, r_eff: float) -> float:
     """The most a wheel without a sensor may be braked [N m]: ``BLIND_SHARE`` of what the road
-    takes from it at the car's deceleration (mu = |a| / g, times its load and radius). Without
-    feedback of its own it must stay well on the stable side of the tyre's peak, where a
-    torque above the road's would lock it."""
-    return BLIND_SHARE * abs(a_ref) / GRAVITY * fz * r_eff
+    takes from it at the highest deceleration the stop has shown (mu = a / g, times its load
+    and radius). Without feedback of its own it must stay well on the stable side of the
+    tyre's peak, where a torque above the road's would lock it. The stop's highest
+    deceleration, not the present one: braked less, the car decelerates less, and a cap
+    that followed the present deceleration would shrink with every cycle."""
+    return BLIND_SHARE * decel_seen_mps2 / GRAVITY * fz * r_eff
 
 
 @compiled
@@ -286,16 +291,17 @@ def monitor_wheels(
 
     A zero reading counts while the car moves (the estimate and another valid wheel both above
     the check speed: a car whose other wheels all read low may be stopping) and the wheel's
-    brake torque is under half of what the road can take back (mu from the car's deceleration
-    times its estimated load times r): such a wheel must spin up within the confirmation time.
-    A frozen reading counts while the car moves; a spike no brake torque change and road
-    force can explain counts always (three, and the sensor is noisy), and the count leaks
-    away. The actual brake torque is not known (an actuator lags its command, and over a bus
-    the plant keeps the last command when one comes late): the range of the last three
-    commands bounds its change, a lag or a held command cannot make a larger one."""
+    brake torque is under half of what the road can take back (mu from the accelerometer's
+    specific force, the road's forces without the grade's, times its estimated load times
+    r): such a wheel must spin up within the confirmation time. A frozen reading counts
+    while the car moves; a spike no brake torque change and road force can explain counts
+    always (three, and the sensor is noisy), and the count leaks away. The actual brake
+    torque is not known (an actuator lags its command, and over a bus the plant keeps the
+    last command when one comes late): the range of the last three commands bounds its
+    change, a lag or a held command cannot make a larger one."""
     ts, r_eff = params[PARAMS.period], params[PARAMS.r_eff]
     check = params[PARAMS.check_speed]
-    mu = max(abs(memory[MEMORY.accel_ref]) / GRAVITY, 0.05)
+    mu = max(abs(memory[MEMORY.fx_load]) / GRAVITY, 0.05)  # the road's share: grade is no friction
     fz = nominal_wheel_loads(params, memory[MEMORY.fx_load], memory[MEMORY.fy_load])
     for i in range(4):
         if memory[MEMORY.lost + i] or memory[MEMORY.held + i]:
@@ -603,8 +609,10 @@ def estimate_vehicle(
     fx = accel_x if not memory[MEMORY.inertial_fault] else memory[MEMORY.accel_ref] + memory[MEMORY.b]
     memory[MEMORY.fx_load] += (fx - memory[MEMORY.fx_load]) * gain
     memory[MEMORY.fy_load] += (accel_y - memory[MEMORY.fy_load]) * gain
-    faults = 0
+    memory[MEMORY.decel_seen] = max(memory[MEMORY.decel_seen], -memory[MEMORY.fx_load])
+    faults = suspect = 0
     for i in range(4):
+        suspect += int(memory[MEMORY.zero_t + i] > 0.0 and not memory[MEMORY.lost + i]) << i
         # after a held reading the wheel's history starts again (0: no sample to compare)
         memory[MEMORY.omega_prev2 + i] = 0.0 if memory[MEMORY.held + i] else memory[MEMORY.omega_prev + i]
         memory[MEMORY.torque_prev3 + i] = memory[MEMORY.torque_prev2 + i]
@@ -624,6 +632,8 @@ def estimate_vehicle(
         out[OUT.omega + i] = omega[i] * memory[MEMORY.radius + i]
     out[OUT.wheel_faults] = faults
     out[OUT.inertial_fault] = memory[MEMORY.inertial_fault]
+    out[OUT.decel_seen] = memory[MEMORY.decel_seen]
+    out[OUT.suspect] = suspect
 
 
 class VehicleEstimator:
@@ -718,6 +728,8 @@ class VehicleEstimator:
             faults,
             inertial,
             faults & (faults - 1) != 0,  # more than one bit: more than one sensor lost
+            o[OUT.decel_seen],
+            int(o[OUT.suspect]),
         )
 
     @property

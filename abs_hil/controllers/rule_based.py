@@ -20,9 +20,9 @@ import numpy as np
 import yaml
 
 from abs_hil.contract.messages import VehicleEstimate
-from abs_hil.controllers.axles import front_allowance_nm
+from abs_hil.controllers.axles import DEGRADED_SLIP_SHARE, front_allowance_nm
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
-from abs_hil.controllers.estimation import blind_wheel_torque
+from abs_hil.controllers.estimation import BLIND_SHARE, blind_wheel_torque
 from abs_hil.controllers.valves import PressureEstimate
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.compiled import compiled
@@ -139,17 +139,24 @@ def valve_rule(slip: float, accel: float, rules: np.ndarray) -> int:
 
 
 @compiled
-def coordinate_axle_modes(modes: np.ndarray, pressure: np.ndarray, allowance_bar: float, rules: np.ndarray) -> None:
+def coordinate_axle_modes(
+    modes: np.ndarray,
+    pressure: np.ndarray,
+    allowance_bar: float,
+    deadband_bar: float,
+    yaw_limit: bool,
+    select_low: bool,
+) -> None:
     """Axle coordination in valve modes (see controllers/axles.py), in place: the high-mu
     front wheel may not build pressure past the low one's plus the allowance (hold, or dump
     beyond the deadband); with select-low the rear wheel nearer to locking sets both
     (dump > hold > apply)."""
-    if rules[RULES.yaw_limit]:
+    if yaw_limit:
         cap = min(pressure[0], pressure[1]) + allowance_bar
         for i in range(2):
             if pressure[i] > cap:
-                modes[i] = max(modes[i], hy.HOLD if pressure[i] < cap + rules[RULES.deadband] else hy.DUMP)
-    if rules[RULES.select_low]:
+                modes[i] = max(modes[i], hy.HOLD if pressure[i] < cap + deadband_bar else hy.DUMP)
+    if select_low:
         modes[2] = modes[3] = max(modes[2], modes[3])
 
 
@@ -165,13 +172,18 @@ def rule_modes(
     caps: tuple[float, float, float, float],
     lost: int,
     fz: tuple[float, float, float, float],
+    decel_seen: float,
+    suspect: int,
 ) -> tuple[int, int, int, int]:
     """One period of the logic: the valve mode of each wheel from its slip and filtered
     acceleration; with pressure memory, a dump remembers where it began, and re-apply near
     that pressure goes in steps; a wheel whose sensor is lost (bit i of ``lost``) takes its
-    axle partner's mode but builds no more pressure than a blind wheel may take; then the
-    axles are coordinated, and a wheel capped at 0 (the estimator's probe) dumps. Updates
-    ``memory``."""
+    axle partner's mode; then the axles are coordinated (with a sensor lost, in the degraded
+    mode of controllers/axles.py, every wheel judged at a share of its slip thresholds); the
+    lost wheel builds no more pressure than its partner has or than a blind wheel may take
+    (``decel_seen`` the stop's highest deceleration; and a share of the pressure at which it
+    last began to lock, its own road's), and a wheel capped at 0 (the estimator's
+    probe, or a lost wheel's first release) dumps. Updates ``memory``."""
     dt, r_eff = rules[RULES.period], rules[RULES.r_eff]
     omega_v = v_ref / r_eff
     modes = np.empty(4, dtype=np.int64)
@@ -182,8 +194,10 @@ def rule_modes(
             row[MEMORY.accel_filtered] += (raw - row[MEMORY.accel_filtered]) * rules[RULES.filter_gain]
         row[MEMORY.omega_prev] = omega[i]
         slip = -wheel_slip(omega[i], omega_v)  # the rules read the slip's magnitude
+        if lost or suspect:  # the degraded mode: the thresholds at a share of the slip
+            slip /= DEGRADED_SLIP_SHARE[i // 2]
         mode = valve_rule(slip, row[MEMORY.accel_filtered], rules)
-        if mode == hy.DUMP and row[MEMORY.mode] != hy.DUMP:
+        if mode == hy.DUMP and row[MEMORY.mode] != hy.DUMP and not lost >> i & 1:  # a lost wheel's is its last
             row[MEMORY.lock_bar] = pressure[i]
         elif (
             mode == hy.APPLY
@@ -196,13 +210,28 @@ def rule_modes(
             row[MEMORY.pulse_t] += dt
         modes[i] = mode
     for i in range(4):
-        if lost >> i & 1:  # its partner's mode (FL-FR, RL-RR: pairs 0-1, 2-3), but no more than
-            modes[i] = modes[i ^ 1]  # a blind wheel may take
-            limit = blind_wheel_torque(a_ref, fz[i], r_eff) / rules[RULES.gain + i]  # [bar]
-            if modes[i] == hy.APPLY and pressure[i] >= limit:
-                modes[i] = hy.DUMP if pressure[i] > limit + rules[RULES.deadband] else hy.HOLD
-    coordinate_axle_modes(modes, pressure, allowance_bar, rules)
+        if lost >> i & 1:  # its partner's mode (FL-FR, RL-RR: pairs 0-1, 2-3)
+            modes[i] = modes[i ^ 1]
+    if lost or suspect:
+        coordinate_axle_modes(modes, pressure, 0.0, rules[RULES.deadband], True, True)
+    else:
+        coordinate_axle_modes(
+            modes,
+            pressure,
+            allowance_bar,
+            rules[RULES.deadband],
+            rules[RULES.yaw_limit] != 0.0,
+            rules[RULES.select_low] != 0.0,
+        )
     for i in range(4):
+        if lost >> i & 1:  # but no more pressure than its partner's, or than a blind wheel may take
+            limit = min(blind_wheel_torque(decel_seen, fz[i], r_eff) / rules[RULES.gain + i], pressure[i ^ 1])  # [bar]
+            if not math.isnan(memory[i, MEMORY.lock_bar]):  # where it last began to lock: its own road
+                limit = min(limit, BLIND_SHARE * memory[i, MEMORY.lock_bar])
+            if pressure[i] > limit + rules[RULES.deadband]:
+                modes[i] = hy.DUMP
+            elif modes[i] == hy.APPLY and pressure[i] >= limit:
+                modes[i] = hy.HOLD
         if caps[i] <= 0.0:
             modes[i] = hy.DUMP
         memory[i, MEMORY.mode] = modes[i]
@@ -239,6 +268,8 @@ class RuleBased(Controller):
             caps,
             e.wheel_faults,
             e.fz,
+            e.decel_seen,
+            e.suspect_wheels,
         )
         self.pressure.advance(modes, m.driver_torque, c.control_period_s)
         return BrakeCommand(self.pressure.torque, modes)  # type: ignore[arg-type]

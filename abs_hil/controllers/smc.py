@@ -10,7 +10,7 @@ from typing import NamedTuple
 import numpy as np
 
 from abs_hil.contract.messages import VehicleEstimate
-from abs_hil.controllers.axles import coordinate_axle_torques, front_allowance_nm
+from abs_hil.controllers.axles import DEGRADED_SLIP_SHARE, coordinate_axle_torques, front_allowance_nm
 from abs_hil.controllers.base import BrakeCommand, Controller, Measurement
 from abs_hil.controllers.estimation import blind_wheel_torque
 from abs_hil.core.compiled import compiled
@@ -112,12 +112,17 @@ def smc_wheels(
     params: np.ndarray,
     caps: tuple[float, float, float, float],
     lost: int,
+    decel_seen: float,
+    suspect: int,
 ) -> tuple[float, float, float, float]:
     """One control period of SMC (with the NDOB unless the pole is negative) for the four
     wheels: their brake torques in [0, min(driver, T_max)] [N m]; a wheel whose sensor is
-    lost (bit i of ``lost``) takes its axle partner's, but no more than ``blind_wheel_torque``,
-    before the axles are coordinated (front difference within ``allowance_nm``); then each
-    within its cap (the estimator's probe). ``memory`` (4 x 4, the columns above) is updated."""
+    lost (bit i of ``lost``) takes its axle partner's, but no more than ``blind_wheel_torque``
+    (``decel_seen`` the stop's highest deceleration) or its cap (0 while it is released first),
+    before the axles are coordinated (front
+    difference within ``allowance_nm``; with a sensor lost, the degraded mode of
+    controllers/axles.py); then each within its cap (the estimator's probe). ``memory``
+    (4 x 4, the columns above) is updated."""
     j, r_eff, ts = params[PARAMS.wheel_inertia], params[PARAMS.r_eff], params[PARAMS.period]
     tire_scale, boundary_layer = params[PARAMS.tire_scale], params[PARAMS.boundary_layer]
     observer_pole, t_max = params[PARAMS.observer_pole], params[PARAMS.max_torque]
@@ -127,6 +132,8 @@ def smc_wheels(
     for i in range(4):
         slip = wheel_slip(omega[i], omega_v)
         slip_ref = -reference_slip_eq38(fz[i])
+        if lost or suspect:  # the degraded mode (controllers/axles.py)
+            slip_ref *= DEGRADED_SLIP_SHARE[i // 2]
         last_ref = memory[i, MEMORY.slip_ref_prev]
         dslip_ref = 0.0 if math.isnan(last_ref) else (slip_ref - last_ref) / ts
         fx_nominal = tire_scale * tire_force_x(slip, fz[i], 1.0)
@@ -152,9 +159,11 @@ def smc_wheels(
         out[i] = torque
     for i in range(4):
         if lost >> i & 1:
-            out[i] = min(out[i ^ 1], blind_wheel_torque(a_ref, fz[i], r_eff))
-    if params[PARAMS.yaw_limit] or params[PARAMS.select_low]:
-        # after the lost wheel's cap: the yaw moment limitation holds its partner to it
+            out[i] = min(out[i ^ 1], blind_wheel_torque(decel_seen, fz[i], r_eff), caps[i])
+    # after the lost wheel's caps (the blind wheel's, and its release), so that its partner is held to them
+    if lost or suspect:
+        coordinate_axle_torques(out, 0.0, True, True)
+    elif params[PARAMS.yaw_limit] or params[PARAMS.select_low]:
         coordinate_axle_torques(out, allowance_nm, params[PARAMS.yaw_limit] != 0.0, params[PARAMS.select_low] != 0.0)
     for i in range(4):
         out[i] = min(out[i], caps[i])
@@ -213,6 +222,8 @@ class SlidingMode(Controller):
             self._params,
             caps,
             e.wheel_faults,
+            e.decel_seen,
+            e.suspect_wheels,
         )
         return BrakeCommand(torque)
 
