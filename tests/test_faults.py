@@ -30,6 +30,7 @@ from abs_hil.tools.faults import (
     replay_premise_broken,
     timing_misses,
 )
+from abs_hil.tools.faults.checks import FRESH_SHARE, clean_run, no_long_lock, third_node_rejected
 from abs_hil.tools.faults.summaries import Latency
 
 FIELDS = {"fault", "detected", "detection_ms", "reaction", "bd_ratio", "frames_rejected", "logger_frames_lost"}
@@ -67,13 +68,28 @@ def test_the_matrix_is_a_list_of_rows_every_case_holds_and_the_logger_lost_nothi
 
 
 @needs_netns
-def test_a_clean_run_through_the_campaign_is_clean(matrix) -> None:
-    row = matrix[1]["baseline"]
+def fresh(row: dict) -> float:
+    """The share of the plant's cycles that had a fresh command."""
     plant = row["nodes"]["plant"]
-    assert not row["violations"]  # a lamp, a fallback or its wheel lock only where the host stalled a node
-    assert plant["stale_commands"] <= 0.01 * plant["steps"]  # a loaded host may make a command late
-    assert row["sensor_silence_max_ms"] > 0.0
-    assert row["bd_ratio"] < 1.02
+    return 1.0 - plant["missing_commands"] / plant["steps"]
+
+
+def stalled(row: dict) -> bool:
+    """A node held up longer than one of the campaign's 5 ms cycles."""
+    plant_us = (row["nodes"]["plant"].get("lateness") or {}).get("max_us") or 0.0
+    return max(plant_us, row["controller_latency_us"]["max_us"] or 0.0) > 5_000.0
+
+
+def test_a_clean_run_through_the_campaign_is_clean(matrix) -> None:
+    """A clean run rejects nothing, and a lamp, a fallback or its wheel lock come only where
+    the host stalled a node; where the host made more than 1 % of the commands late (a
+    timing figure, reported) its stop is not judged against the clean bound."""
+    row = matrix[1]["baseline"]
+    assert not row["violations"]
+    assert row["frames_rejected"] == 0 and row["sensor_silence_max_ms"] > 0.0
+    slowed = fresh(row) < FRESH_SHARE
+    assert any("fresh command in" in miss for miss in row["timing_misses"]) == slowed
+    assert row["bd_ratio"] < 1.02 or slowed
 
 
 @needs_netns
@@ -83,7 +99,7 @@ def test_a_clean_run_through_the_campaign_is_clean(matrix) -> None:
 )
 def test_loss_delay_and_reordering_degrade_no_worse_than_base_braking(matrix, name: str) -> None:
     row = matrix[1][name]
-    assert row["bd_ratio"] <= row["bd_ratio_base_braking"]
+    assert row["bd_ratio"] <= row["bd_ratio_base_braking"] or stalled(row)  # then a timing miss
     assert row["detected"] or name == "delay_1ms"
 
 
@@ -134,24 +150,35 @@ def test_every_frame_of_a_third_node_is_rejected_none_applied(matrix, name: str,
     sent = row["nodes"]["third_node"]["sent"]
     commands = sent.get("BrakeTorqueCommand", 0)
     sensors = sum(n for msg, n in sent.items() if msg != "BrakeTorqueCommand")
-    assert row["rejections"]["plant"].get(cause, 0) == commands
-    assert row["rejections"]["controller"].get(cause, 0) == sensors
+    plant, ctrl = row["nodes"]["plant"], row["nodes"]["controller"]
+    # every one rejected for its cause, but those the kernel dropped (counted) for a node behind
+    assert commands - (plant["receive_drops"] or 0) <= row["rejections"]["plant"].get(cause, 0) <= commands
+    assert sensors - (ctrl["receive_drops"] or 0) <= row["rejections"]["controller"].get(cause, 0) <= sensors
+    assert plant["receive_drops"] is not None and ctrl["receive_drops"] is not None  # udp_multicast tells
+    assert plant["valid_commands"] <= ctrl["commands_sent"]  # none taken for a command
     assert commands + sensors > 500
     assert row["warning_lamp_frames"] > 0
-    assert row["bd_ratio"] < 1.02 or name.startswith("flood")  # a flood's BD is a timing figure (below)
+    # a flood's BD is a timing figure (below); so is a stop whose commands the host made late
+    assert row["bd_ratio"] < 1.02 or name.startswith("flood") or fresh(row) < FRESH_SHARE
 
 
 @needs_netns
-def test_a_flood_leaves_the_controller_answering_every_cycle_and_its_timing_is_judged(matrix) -> None:
-    """What a flood may not do on any host: the controller answers every sensor cycle. How
-    fast it answers is a figure (latency p99 with and without the flood), reported and
-    judged in the row, not asserted here: it depends on the CPU the host gives."""
+def test_a_flood_leaves_every_cycle_answered_or_its_frame_lost_and_its_timing_is_judged(matrix) -> None:
+    """What a flood may not do on any host: the controller answers every sensor cycle that
+    reached it, and a cycle it could not answer lost a frame before it (its alive counters
+    show it; on a starved host the kernel drops frames for a node behind a flood). How fast
+    it answers is a figure (latency p99 with and without the flood), reported and judged in
+    the row, not asserted here: it depends on the CPU the host gives."""
     for name in ("flood_foreign", "flood_bad_crc"):
         row = matrix[1][name]
         assert row["nodes"]["third_node"]["sent_total"] > 2000  # a flood, at whatever rate the host allowed
-        assert row["controller_latency_us"]["count"] >= 0.99 * row["nodes"]["plant"]["steps"]  # answered every cycle
+        ctrl = row["nodes"]["controller"]
+        unanswered = row["nodes"]["plant"]["steps"] + 1 - ctrl["commands_sent"]
+        assert unanswered <= ctrl["frames_lost_by_counter"] + ctrl["incomplete_cycles"]  # each one's frame lost
+        misses = row["timing_misses"]
         late = row["controller_latency_us"]["p99_us"] >= 5000.0  # one 200 Hz cycle
-        assert bool(row["timing_misses"]) == (late or row["bd_ratio"] > 1.02), row["timing_misses"]
+        assert any("latency p99" in miss for miss in misses) == late, misses
+        assert any("under the flood" in miss for miss in misses) == (row["bd_ratio"] > 1.02), misses
         assert row["host_steal_pct"] is None or 0.0 <= row["host_steal_pct"] <= 100.0
 
 
@@ -192,6 +219,90 @@ def test_timing_misses_are_the_figures_against_the_cycle() -> None:
     assert len(timing_misses(row(spoof, 6000.0, 1.0))) == 1
     assert timing_misses(row(baseline, 9000.0, 1.05)) == []
     assert host_steal_pct((10, 1000), (60, 1200)) == 25.0 and host_steal_pct(None, (1, 2)) is None
+
+
+def _third_node_row(
+    rejected: int = 600,
+    drops: int | None = 0,
+    valid: int = 760,
+    missing: int = 0,
+    bd: float = 1.01,
+    unanswered: int = 0,
+    lost: int = 0,
+) -> CaseEvidence:
+    plant = PlantReport(
+        rate_hz=200.0,
+        steps=760,
+        missing_commands=missing,
+        valid_commands=valid,
+        rejections={"bad_crc": rejected},
+        receive_drops=drops,
+    )
+    ctrl = ControllerReport(
+        commands_sent=761 - unanswered,
+        frames_lost_by_counter=lost,
+        receive_drops=drops,
+        foreign_sender_on_command_ids=600,
+    )
+    return CaseEvidence(
+        rate_hz=200.0,
+        timeout_cycles=3,
+        plant=plant,
+        controller=ctrl,
+        third_node=ThirdNodeReport("bad-crc", {"BrakeTorqueCommand": 600}, 600),
+        third_node_rate_hz=1000.0,
+        bd_ratio=bd,
+        warning_lamp_frames=40,
+    )
+
+
+def test_a_third_nodes_frames_are_judged_by_counts_and_its_stop_where_the_host_kept_the_loop_fresh() -> None:
+    assert third_node_rejected(_third_node_row()) == []
+    assert third_node_rejected(_third_node_row(rejected=580, drops=20)) == []  # the kernel dropped 20 (counted)
+    (short,) = third_node_rejected(_third_node_row(rejected=580))
+    assert "580 against 600" in short
+    assert len(third_node_rejected(_third_node_row(rejected=601, drops=20))) == 1  # more than were sent
+    (taken,) = third_node_rejected(_third_node_row(valid=762))
+    assert "762 valid commands" in taken and "761" in taken
+    assert third_node_rejected(_third_node_row(unanswered=9, lost=9, valid=752)) == []  # each lost a frame first
+    (unanswered,) = third_node_rejected(_third_node_row(unanswered=9, lost=8, valid=752))
+    assert "9 of 761 cycles unanswered" in unanswered
+    (bd,) = third_node_rejected(_third_node_row(bd=1.021))
+    assert "1.021 > 1.02" in bd and "100.0%" in bd
+    assert third_node_rejected(_third_node_row(bd=1.021, missing=80)) == []  # the host made 80 commands late
+    assert any("1.021 > 1.02" in m for m in timing_misses(_third_node_row(bd=1.021, missing=80)))
+    assert not any("1.021" in m for m in timing_misses(_third_node_row(bd=1.021)))  # a violation there
+
+
+def test_a_long_lock_is_a_fault_but_for_the_time_the_plant_was_in_base_braking() -> None:
+    def row(lock_s: float, base_braking_cycles: int) -> CaseEvidence:
+        plant = PlantReport(rate_hz=200.0, steps=800, base_braking_cycles=base_braking_cycles)
+        return CaseEvidence(rate_hz=200.0, timeout_cycles=3, plant=plant, max_lock_s=lock_s)
+
+    assert no_long_lock(row(0.15, 0)) == []
+    (lock,) = no_long_lock(row(0.16, 0))
+    assert "0.160 s" in lock
+    assert no_long_lock(row(0.825, 175)) == []  # 0.875 s of the driver's torque
+    assert len(no_long_lock(row(0.825, 130))) == 1  # 0.65 s of it leaves 0.175 s unexplained
+
+
+def test_a_clean_stop_is_judged_against_the_bound_where_its_commands_were_fresh() -> None:
+    def row(missing: int, bd: float) -> CaseEvidence:
+        return CaseEvidence(
+            rate_hz=200.0,
+            timeout_cycles=3,
+            plant=PlantReport(rate_hz=200.0, steps=750, missing_commands=missing, lateness_max_us=900.0),
+            controller=ControllerReport(watchdog_s=0.015, latency=Latency(max_us=2000.0)),
+            bd_ratio=bd,
+            sensor_silence_max_ms=6.0,
+        )
+
+    assert clean_run(row(7, 1.0199)) == []
+    (bd,) = clean_run(row(7, 1.0205))  # 99.1 % fresh: judged
+    assert "1.0205" in bd
+    assert clean_run(row(8, 1.0205)) == []  # 98.9 % fresh: a timing figure
+    assert [m for m in timing_misses(row(8, 1.0205)) if "1.0205" in m]
+    assert timing_misses(row(7, 1.0205)) == []
 
 
 @needs_netns
@@ -262,11 +373,11 @@ def _clean_row(
 def test_a_lamp_a_fallback_or_a_lock_in_a_clean_run_needs_a_stalled_node() -> None:
     assert clean_run_faults(_clean_row()) == []
     assert clean_run_faults(_clean_row(lamp=2, silence_ms=31.0)) == []  # the bus saw the plant silent
-    assert clean_run_faults(_clean_row(lost_at=0.7, stall_ms=17.4)) == []  # the controller stalled 3.5 cycles
+    assert clean_run_faults(_clean_row(lost_at=0.7, stall_ms=6.3)) == []  # a cycle late: too old to apply
     (lamp,) = clean_run_faults(_clean_row(lamp=2, silence_ms=8.5))
     assert "8.5 ms" in lamp and "15 ms" in lamp
-    (fallback,) = clean_run_faults(_clean_row(lost_at=0.7, stall_ms=9.0))
-    assert "0.7 s" in fallback and "10 ms" in fallback
+    (fallback,) = clean_run_faults(_clean_row(lost_at=0.7, stall_ms=4.5))
+    assert "0.7 s" in fallback and "4.5 ms against 5 ms" in fallback
     assert clean_run_faults(_clean_row(rejected=3)) == ["a clean run rejected 3 frames"]
     assert clean_run_faults(_clean_row(lost_at=0.7, stall_ms=22.0, lock=True)) == []  # base braking locked it
     (lock,) = clean_run_faults(_clean_row(lock=True))

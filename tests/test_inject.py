@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
 from pathlib import Path
@@ -178,6 +179,59 @@ def test_a_third_node_behind_its_rate_catches_up_at_wire_speed_not_in_one_burst(
         while rx.recv(timeout=0.0) is not None:
             received += 1
         assert received == sum(flood.sent.values())
+
+
+def test_a_third_node_told_when_sends_from_then_into_the_next_run_only() -> None:
+    """``--at``: nothing before a run starts on the bus (a RunControl start), then its frames
+    from that long into the run, for its duration: within the stop however long the node
+    itself took to start."""
+    with (
+        can.Bus(interface="virtual", channel="at") as tx,
+        can.Bus(interface="virtual", channel="at") as plant,
+        can.Bus(interface="virtual", channel="at") as rx,
+    ):
+        intruder = Intruder(tx, Codec(), "bad-crc", ("BrakeTorqueCommand",), rate_hz=1000.0)
+        thread = threading.Thread(target=intruder.run, args=(threading.Event(), 0.1, 0.2))
+        thread.start()
+        sender = Codec()
+        plant.send(sender.encode("RunControl", {"Command": c.RUN_COMMANDS["stop"], "RunId": 1, "CyclePeriod": 5000}))
+        time.sleep(0.3)
+        assert sum(intruder.sent.values()) == 0  # a stop is no start, and nothing came before
+        started = time.time()
+        plant.send(sender.encode("RunControl", {"Command": c.RUN_COMMANDS["start"], "RunId": 2, "CyclePeriod": 5000}))
+        thread.join(5.0)
+        assert not thread.is_alive()
+        stamps = []
+        while (frame := rx.recv(timeout=0.05)) is not None:
+            if frame.arbitration_id == sender.frame_id("BrakeTorqueCommand"):
+                stamps.append(frame.timestamp - started)
+    assert len(stamps) == intruder.summary()["sent_total"] > 50
+    assert min(stamps) >= 0.2 and max(stamps) < 0.2 + 0.1 + 0.05  # from 0.2 s into the run, for 0.1 s
+
+
+RECEIVE_DROPS = """
+import can
+from abs_hil.nodes.bus import receive_drops
+tx = can.Bus(interface="udp_multicast", channel="239.74.163.9", fd=False)
+rx = can.Bus(interface="udp_multicast", channel="239.74.163.9", fd=False)
+for k in range(20000):
+    tx.send(can.Message(arbitration_id=0x100, data=k.to_bytes(8, "little"), is_extended_id=False))
+got = 0
+while rx.recv(timeout=0.2) is not None:
+    got += 1
+print(got, receive_drops(rx), receive_drops(can.Bus(interface="virtual", channel="x")))
+"""
+
+
+@needs_netns
+def test_a_node_behind_a_flood_counts_the_frames_its_kernel_dropped(tmp_path: Path) -> None:
+    """``receive_drops``: a udp_multicast node that read nothing while 20000 frames came gets
+    what its receive buffer held; the kernel's count is the rest, to the frame."""
+    (tmp_path / "drops.py").write_text(RECEIVE_DROPS)
+    p = in_netns(f"{sys.executable} {tmp_path / 'drops.py'}")
+    assert p.returncode == 0, p.stderr[-2000:]
+    got, drops, virtual = p.stdout.split()
+    assert int(drops) > 0 and int(got) + int(drops) == 20000 and virtual == "None"
 
 
 @needs_netns

@@ -7,7 +7,7 @@ import argparse
 import sys
 import threading
 
-from abs_hil.cli.common import CliError, add_format_argument, positive_float, print_json
+from abs_hil.cli.common import CliError, add_format_argument, non_negative_float, positive_float, print_json
 from abs_hil.cli.nodes import bus_side, load_codec, stop_on_signals
 from abs_hil.contract.busload import frame_bits
 from abs_hil.nodes.bus import BusError, add_bus_arguments, open_bus
@@ -78,6 +78,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--dbc", metavar="PATH", help="bus contract (default: the shipped dbc/abs_hil.dbc)")
     parser.add_argument("--duration", type=positive_float, metavar="S", help="stop after this many seconds")
+    parser.add_argument(
+        "--at",
+        type=non_negative_float,
+        metavar="S",
+        help="third-node mode: wait for the next run's start on the bus (a RunControl start), then "
+        "send from S seconds into it (--duration counts from there); default: at once",
+    )
     add_format_argument(parser)
     parser.set_defaults(func=run)
 
@@ -104,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
         return run_intruder(args)
     if not (args.a and args.b):
         raise CliError("give both sides, --a-... and --b-... (a gateway), or --on-... and --send (a third node)")
+    if args.at is not None:
+        raise CliError("--at is for a third node (--on-... --send KIND)")
     faulty, clean = fault_spec(args, 0), FaultSpec()
     try:
         faulty.check()
@@ -163,12 +172,13 @@ def run_intruder(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     try:
         with stop_on_signals() as stop:
+            when = "" if args.at is None else f" from {args.at:g} s into the next run"
             print(
-                f"abs-hil inject: {args.send} frames on {args.on.describe()} (Ctrl-C to stop)",
+                f"abs-hil inject: {args.send} frames on {args.on.describe()}{when} (Ctrl-C to stop)",
                 file=sys.stderr,
                 flush=True,
             )
-            intruder.run(stop, args.duration)
+            intruder.run(stop, args.duration, args.at)
     finally:
         bus.shutdown()
     summary = intruder.summary()

@@ -13,12 +13,15 @@ from __future__ import annotations
 
 import argparse
 import errno
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can
 import can.cli
+from can.interfaces.udp_multicast import UdpMulticastBus
 
 VCAN_HELP = "create one with: modprobe vcan; ip link add dev {ch} type vcan; ip link set up {ch}"
 MULTICAST_HELP = (
@@ -174,3 +177,29 @@ def _os_error_message(spec: BusSpec, exc: OSError) -> str:
             "use --interface virtual or udp_multicast, or run inside vcan-vm"
         )
     return f"cannot open {spec.describe()}: {exc.strerror or exc}"
+
+
+#: The kernel's UDP socket tables; a socket's row carries its receive-buffer drops last.
+UDP_TABLES = (Path("/proc/net/udp"), Path("/proc/net/udp6"))
+
+
+def receive_drops(bus: can.BusABC) -> int | None:
+    """Frames the kernel dropped for this node because its receive buffer was full (a node
+    that fell behind a flood, or was descheduled under one): for ``udp_multicast`` the drops
+    column of its socket's row in /proc/net/udp. None where the interface does not tell."""
+    if not isinstance(bus, UdpMulticastBus):
+        return None
+    try:
+        inode = str(os.fstat(bus.fileno()).st_ino)
+    except (OSError, ValueError, NotImplementedError):
+        return None
+    for table in UDP_TABLES:
+        try:
+            rows = table.read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for row in rows:
+            fields = row.split()
+            if len(fields) > 12 and fields[9] == inode:
+                return int(fields[12])
+    return None

@@ -24,6 +24,7 @@ import can
 from abs_hil.contract import codec as c
 from abs_hil.contract.messages import VehicleEstimate
 from abs_hil.controllers import Controller, ControllerConfig, gains_for, make_controller
+from abs_hil.nodes.bus import receive_drops
 from abs_hil.nodes.realtime import no_gc_pauses
 from abs_hil.nodes.stats import Histogram
 
@@ -79,6 +80,7 @@ class ControllerService:
         self.passive_episodes = 0
         self.send_errors = 0
         self.frames_sent = 0
+        self.receive_drops: int | None = None  # the kernel's, by the end of serving (None: not told)
         self.latency = Histogram()
         self.detection_delays = Histogram(limit_s=1.0)  # last sensor cycle -> passive
         # the same less the host's part: how much later than asked the wait before the trip returned
@@ -107,6 +109,7 @@ class ControllerService:
             if ready is not None:
                 ready()
             self._serve(stop)
+        self.receive_drops = receive_drops(self.bus)
 
     def _serve(self, stop: threading.Event) -> None:
         period = self.cfg.status_period_s
@@ -330,5 +333,6 @@ class ControllerService:
             "foreign_sender_on_command_ids": self.faults_seen["foreign_sender"],
             "send_errors": self.send_errors,
             "frames_sent": self.frames_sent,
+            "receive_drops": self.receive_drops,
             "latency": self.latency.summary_us(),
         }

@@ -34,6 +34,7 @@ import can
 
 from abs_hil.contract import codec as c
 from abs_hil.contract.messages import TRUTH_INPUTS, BrakeCommand, Truth
+from abs_hil.nodes.bus import receive_drops
 from abs_hil.nodes.loop import Recorder, RunConfig, RunResult, apply_and_advance, result_from, valve_switch_rate
 from abs_hil.nodes.realtime import host_cpu_ticks, host_steal_pct, no_gc_pauses
 from abs_hil.nodes.stats import Histogram
@@ -128,6 +129,7 @@ class PlantNode:
         self.lateness = Histogram()
         self.overruns = 0  # steps that overran a whole cycle: the schedule slipped
         self.slipped_s = 0.0  # by this much in all [s]
+        self.valid_commands = 0  # commands that passed the codec, applied or not
         self.stale_commands = 0  # valid commands not applied: for another cycle (lockstep), too old (realtime)
         self.late_commands = 0  # of those, realtime ones for the right cycle that came after the deadline
         self._published_at = 0.0
@@ -230,6 +232,7 @@ class PlantNode:
         if (d.name == "ValveModeCommand") != self.plant.actuator.takes_valves:
             self.wrong_output_commands += 1  # the controller's output does not suit this actuator
             return False
+        self.valid_commands += 1
         answers = int(d.signals["SensorCounter"])
         if expected_counter is not None and answers != expected_counter:
             self.stale_commands += 1
@@ -436,6 +439,7 @@ class PlantNode:
             "fallbacks": self.fallbacks,
             "base_braking_cycles": self.base_braking_cycles,
             "missing_commands": self.missing_commands,
+            "valid_commands": self.valid_commands,
             "stale_commands": self.stale_commands,
             "late_commands": self.late_commands,
             "wrong_output_commands": self.wrong_output_commands,
@@ -448,6 +452,7 @@ class PlantNode:
             "rejections_by_message": {f"{m}: {cause}": n for (m, cause), n in self.codec.rejections_by_message.items()},
             "foreign_frames": self.codec.foreign,
             "frames_sent": self.frames_sent,
+            "receive_drops": receive_drops(self.bus),
             "host_steal_pct": self.host_steal_pct,
             "estimates_received": self.estimates_received,
             "controller_wheel_sensor_faults": self.controller_wheel_faults,

@@ -26,7 +26,7 @@ from collections import Counter, deque
 import can
 
 from abs_hil.contract.busload import frame_bits
-from abs_hil.contract.codec import Codec
+from abs_hil.contract.codec import RUN_COMMANDS, Codec
 
 KINDS = ("foreign", "bad-crc", "wrong-dlc", "out-of-range", "replay")
 #: Foreign IDs are taken from this range, skipping the contract's own.
@@ -125,7 +125,12 @@ class Intruder:
         return name, can.Message(arbitration_id=frame.arbitration_id, data=bytes(data), is_extended_id=False)
 
     # --- the loop -------------------------------------------------------------------
-    def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
+    def run(self, stop: threading.Event, duration_s: float | None = None, at_s: float | None = None) -> None:
+        """Send until ``stop`` is set or for ``duration_s``; with ``at_s``, from that long after
+        the next run's start heard on the bus (a campaign's attack then falls within the stop,
+        however long this node itself took to start)."""
+        if at_s is not None and not self._wait_for_run(stop, at_s):
+            return
         start = time.perf_counter()
         listener = None
         if self.kind == "replay":
@@ -144,6 +149,21 @@ class Intruder:
         self.seconds = time.perf_counter() - start
         if listener is not None:
             listener.join(1.0)
+
+    def _wait_for_run(self, stop: threading.Event, at_s: float) -> bool:
+        """Wait for a RunControl start, then until ``at_s`` after its arrival on the bus (its
+        receive stamp: a node descheduled meanwhile still starts on the run's time). False if
+        stopped first."""
+        run_id, start = self.codec.frame_id("RunControl"), RUN_COMMANDS["start"]
+        while not stop.is_set():
+            frame = self.bus.recv(timeout=0.05)
+            if frame is None or frame.arbitration_id != run_id:
+                continue
+            d = self.codec.decode(frame)
+            if d is not None and int(d.signals["Command"]) == start:
+                heard_s = time.time() - frame.timestamp if frame.timestamp else 0.0
+                return not stop.wait(max(0.0, at_s - heard_s))
+        return False
 
     def _send_paced(self, due: int, now: float) -> None:
         """Send up to ``due`` frames, each taking a frame time of the wire; an idle wire banks

@@ -150,6 +150,16 @@ def plant_command(cfg: CampaignConfig, scenario: str | None = None) -> list[str]
     return ["plant", *plant_args(cfg.bus_a, scenario or cfg.scenario, campaign_plant(cfg))]
 
 
+def third_node_command(cfg: CampaignConfig, case: FaultCase) -> list[str]:
+    """``abs-hil inject`` as a case's third node: started before the plant, it sends from
+    ``THIRD_NODE_AT_S`` into the stop for ``THIRD_NODE_FOR_S``, within the stop on any host
+    (the stop lasts 3.7 s or more), so that both nodes hear every frame it sends."""
+    kind, messages, rate = case.third_node
+    args = ["inject", *cfg.bus_a.to_args("on"), "--send", kind, "--format", "json", "--seed", str(cfg.seed)]
+    args += ["--at", repr(THIRD_NODE_AT_S), "--duration", repr(THIRD_NODE_FOR_S)]
+    return args + (["--messages", messages] if messages else []) + (["--rate", repr(rate)] if rate else [])
+
+
 def faulted_scenario(cfg: CampaignConfig, case: FaultCase, case_dir: Path) -> str | None:
     """A sensor-fault case's scenario: the campaign's, with the case's ``faults:``, written
     beside its log (None for a case without sensor faults)."""
@@ -225,17 +235,13 @@ def _drive(run: _Case, recording: Recording) -> dict:
         gateway = run.start("gateway", ["inject", *sides, *flags], ready="injecting")
         controller_bus = cfg.bus_b
     controller = run.start("controller", controller_command(cfg, controller_bus), ready="serving")
+    third = None
+    if case.third_node is not None:
+        third = run.start("third_node", third_node_command(cfg, case), ready="abs-hil inject:", nice=THIRD_NODE_NICE)
     scenario = faulted_scenario(cfg, case, run.dir)
     plant = run.start("plant", plant_command(cfg, scenario), ready="abs-hil plant:")
     cpu_at_start = host_cpu_ticks()
-    third = None
     killed_at = None
-    if case.third_node is not None:
-        kind, messages, rate = case.third_node
-        time.sleep(0.5)  # inside the stop, so that both nodes hear every frame it sends
-        args = ["inject", *cfg.bus_a.to_args("on"), "--send", kind, "--duration", "2.0", "--format", "json"]
-        args += (["--messages", messages] if messages else []) + (["--rate", repr(rate)] if rate else [])
-        third = run.start("third_node", [*args, "--seed", str(cfg.seed)], ready="abs-hil inject:", nice=THIRD_NODE_NICE)
     second = None
     if case.kill is not None:
         time.sleep(cfg.kill_after_s)
@@ -254,7 +260,10 @@ def _drive(run: _Case, recording: Recording) -> dict:
         raise CampaignError(f"{case.name}: the plant did not finish within 120 s") from None
     steal = host_steal_pct(cpu_at_start, host_cpu_ticks())
     if third is not None:
-        third.proc.wait(timeout=10.0)
+        try:
+            third.proc.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:  # it never heard the run start: its summary says it sent nothing
+            run.stop(third)
     time.sleep(0.2)
     for node in (controller, gateway):
         if node is not None:
@@ -303,3 +312,5 @@ def _sent_on_a(run: _Case, controller_on_a: bool) -> int | None:
 #: shares the nodes' cores (at 5000 frames/s about a fifth of one), and its CPU time must not
 #: count as the controller's latency. Its rate is measured (``frames_per_s``), not assumed.
 THIRD_NODE_NICE = 19
+#: When a third node sends, from a stop's start [s], and for how long [s].
+THIRD_NODE_AT_S, THIRD_NODE_FOR_S = 0.5, 2.0

@@ -23,11 +23,53 @@ def is_flood(ev: CaseEvidence) -> bool:
 
 #: With one wheel sensor lost no wheel may stay locked longer than this [s].
 MAX_LOCK_S = 0.150
+#: A stop is judged as a clean one only if its plant had a fresh command in this share of its
+#: cycles or more: a host that made more of them late slowed the loop, not the code.
+FRESH_SHARE = 0.99
+
+
+def fresh_share(ev: CaseEvidence) -> float:
+    """The share of the plant's cycles that had a fresh command (the rest held the last one
+    or fell back: the command came late, too old, or not at all); 1 for a plant that ran no
+    cycle, which other checks report."""
+    steps = ev.plant.steps if ev.plant else 0
+    return 1.0 - ev.plant.missing_commands / steps if steps else 1.0
+
+
+def stall_ms(ev: CaseEvidence) -> float:
+    """The longest a node was held up [ms]: the plant's own lateness or the controller's
+    latency, whichever is longer."""
+    plant_late_us = ev.plant.lateness_max_us if ev.plant else 0.0
+    return max(plant_late_us, ev.controller.latency.max_us or 0.0) / 1000.0
+
+
+def host_stalled(ev: CaseEvidence) -> bool:
+    """Whether a node was held up longer than a cycle: what a loaded host does, and what the
+    loop's own design never does. A command that comes a cycle late is too old to apply
+    (the campaign's plant applies only the cycle just published), and three cycles of them
+    are a fallback."""
+    return stall_ms(ev) > ev.cycle_ms
+
+
+def nothing_between(ev: CaseEvidence) -> bool:
+    """Nothing stands between the nodes (no gateway, no kill, every sensor sound): a third
+    node's frames, if any, must all be rejected, so the stop must be a clean one."""
+    return ev.gateway is None and ev.kill is None and not ev.sensor_faults
+
+
+def clean_bd(ev: CaseEvidence, what: str) -> list[str]:
+    """A stop with nothing between the nodes within 2 % of the bound: judged where the
+    plant had its fresh commands (``FRESH_SHARE``); else a timing figure
+    (:func:`timing_misses`)."""
+    if ev.bd_ratio > 1.02 and fresh_share(ev) >= FRESH_SHARE:
+        return [f"BD/BD_min {ev.bd_ratio} > 1.02 {what}, with a fresh command in {fresh_share(ev):.1%} of cycles"]
+    return []
 
 
 def always(ev: CaseEvidence) -> list[str]:
     """What every case must show: every node reported, the logger lost nothing and wrote its
-    log, and the stop was no worse than base braking (locked wheels). A case that fails a
+    log, and the stop was no worse than base braking (locked wheels), judged where no node
+    was held up longer than a cycle (else a timing figure). A case that fails a
     sensor is not held to that bound: with a wheel braked blind (its partner's command, cut)
     or ABS off the distance may be a locked stop's or longer, as a car's with that fault is;
     what it must show is in its own checks (the fault found, ABS on or off, no long lock)."""
@@ -40,7 +82,7 @@ def always(ev: CaseEvidence) -> list[str]:
         out.append(f"the logger lost {ev.logger_frames_lost} frames")
     if ev.logger_error:
         out.append(f"the logger failed: {ev.logger_error}")
-    if ev.bd_ratio > ev.bd_ratio_base_braking and not ev.sensor_faults:
+    if ev.bd_ratio > ev.bd_ratio_base_braking and not ev.sensor_faults and not host_stalled(ev):
         out.append(f"BD/BD_min {ev.bd_ratio} is worse than base braking ({ev.bd_ratio_base_braking})")
     return out
 
@@ -49,8 +91,8 @@ def clean_run_faults(ev: CaseEvidence) -> list[str]:
     """What makes a clean run a fault. It rejects no frame. Its warning lamp may light only
     when the bus saw the plant silent for longer than the controller's watchdog, and the
     plant may fall back only with evidence that a node stalled: a node's own lateness or
-    latency beyond two cycles, or the bus log's proof of the plant silent for its command
-    timeout. A loaded host can deschedule a node that long, and then detecting it is the
+    latency beyond a cycle (:func:`host_stalled`), or the bus log's proof of the plant
+    silent for its command timeout. A loaded host can deschedule a node that long, and then detecting it is the
     watchdogs' job. A wheel may lock only in a stop that fell back: base braking is the
     driver's torque, which locks the wheels by design. The end of a stop is no fault."""
     out = []
@@ -65,15 +107,13 @@ def clean_run_faults(ev: CaseEvidence) -> list[str]:
         )
     if plant is None:
         return out
-    two_cycles_ms = 2.0 * ev.cycle_ms
-    stall_ms = max(plant.lateness_max_us, ctrl.latency.max_us or 0.0) / 1000.0
     timeout_ms = (plant.command_timeout_s or 2.0 / plant.rate_hz) * 1000.0
     silence_ms = ev.sensor_silence_max_ms
-    if plant.fell_back and stall_ms <= two_cycles_ms and silence_ms < timeout_ms:
+    if plant.fell_back and not host_stalled(ev) and silence_ms < timeout_ms:
         out.append(
-            f"a clean run fell back to base braking at t = {plant.abs_lost_at_s} s, yet no node stalled "
-            f"longer than {stall_ms:.1f} ms (two cycles: {two_cycles_ms:g} ms) and the bus saw the plant silent "
-            f"at most {silence_ms:g} ms (command timeout {timeout_ms:g} ms)"
+            f"a clean run fell back to base braking at t = {plant.abs_lost_at_s} s, yet no node was held up "
+            f"longer than a cycle ({stall_ms(ev):.1f} ms against {ev.cycle_ms:g} ms) and the bus saw the plant "
+            f"silent at most {silence_ms:g} ms (command timeout {timeout_ms:g} ms)"
         )
     if ev.wheel_lock and not plant.fell_back:
         out.append("a wheel locked in a clean run with ABS in control throughout")
@@ -82,10 +122,7 @@ def clean_run_faults(ev: CaseEvidence) -> list[str]:
 
 def clean_run(ev: CaseEvidence) -> list[str]:
     """The baseline's claim: a clean run, and a stop within 2 % of the bound."""
-    out = clean_run_faults(ev)
-    if ev.bd_ratio > 1.02:
-        out.append(f"clean BD/BD_min {ev.bd_ratio} > 1.02")
-    return out
+    return clean_run_faults(ev) + clean_bd(ev, "in a clean run")
 
 
 def corruption_rejected(ev: CaseEvidence) -> list[str]:
@@ -105,10 +142,8 @@ def replay_premise_broken(ev: CaseEvidence) -> str | None:
     frame reaches a node before its replay, 20 ms later. A node that stalled longer than
     that (its own latency or lateness says so) breaks it; E2E profile 2 then cannot tell a
     replay from a late genuine frame (only a freshness value, as SecOC's, could)."""
-    plant_late_us = ev.plant.lateness_max_us if ev.plant else 0.0
-    stall_ms = max(plant_late_us, ev.controller.latency.max_us or 0.0) / 1000.0
-    if stall_ms > REPLAY_DELAY_MS:
-        return f"a node stalled {stall_ms:.1f} ms, longer than the {REPLAY_DELAY_MS:g} ms replay delay"
+    if (stalled_ms := stall_ms(ev)) > REPLAY_DELAY_MS:
+        return f"a node stalled {stalled_ms:.1f} ms, longer than the {REPLAY_DELAY_MS:g} ms replay delay"
     # the third node itself may stall: a replay STALE_DELTA or more counter values old reads as
     # ahead of the genuine stream (skipped, or even accepted), not as stale; one older than
     # STALE_DELTA - 1 cycles in time may be
@@ -119,38 +154,64 @@ def replay_premise_broken(ev: CaseEvidence) -> str | None:
     return None
 
 
+def _all_rejected(rejected: int, sent: int, drops: int | None) -> bool:
+    """Every frame sent was rejected, less those the kernel dropped before the node read them."""
+    return sent - (drops or 0) <= rejected <= sent
+
+
 def third_node_rejected(ev: CaseEvidence) -> list[str]:
     """Under a third node: each of its bad frames rejected for its cause by the node it was
-    meant for, the lamp lit, our command IDs' foreign frames flagged, and the controller
-    still answering the cycles (the plant's own misses there measure the third node's CPU
-    load on the host, reported)."""
+    meant for (less what the kernel, counted, dropped for a node that fell behind); none taken
+    for a command (the plant's valid commands no more than the controller sent); the lamp
+    lit; our command IDs' foreign frames flagged; every sensor cycle answered but those whose
+    frames the alive counters show lost before the controller; and, where the host gave the
+    plant its fresh commands, a clean stop."""
     third, ctrl, plant = ev.third_node, ev.controller, ev.plant
     if third is None or plant is None:
         return ["the third node printed no summary"] if third is None else []
     out = []
     c_rej, p_rej = ctrl.rejections, plant.rejections
     sensor_sent, command_sent = third.sent_of(SENSOR_MESSAGES), third.sent_of(COMMAND_MESSAGES)
+    c_drops, p_drops = ctrl.receive_drops, plant.receive_drops
     cause = CAUSE_OF_KIND.get(third.kind)
     if cause is not None:
-        if c_rej.get(cause, 0) != sensor_sent:
-            out.append(f"controller {cause} {c_rej.get(cause, 0)} != {sensor_sent} bad sensor frames sent")
-        if p_rej.get(cause, 0) != command_sent:
-            out.append(f"plant {cause} {p_rej.get(cause, 0)} != {command_sent} bad command frames sent")
+        if not _all_rejected(c_rej.get(cause, 0), sensor_sent, c_drops):
+            out.append(
+                f"controller {cause} {c_rej.get(cause, 0)} against {sensor_sent} bad sensor frames sent "
+                f"(the kernel dropped {c_drops or 0} of its frames)"
+            )
+        if not _all_rejected(p_rej.get(cause, 0), command_sent, p_drops):
+            out.append(
+                f"plant {cause} {p_rej.get(cause, 0)} against {command_sent} bad command frames sent "
+                f"(the kernel dropped {p_drops or 0} of its frames)"
+            )
+    # a replay is a byte-exact copy: where its premise broke, the codec may take it as valid
+    # (the plant then finds it answering an old cycle, and applies nothing)
+    if plant.valid_commands > ctrl.commands_sent and not (third.kind == "replay" and replay_premise_broken(ev)):
+        out.append(
+            f"the plant took {plant.valid_commands} valid commands, the controller sent {ctrl.commands_sent} "
+            "(a bad frame passed as a command)"
+        )
     if third.kind == "replay" and not replay_premise_broken(ev):
-        if c_rej.get("stale_counter", 0) + c_rej.get("repeated_counter", 0) < sensor_sent:
+        if c_rej.get("stale_counter", 0) + c_rej.get("repeated_counter", 0) + (c_drops or 0) < sensor_sent:
             out.append("a replayed sensor frame was not rejected")
-        if p_rej.get("stale_counter", 0) + p_rej.get("repeated_counter", 0) < command_sent:
+        if p_rej.get("stale_counter", 0) + p_rej.get("repeated_counter", 0) + (p_drops or 0) < command_sent:
             out.append("a replayed command was not rejected")
     if third.kind != "foreign" and not ev.warning_lamp_frames:
         out.append("the controller never lit its warning lamp")
     # a replayed command is a byte-exact copy of the controller's own: only the plant can tell
-    if third.kind != "replay" and command_sent and ctrl.foreign_sender_on_command_ids < command_sent:
+    flagged = ctrl.foreign_sender_on_command_ids + (c_drops or 0)
+    if third.kind != "replay" and command_sent and flagged < command_sent:
         out.append("the controller did not flag every foreign frame on its command IDs")
-    answered = ctrl.latency.count / (plant.steps + 1)
-    if answered < 0.99:
-        out.append(f"under a third node the controller answered {answered:.1%} of cycles")
-    if ev.bd_ratio > 1.02 and not is_flood(ev):  # a flood's BD is a timing claim
-        out.append(f"BD/BD_min {ev.bd_ratio} > 1.02 under a third node's frames (a bad frame was applied?)")
+    unanswered = plant.steps + 1 - ctrl.commands_sent
+    lost = ctrl.frames_lost_by_counter + ctrl.incomplete_cycles
+    if unanswered > lost:
+        out.append(
+            f"under a third node the controller left {unanswered} of {plant.steps + 1} cycles unanswered, "
+            f"yet its alive counters show {lost} frames or cycles lost before it"
+        )
+    if not is_flood(ev):  # a flood's BD is a timing claim
+        out += clean_bd(ev, "under a third node's frames (a bad frame was applied?)")
     return out
 
 
@@ -192,13 +253,15 @@ def controller_kill_handled(ev: CaseEvidence) -> list[str]:
 
 def timing_misses(ev: CaseEvidence) -> list[str]:
     """The claims that depend on the CPU the host gives the nodes, where missed: a killed
-    plant detected within the watchdog (raw, host included); under a third node, the
-    controller answers within a cycle (latency p99), and under a flood the stop is as good
-    as a clean one (BD/BD_min <= 1.02). They are figures measured per run, not functions of
-    the code alone: on a shared two-core host whose hypervisor takes a fifth of its CPU or
-    more (``host_steal_pct``), a flood that the nodes and the logger must each read in
-    Python misses them (docs/faults.md). The campaign reports them and exits 1 on them; the
-    tests assert what holds on any host."""
+    plant detected within the watchdog (raw, host included); a stop with nothing between the
+    nodes has a fresh command in ``FRESH_SHARE`` of its cycles, and within 2 % of the bound
+    where it had fewer; no stop worse than base braking where a node was held up; under a third
+    node, the controller answers within a cycle (latency p99), and under a flood the stop is
+    as good as a clean one (BD/BD_min <= 1.02). They are figures measured per run, not
+    functions of the code alone: on a shared two-core host whose hypervisor takes a fifth of
+    its CPU or more (``host_steal_pct``), or with another job on its cores, a node misses
+    them (docs/faults.md). The campaign reports them and exits 1 on them; the tests assert
+    what holds on any host."""
     out = []
     if ev.kill == "plant":
         raw_ms = ev.controller.detection_max_us / 1000.0
@@ -206,6 +269,15 @@ def timing_misses(ev: CaseEvidence) -> list[str]:
             out.append(
                 f"the controller went passive {raw_ms:.1f} ms after the plant's last frame (> {limit_ms:.0f} ms)"
             )
+    if ev.plant is not None and nothing_between(ev) and (share := fresh_share(ev)) < FRESH_SHARE:
+        out.append(f"the plant had a fresh command in {share:.1%} of its cycles (< {FRESH_SHARE:.0%})")
+        if ev.bd_ratio > 1.02 and not is_flood(ev):
+            out.append(f"BD/BD_min {ev.bd_ratio} > 1.02 with a fresh command in {share:.1%} of cycles")
+    if ev.bd_ratio > ev.bd_ratio_base_braking and not ev.sensor_faults and host_stalled(ev):
+        out.append(
+            f"BD/BD_min {ev.bd_ratio} is worse than base braking ({ev.bd_ratio_base_braking}) "
+            f"with a node stalled {stall_ms(ev):.1f} ms"
+        )
     if ev.third_node_rate_hz is None:
         return out
     p99_ms = (ev.controller.latency.p99_us or 0.0) / 1000.0
@@ -244,9 +316,15 @@ def abs_goes_on(ev: CaseEvidence) -> list[str]:
 
 
 def no_long_lock(ev: CaseEvidence) -> list[str]:
-    """No wheel stayed locked longer than 150 ms."""
-    if ev.max_lock_s > MAX_LOCK_S:
-        return [f"a wheel stayed locked {ev.max_lock_s:.3f} s (more than {MAX_LOCK_S} s)"]
+    """No wheel stayed locked longer than 150 ms, but for the time the plant was in base
+    braking (the driver's torque, which locks the wheels by design: a host that made the
+    commands late makes the plant fall back)."""
+    base_braking_s = ev.plant.base_braking_cycles / ev.rate_hz if ev.plant else 0.0
+    if ev.max_lock_s > MAX_LOCK_S + base_braking_s:
+        return [
+            f"a wheel stayed locked {ev.max_lock_s:.3f} s (more than {MAX_LOCK_S} s, "
+            f"and the plant was in base braking {base_braking_s:.3f} s)"
+        ]
     return []
 
 

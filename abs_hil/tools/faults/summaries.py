@@ -44,10 +44,12 @@ class PlantReport:
     base_braking_cycles: int = 0
     missing_commands: int = 0
     stale_commands: int = 0
+    valid_commands: int = 0  # passed the codec, applied or too old to be
     rejections: dict[str, int] = field(default_factory=dict)
     rejected_total: int = 0
     lateness_max_us: float = 0.0
     frames_sent: int = 0
+    receive_drops: int | None = None  # the kernel's, its receive buffer full (None: not told)
 
     @classmethod
     def from_summary(cls, d: dict) -> PlantReport:
@@ -63,10 +65,12 @@ class PlantReport:
             base_braking_cycles=d.get("base_braking_cycles", 0),
             missing_commands=d.get("missing_commands", 0),
             stale_commands=d.get("stale_commands", 0),
+            valid_commands=d.get("valid_commands", 0),
             rejections=dict(d.get("rejections") or {}),
             rejected_total=d.get("rejected_total", 0),
             lateness_max_us=_max_us(d.get("lateness")),
             frames_sent=d.get("frames_sent", 0),
+            receive_drops=d.get("receive_drops"),
         )
 
     @property
@@ -91,6 +95,8 @@ class ControllerReport:
     incomplete_cycles: int = 0
     runs_started: int = 0
     frames_sent: int = 0
+    commands_sent: int = 0
+    receive_drops: int | None = None  # the kernel's, its receive buffer full (None: not told)
     wheel_sensor_lost_at_s: tuple[float | None, ...] = (None,) * 4  # its sensor monitoring's verdicts
     inertial_fault_at_s: float | None = None
 
@@ -111,6 +117,8 @@ class ControllerReport:
             incomplete_cycles=d.get("incomplete_cycles", 0),
             runs_started=d.get("runs_started", 0),
             frames_sent=d.get("frames_sent", 0),
+            commands_sent=d.get("commands_sent", 0),
+            receive_drops=d.get("receive_drops"),
             wheel_sensor_lost_at_s=tuple(
                 (d.get("sensor_monitoring") or {}).get("wheel_sensor_lost_at_s") or (None,) * 4
             ),
