@@ -221,9 +221,13 @@ def test_a_realtime_loop_that_missed_many_cycles_says_so_and_suggests_a_rate() -
 
 # --- 14: verdicts from the evidence, not the host's speed -----------------------------------
 def test_a_clean_run_that_fell_back_while_the_bus_saw_the_plant_silent_is_no_fault() -> None:
-    """The plant's own records showed 6.1 ms while the recording showed it silent 11.66 ms."""
-    row = _clean_row(lost_at=1.83, stall_ms=6.1, silence_ms=11.66)
+    """The recording showed the plant silent 11.66 ms: evidence of a stall, though the nodes'
+    own records stayed within a cycle (4.1 ms here; the report's 6.1 ms is itself a cycle
+    late at 200 Hz, and a command that late is too old to apply)."""
+    row = _clean_row(lost_at=1.83, stall_ms=4.1, silence_ms=11.66)
     assert clean_run_faults(row) == []
+    late = _clean_row(stall_ms=6.1).controller  # the report's controller: a cycle late
+    assert clean_run_faults(replace(row, sensor_silence_max_ms=6.0, controller=late)) == []
     (fault,) = clean_run_faults(replace(row, sensor_silence_max_ms=6.0))  # no evidence of a stall: the product's
     assert "1.83 s" in fault and "6 ms" in fault
 
