@@ -51,5 +51,11 @@ class VehicleEstimate(NamedTuple):
     decel_seen: float = 0.0  # the stop's highest deceleration so far [m/s^2] (a lost wheel's cap)
     suspect_wheels: int = 0  # bit i: wheel i reads 0 while released and the car moves (lost, or locked)
 
+    @property
+    def degraded(self) -> bool:
+        """Whether the controllers run in the degraded mode (controllers/axles.py): a wheel
+        sensor lost, or a released wheel reading 0 (before a dropout is confirmed)."""
+        return bool(self.wheel_faults or self.suspect_wheels)
+
 
 ESTIMATED, TRUTH_INPUTS, WHEELS_ONLY = 0, 1, 2

@@ -173,12 +173,12 @@ def rule_modes(
     lost: int,
     fz: tuple[float, float, float, float],
     decel_seen: float,
-    suspect: int,
+    degraded: bool,
 ) -> tuple[int, int, int, int]:
     """One period of the logic: the valve mode of each wheel from its slip and filtered
     acceleration; with pressure memory, a dump remembers where it began, and re-apply near
     that pressure goes in steps; a wheel whose sensor is lost (bit i of ``lost``) takes its
-    axle partner's mode; then the axles are coordinated (with a sensor lost, in the degraded
+    axle partner's mode; then the axles are coordinated (while ``degraded``, in the degraded
     mode of controllers/axles.py, every wheel judged at a share of its slip thresholds); the
     lost wheel builds no more pressure than its partner has or than a blind wheel may take
     (``decel_seen`` the stop's highest deceleration; and a share of the pressure at which it
@@ -194,7 +194,7 @@ def rule_modes(
             row[MEMORY.accel_filtered] += (raw - row[MEMORY.accel_filtered]) * rules[RULES.filter_gain]
         row[MEMORY.omega_prev] = omega[i]
         slip = -wheel_slip(omega[i], omega_v)  # the rules read the slip's magnitude
-        if lost or suspect:  # the degraded mode: the thresholds at a share of the slip
+        if degraded:  # the degraded mode: the thresholds at a share of the slip
             slip /= DEGRADED_SLIP_SHARE[i // 2]
         mode = valve_rule(slip, row[MEMORY.accel_filtered], rules)
         if mode == hy.DUMP and row[MEMORY.mode] != hy.DUMP and not lost >> i & 1:  # a lost wheel's is its last
@@ -212,7 +212,7 @@ def rule_modes(
     for i in range(4):
         if lost >> i & 1:  # its partner's mode (FL-FR, RL-RR: pairs 0-1, 2-3)
             modes[i] = modes[i ^ 1]
-    if lost or suspect:
+    if degraded:
         coordinate_axle_modes(modes, pressure, 0.0, rules[RULES.deadband], True, True)
     else:
         coordinate_axle_modes(
@@ -269,7 +269,7 @@ class RuleBased(Controller):
             e.wheel_faults,
             e.fz,
             e.decel_seen,
-            e.suspect_wheels,
+            e.degraded,
         )
         self.pressure.advance(modes, m.driver_torque, c.control_period_s)
         return BrakeCommand(self.pressure.torque, modes)  # type: ignore[arg-type]

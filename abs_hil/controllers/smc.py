@@ -113,16 +113,15 @@ def smc_wheels(
     caps: tuple[float, float, float, float],
     lost: int,
     decel_seen: float,
-    suspect: int,
+    degraded: bool,
 ) -> tuple[float, float, float, float]:
     """One control period of SMC (with the NDOB unless the pole is negative) for the four
     wheels: their brake torques in [0, min(driver, T_max)] [N m]; a wheel whose sensor is
     lost (bit i of ``lost``) takes its axle partner's, but no more than ``blind_wheel_torque``
     (``decel_seen`` the stop's highest deceleration) or its cap (0 while it is released first),
-    before the axles are coordinated (front
-    difference within ``allowance_nm``; with a sensor lost, the degraded mode of
-    controllers/axles.py); then each within its cap (the estimator's probe). ``memory``
-    (4 x 4, the columns above) is updated."""
+    before the axles are coordinated (the front difference within ``allowance_nm``; while
+    ``degraded``, the degraded mode of controllers/axles.py); then each within its cap (the
+    estimator's probe). ``memory`` (4 x 4, the columns above) is updated."""
     j, r_eff, ts = params[PARAMS.wheel_inertia], params[PARAMS.r_eff], params[PARAMS.period]
     tire_scale, boundary_layer = params[PARAMS.tire_scale], params[PARAMS.boundary_layer]
     observer_pole, t_max = params[PARAMS.observer_pole], params[PARAMS.max_torque]
@@ -132,7 +131,7 @@ def smc_wheels(
     for i in range(4):
         slip = wheel_slip(omega[i], omega_v)
         slip_ref = -reference_slip_eq38(fz[i])
-        if lost or suspect:  # the degraded mode (controllers/axles.py)
+        if degraded:  # the degraded mode (controllers/axles.py)
             slip_ref *= DEGRADED_SLIP_SHARE[i // 2]
         last_ref = memory[i, MEMORY.slip_ref_prev]
         dslip_ref = 0.0 if math.isnan(last_ref) else (slip_ref - last_ref) / ts
@@ -161,7 +160,7 @@ def smc_wheels(
         if lost >> i & 1:
             out[i] = min(out[i ^ 1], blind_wheel_torque(decel_seen, fz[i], r_eff), caps[i])
     # after the lost wheel's caps (the blind wheel's, and its release), so that its partner is held to them
-    if lost or suspect:
+    if degraded:
         coordinate_axle_torques(out, 0.0, True, True)
     elif params[PARAMS.yaw_limit] or params[PARAMS.select_low]:
         coordinate_axle_torques(out, allowance_nm, params[PARAMS.yaw_limit] != 0.0, params[PARAMS.select_low] != 0.0)
@@ -223,7 +222,7 @@ class SlidingMode(Controller):
             caps,
             e.wheel_faults,
             e.decel_seen,
-            e.suspect_wheels,
+            e.degraded,
         )
         return BrakeCommand(torque)
 
