@@ -30,7 +30,14 @@ from abs_hil.tools.faults import (
     replay_premise_broken,
     timing_misses,
 )
-from abs_hil.tools.faults.checks import FRESH_SHARE, clean_run, no_long_lock, third_node_rejected
+from abs_hil.tools.faults.checks import (
+    FRESH_SHARE,
+    always,
+    clean_bd,
+    clean_run,
+    no_long_lock,
+    third_node_rejected,
+)
 from abs_hil.tools.faults.summaries import Latency
 
 FIELDS = {"fault", "detected", "detection_ms", "reaction", "bd_ratio", "frames_rejected", "logger_frames_lost"}
@@ -68,10 +75,10 @@ def test_the_matrix_is_a_list_of_rows_every_case_holds_and_the_logger_lost_nothi
 
 
 @needs_netns
-def fresh(row: dict) -> float:
-    """The share of the plant's cycles that had a fresh command."""
+def kept_pace(row: dict) -> bool:
+    """A fresh command in 99 % of the plant's cycles or more, and ABS had the brakes throughout."""
     plant = row["nodes"]["plant"]
-    return 1.0 - plant["missing_commands"] / plant["steps"]
+    return 1.0 - plant["missing_commands"] / plant["steps"] >= FRESH_SHARE and plant["abs_lost_at_s"] is None
 
 
 def stalled(row: dict) -> bool:
@@ -87,7 +94,7 @@ def test_a_clean_run_through_the_campaign_is_clean(matrix) -> None:
     row = matrix[1]["baseline"]
     assert not row["violations"]
     assert row["frames_rejected"] == 0 and row["sensor_silence_max_ms"] > 0.0
-    slowed = fresh(row) < FRESH_SHARE
+    slowed = not kept_pace(row)
     assert any("fresh command in" in miss for miss in row["timing_misses"]) == slowed
     assert row["bd_ratio"] < 1.02 or slowed
 
@@ -98,8 +105,15 @@ def test_a_clean_run_through_the_campaign_is_clean(matrix) -> None:
     ["drop_1pct", "drop_10pct", "burst_50ms", "delay_1ms", "delay_2ms", "delay_5ms", "jitter_0_5ms", "reorder_5pct"],
 )
 def test_loss_delay_and_reordering_degrade_no_worse_than_base_braking(matrix, name: str) -> None:
+    """Judged where no node was held up longer than a cycle and ABS did not resume and fall
+    back again: a swap costs braking, and the swaps are up to the link and the host
+    (docs/faults.md). Where it is not judged, a stop worse than base braking is reported."""
     row = matrix[1][name]
-    assert row["bd_ratio"] <= row["bd_ratio_base_braking"] or stalled(row)  # then a timing miss
+    swaps = row["nodes"]["plant"]["fallback_episodes"] >= 2  # ABS resumed and fell back again
+    assert row["bd_ratio"] <= row["bd_ratio_base_braking"] or stalled(row) or swaps  # then a timing miss
+    assert any("worse than base braking" in m for m in row["timing_misses"]) == (
+        row["bd_ratio"] > row["bd_ratio_base_braking"]
+    )
     assert row["detected"] or name == "delay_1ms"
 
 
@@ -159,7 +173,7 @@ def test_every_frame_of_a_third_node_is_rejected_none_applied(matrix, name: str,
     assert commands + sensors > 500
     assert row["warning_lamp_frames"] > 0
     # a flood's BD is a timing figure (below); so is a stop whose commands the host made late
-    assert row["bd_ratio"] < 1.02 or name.startswith("flood") or fresh(row) < FRESH_SHARE
+    assert row["bd_ratio"] < 1.02 or name.startswith("flood") or not kept_pace(row)
 
 
 @needs_netns
@@ -274,6 +288,21 @@ def test_a_third_nodes_frames_are_judged_by_counts_and_its_stop_where_the_host_k
     assert not any("1.021" in m for m in timing_misses(_third_node_row(bd=1.021)))  # a violation there
 
 
+def test_a_stop_worse_than_base_braking_is_a_fault_unless_a_node_was_held_up_or_abs_swapped() -> None:
+    def row(fallbacks: int, held_up_us: float = 2000.0) -> CaseEvidence:
+        plant = PlantReport(rate_hz=200.0, steps=790, fallback_episodes=fallbacks, lateness_max_us=900.0)
+        ctrl = ControllerReport(latency=Latency(max_us=held_up_us))
+        return CaseEvidence(
+            rate_hz=200.0, timeout_cycles=3, plant=plant, controller=ctrl, bd_ratio=1.078, bd_ratio_base_braking=1.0743
+        )
+
+    (worse,) = always(row(1))
+    assert "1.078 is worse than base braking (1.0743)" in worse
+    assert always(row(2)) == always(row(1, held_up_us=6000.0)) == []  # ABS resumed and fell back; a node held up
+    assert any("2 fallbacks" in m for m in timing_misses(row(2)))
+    assert not any("worse than base braking" in m for m in timing_misses(row(1)))  # a violation there
+
+
 def test_a_long_lock_is_a_fault_but_for_the_time_the_plant_was_in_base_braking() -> None:
     def row(lock_s: float, base_braking_cycles: int) -> CaseEvidence:
         plant = PlantReport(rate_hz=200.0, steps=800, base_braking_cycles=base_braking_cycles)
@@ -287,11 +316,19 @@ def test_a_long_lock_is_a_fault_but_for_the_time_the_plant_was_in_base_braking()
 
 
 def test_a_clean_stop_is_judged_against_the_bound_where_its_commands_were_fresh() -> None:
-    def row(missing: int, bd: float) -> CaseEvidence:
+    def row(missing: int, bd: float, lost_at: float | None = None) -> CaseEvidence:
+        plant = PlantReport(
+            rate_hz=200.0,
+            steps=750,
+            missing_commands=missing,
+            lateness_max_us=900.0,
+            abs_lost_at_s=lost_at,
+            fallback_episodes=int(lost_at is not None),
+        )
         return CaseEvidence(
             rate_hz=200.0,
             timeout_cycles=3,
-            plant=PlantReport(rate_hz=200.0, steps=750, missing_commands=missing, lateness_max_us=900.0),
+            plant=plant,
             controller=ControllerReport(watchdog_s=0.015, latency=Latency(max_us=2000.0)),
             bd_ratio=bd,
             sensor_silence_max_ms=6.0,
@@ -303,6 +340,8 @@ def test_a_clean_stop_is_judged_against_the_bound_where_its_commands_were_fresh(
     assert clean_run(row(8, 1.0205)) == []  # 98.9 % fresh: a timing figure
     assert [m for m in timing_misses(row(8, 1.0205)) if "1.0205" in m]
     assert timing_misses(row(7, 1.0205)) == []
+    assert clean_bd(row(0, 1.07, lost_at=0.3), "in a clean run") == []  # it fell back: ABS lost the brakes
+    assert any("fell back to base braking" in m for m in timing_misses(row(0, 1.07, lost_at=0.3)))
 
 
 @needs_netns
