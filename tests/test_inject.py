@@ -209,6 +209,31 @@ def test_a_third_node_told_when_sends_from_then_into_the_next_run_only() -> None
     assert min(stamps) >= 0.2 and max(stamps) < 0.2 + 0.1 + 0.05  # from 0.2 s into the run, for 0.1 s
 
 
+def test_a_replaying_third_node_told_when_resends_nothing_it_heard_before_then() -> None:
+    """What came between the run's start and ``--at`` is not replayed (it would be that old)."""
+    with (
+        can.Bus(interface="virtual", channel="at-replay") as node,
+        can.Bus(interface="virtual", channel="at-replay") as attacker,
+    ):
+        replay = Intruder(attacker, Codec(), "replay", ("WheelSpeedsFront",), rate_hz=1.0, replay_delay_s=0.005)
+        thread = threading.Thread(target=replay.run, args=(threading.Event(), 0.3, 0.2))
+        thread.start()
+        sender = Codec()
+        node.send(sender.encode("RunControl", {"Command": c.RUN_COMMANDS["start"], "RunId": 1, "CyclePeriod": 5000}))
+
+        def wheel_frames(first: int) -> None:
+            for step in range(first, first + 10):
+                frames = c.sensor_frames(sender, step, (50.0,) * 4, (-9.0, 0.0), 0.0, Truth(15.0, -9.0, (3000.0,) * 4))
+                node.send(frames[2])
+                time.sleep(0.005)
+
+        wheel_frames(0)  # within the first 0.2 s: heard before the node sends
+        time.sleep(0.25)
+        wheel_frames(10)  # while it sends
+        thread.join(5.0)
+    assert replay.summary()["sent_total"] == 10 and replay.summary()["replay_age_max_ms"] < 100.0
+
+
 RECEIVE_DROPS = """
 import can
 from abs_hil.nodes.bus import receive_drops

@@ -132,9 +132,9 @@ class Intruder:
         if at_s is not None and not self._wait_for_run(stop, at_s):
             return
         start = time.perf_counter()
-        listener = None
+        listener, done = None, threading.Event()  # done: the listener ends with the sending
         if self.kind == "replay":
-            listener = threading.Thread(target=self._listen, args=(stop,), daemon=True)
+            listener = threading.Thread(target=self._listen, args=(done,), daemon=True)
             listener.start()
         while not stop.is_set():
             now = time.perf_counter()
@@ -147,22 +147,27 @@ class Intruder:
                 self._send_paced(due, now)
             time.sleep(0.001)
         self.seconds = time.perf_counter() - start
+        done.set()
         if listener is not None:
             listener.join(1.0)
 
     def _wait_for_run(self, stop: threading.Event, at_s: float) -> bool:
         """Wait for a RunControl start, then until ``at_s`` after its arrival on the bus (its
-        receive stamp: a node descheduled meanwhile still starts on the run's time). False if
-        stopped first."""
+        receive stamp: a node descheduled meanwhile still starts on the run's time), reading
+        and dropping what comes meanwhile (a replay must not resend it). False if stopped
+        first."""
         run_id, start = self.codec.frame_id("RunControl"), RUN_COMMANDS["start"]
+        deadline = None
         while not stop.is_set():
-            frame = self.bus.recv(timeout=0.05)
-            if frame is None or frame.arbitration_id != run_id:
+            if deadline is not None and (left := deadline - time.perf_counter()) <= 0.0:
+                return True
+            frame = self.bus.recv(timeout=0.05 if deadline is None else min(0.05, left))
+            if deadline is not None or frame is None or frame.arbitration_id != run_id:
                 continue
             d = self.codec.decode(frame)
             if d is not None and int(d.signals["Command"]) == start:
                 heard_s = time.time() - frame.timestamp if frame.timestamp else 0.0
-                return not stop.wait(max(0.0, at_s - heard_s))
+                deadline = time.perf_counter() + max(0.0, at_s - heard_s)
         return False
 
     def _send_paced(self, due: int, now: float) -> None:
