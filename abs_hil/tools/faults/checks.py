@@ -55,10 +55,21 @@ def swapped(ev: CaseEvidence) -> bool:
     """Whether ABS and base braking swapped: the plant resumed ABS and fell back again. A
     swap costs braking (the controller must first release the wheels base braking locked),
     and with short spells of ABS between them the stop can end a little longer than on
-    locked wheels (10 % of the frames lost: up to 1.078 against 1.074 on high_mu, on this
-    code and on the code before it). How many swaps a stop has is up to the link's losses
+    locked wheels (docs/faults.md). How many swaps a stop has is up to the link's losses
     and the host's timing together."""
     return ev.plant is not None and ev.plant.fallback_episodes >= 2
+
+
+def worse_than_base_braking(ev: CaseEvidence) -> bool:
+    """Whether the stop was longer than on locked wheels, where that bound applies (not to a
+    case that fails a sensor: see :func:`always`)."""
+    return ev.bd_ratio > ev.bd_ratio_base_braking and not ev.sensor_faults
+
+
+def base_braking_bound_judged(ev: CaseEvidence) -> bool:
+    """Whether the base-braking bound is a verdict: no node held up longer than a cycle, and
+    no swap (else it is a figure, :func:`timing_misses`)."""
+    return not host_stalled(ev) and not swapped(ev)
 
 
 def nothing_between(ev: CaseEvidence) -> bool:
@@ -99,7 +110,7 @@ def always(ev: CaseEvidence) -> list[str]:
         out.append(f"the logger lost {ev.logger_frames_lost} frames")
     if ev.logger_error:
         out.append(f"the logger failed: {ev.logger_error}")
-    if ev.bd_ratio > ev.bd_ratio_base_braking and not ev.sensor_faults and not host_stalled(ev) and not swapped(ev):
+    if worse_than_base_braking(ev) and base_braking_bound_judged(ev):
         out.append(f"BD/BD_min {ev.bd_ratio} is worse than base braking ({ev.bd_ratio_base_braking})")
     return out
 
@@ -109,8 +120,8 @@ def clean_run_faults(ev: CaseEvidence) -> list[str]:
     when the bus saw the plant silent for longer than the controller's watchdog, and the
     plant may fall back only with evidence that a node stalled: a node's own lateness or
     latency beyond a cycle (:func:`host_stalled`), or the bus log's proof of the plant
-    silent for its command timeout. A loaded host can deschedule a node that long, and then detecting it is the
-    watchdogs' job. A wheel may lock only in a stop that fell back: base braking is the
+    silent for its command timeout. A loaded host can deschedule a node that long, and then
+    detecting it is the watchdogs' job. A wheel may lock only in a stop that fell back: base braking is the
     driver's torque, which locks the wheels by design. The end of a stop is no fault."""
     out = []
     plant, ctrl = ev.plant, ev.controller
@@ -171,9 +182,9 @@ def replay_premise_broken(ev: CaseEvidence) -> str | None:
     return None
 
 
-def _all_rejected(rejected: int, sent: int, drops: int | None) -> bool:
+def _all_rejected(rejected: int, sent: int, drops: int) -> bool:
     """Every frame sent was rejected, less those the kernel dropped before the node read them."""
-    return sent - (drops or 0) <= rejected <= sent
+    return sent - drops <= rejected <= sent
 
 
 def third_node_rejected(ev: CaseEvidence) -> list[str]:
@@ -189,35 +200,36 @@ def third_node_rejected(ev: CaseEvidence) -> list[str]:
     out = []
     c_rej, p_rej = ctrl.rejections, plant.rejections
     sensor_sent, command_sent = third.sent_of(SENSOR_MESSAGES), third.sent_of(COMMAND_MESSAGES)
-    c_drops, p_drops = ctrl.receive_drops, plant.receive_drops
+    c_drops, p_drops = ctrl.receive_drops or 0, plant.receive_drops or 0  # None: the interface does not tell
+    replay_judged = third.kind == "replay" and not replay_premise_broken(ev)
     cause = CAUSE_OF_KIND.get(third.kind)
     if cause is not None:
         if not _all_rejected(c_rej.get(cause, 0), sensor_sent, c_drops):
             out.append(
                 f"controller {cause} {c_rej.get(cause, 0)} against {sensor_sent} bad sensor frames sent "
-                f"(the kernel dropped {c_drops or 0} of its frames)"
+                f"(the kernel dropped {c_drops} of its frames)"
             )
         if not _all_rejected(p_rej.get(cause, 0), command_sent, p_drops):
             out.append(
                 f"plant {cause} {p_rej.get(cause, 0)} against {command_sent} bad command frames sent "
-                f"(the kernel dropped {p_drops or 0} of its frames)"
+                f"(the kernel dropped {p_drops} of its frames)"
             )
     # a replay is a byte-exact copy: where its premise broke, the codec may take it as valid
     # (the plant then finds it answering an old cycle, and applies nothing)
-    if plant.valid_commands > ctrl.commands_sent and not (third.kind == "replay" and replay_premise_broken(ev)):
+    if plant.valid_commands > ctrl.commands_sent and (third.kind != "replay" or replay_judged):
         out.append(
             f"the plant took {plant.valid_commands} valid commands, the controller sent {ctrl.commands_sent} "
             "(a bad frame passed as a command)"
         )
-    if third.kind == "replay" and not replay_premise_broken(ev):
-        if c_rej.get("stale_counter", 0) + c_rej.get("repeated_counter", 0) + (c_drops or 0) < sensor_sent:
+    if replay_judged:
+        if c_rej.get("stale_counter", 0) + c_rej.get("repeated_counter", 0) + c_drops < sensor_sent:
             out.append("a replayed sensor frame was not rejected")
-        if p_rej.get("stale_counter", 0) + p_rej.get("repeated_counter", 0) + (p_drops or 0) < command_sent:
+        if p_rej.get("stale_counter", 0) + p_rej.get("repeated_counter", 0) + p_drops < command_sent:
             out.append("a replayed command was not rejected")
     if third.kind != "foreign" and not ev.warning_lamp_frames:
         out.append("the controller never lit its warning lamp")
     # a replayed command is a byte-exact copy of the controller's own: only the plant can tell
-    flagged = ctrl.foreign_sender_on_command_ids + (c_drops or 0)
+    flagged = ctrl.foreign_sender_on_command_ids + c_drops
     if third.kind != "replay" and command_sent and flagged < command_sent:
         out.append("the controller did not flag every foreign frame on its command IDs")
     unanswered = plant.steps + 1 - ctrl.commands_sent
@@ -273,9 +285,8 @@ def timing_misses(ev: CaseEvidence) -> list[str]:
     plant detected within the watchdog (raw, host included); a stop with nothing between the
     nodes keeps its pace (:func:`loop_kept_pace`), and within 2 % of the bound where it did
     not; no stop worse than base braking where a node was held up or ABS and base braking
-    swapped; under a third
-    node, the controller answers within a cycle (latency p99), and under a flood the stop is
-    as good as a clean one (BD/BD_min <= 1.02). They are figures measured per run, not
+    swapped; under a third node, the controller answers within a cycle (latency p99), and
+    under a flood the stop is as good as a clean one (BD/BD_min <= 1.02). They are figures measured per run, not
     functions of the code alone: on a shared two-core host whose hypervisor takes a fifth of
     its CPU or more (``host_steal_pct``), or with another job on its cores, a node misses
     them (docs/faults.md). The campaign reports them and exits 1 on them; the tests assert
@@ -295,7 +306,7 @@ def timing_misses(ev: CaseEvidence) -> list[str]:
         )
         if ev.bd_ratio > 1.02 and not is_flood(ev):
             out.append(f"BD/BD_min {ev.bd_ratio} > 1.02 with a fresh command in {share:.1%} of cycles")
-    if ev.bd_ratio > ev.bd_ratio_base_braking and not ev.sensor_faults and (host_stalled(ev) or swapped(ev)):
+    if worse_than_base_braking(ev) and not base_braking_bound_judged(ev):
         out.append(
             f"BD/BD_min {ev.bd_ratio} is worse than base braking ({ev.bd_ratio_base_braking}) with a node held up "
             f"{stall_ms(ev):.1f} ms and {ev.plant.fallback_episodes} fallbacks to base braking"
