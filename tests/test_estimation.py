@@ -13,25 +13,29 @@ from test_cli import abs_hil
 from abs_hil.core.kpi import ESTIMATION_MIN_SPEED_MPS
 from abs_hil.nodes.loop import RunConfig, RunResult, simulate
 from conftest import run, scenario
+from plant_emulator.scenario import shipped_scenarios
 from plant_emulator.sensors import SensorFault
 
-#: Where the speed estimate holds within 2 % (p99) with SMC+NDOB (docs/estimation.md names
-#: the one shipped scenario where it does not: checkerboard, where the car spins).
+#: Where the speed estimate holds within 2 % (p99) with SMC+NDOB.
 ESTIMATED_SCENARIOS = (
     "high_mu",
     "low_mu",
     "mu_jump_high_low",
     "mu_jump_low_high",
     "split_mu",
+    "checkerboard",
     "wet",
     "downhill_low_mu",
     "uphill_high_mu",
     "spare_tyre",
 )
+#: The sides of these roads differ: they run, as their YAML says, with select-low at the rear
+#: (without it the independent rear wheels yaw the car round, truth inputs or not).
+SELECT_LOW_SCENARIOS = ("split_mu", "checkerboard")
 
 
 def summary(name: str, controller: str = "smc-ndob", actuator: str = "ideal", **kw: object) -> dict:
-    cfg = RunConfig(controller=controller, actuator=actuator, select_low_rear=name == "split_mu", **kw)
+    cfg = RunConfig(controller=controller, actuator=actuator, select_low_rear=name in SELECT_LOW_SCENARIOS, **kw)
     return simulate(scenario(name), cfg).summary()
 
 
@@ -45,6 +49,12 @@ def test_estimated_smc_ndob_stops_within_one_percent_of_the_bound_without_a_lock
 def test_estimated_smc_ndob_with_hydraulics_stays_within_two_percent(name: str) -> None:
     s = summary(name, actuator="hydraulic")
     assert s["output"] == "valve" and s["bd_ratio"] <= 1.02 and not s["wheel_lock"]
+
+
+@pytest.mark.parametrize("name", shipped_scenarios())
+def test_no_wheel_locks_longer_than_150_ms_on_any_shipped_scenario(name: str) -> None:
+    s = summary(name)
+    assert s["inputs"] == "estimated" and s["max_lock_s"] <= 0.150
 
 
 @pytest.mark.parametrize("name", ESTIMATED_SCENARIOS)
@@ -157,6 +167,6 @@ def test_an_accelerometer_bias_step_is_found_and_abs_holds(size: float) -> None:
 
 
 def test_a_clean_stop_finds_no_sensor_faulty_on_any_shipped_scenario() -> None:
-    for name in (*ESTIMATED_SCENARIOS, "checkerboard"):
+    for name in shipped_scenarios():
         monitoring = summary(name)["sensor_monitoring"]
         assert monitoring["wheel_sensor_lost_at_s"] == [None] * 4 and monitoring["inertial_fault_at_s"] is None, name

@@ -1,6 +1,8 @@
 # Checkerboard: 10 m patches of mu 1.0 and 0.3 alternating along the road and out of phase
 # between the sides, so every wheel keeps crossing jumps in both directions and the sides
-# keep trading places (a common ABS robustness test beside UN R13-H's uniform ones).
+# keep trading places (a common ABS robustness test beside UN R13-H's uniform ones). As on
+# split_mu, use the controller option --select-low: with independent rear wheels the car
+# yaws round (heading off by 10-140 deg, with the truth's inputs too).
 name: checkerboard
 description: Full brake from 100 km/h over alternating 10 m patches of mu 1.0 and 0.3, sides out of phase
 initial_speed_kmh: 100
