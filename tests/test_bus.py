@@ -142,6 +142,44 @@ def test_watchdog_goes_passive_and_recovers() -> None:
     assert h.service.summary()["passive_episodes"] == 1
 
 
+def test_the_watchdog_trips_again_after_a_recovery() -> None:
+    with Harness(watchdog_cycles=200) as h:  # 0.2 s
+        for step in range(2):
+            h.cycle(step)
+            assert len(h.commands(0.05)) == 1 and h.service.state == "active"
+            time.sleep(0.4)
+            assert h.service.state == "passive"
+    assert h.service.summary()["passive_episodes"] == 2
+
+
+@pytest.mark.parametrize(
+    ("cause", "flag"),
+    [(c.CRC, c.FAULT_CRC), (c.REPEATED, c.FAULT_COUNTER), (c.DLC, c.FAULT_DLC), (c.RANGE, c.FAULT_RANGE)],
+)
+def test_a_rejection_sets_its_fault_flag_and_the_lamp_until_the_next_status(cause: str, flag: int) -> None:
+    """The flag says what the last status period saw: set in the status after the rejection,
+    clear in the later ones (a rejection is an event, not a latched fault)."""
+    with Harness(watchdog_cycles=100_000) as h:  # no sensor timeout in this test
+        status_id = h.codec.frame_id("ControllerStatus")
+        decode = h.codec.db.get_message_by_name("ControllerStatus").decode
+        h.commands_and_status(0.05)  # the run has started
+        frame = c.driver_demand_frame(h.codec, (2500.0,) * 4)
+        if cause == c.CRC:
+            frame.data = bytes([frame.data[0] ^ 0xFF]) + bytes(frame.data[1:])
+        elif cause == c.REPEATED:
+            h.peer.send(frame)  # then the same frame again
+        elif cause == c.DLC:
+            frame.data, frame.dlc = frame.data[:7], 7
+        else:
+            frame = h.codec.encode("RunControl", {"Command": 5, "RunId": 7}, checked=False)  # no such command
+        h.peer.send(frame)
+        statuses = [decode(m.data) for m in h.commands_and_status(0.25) if m.arbitration_id == status_id]
+    flagged = [k for k, st in enumerate(statuses) if st["FaultFlags"] & flag]
+    assert h.service.codec.rejections[cause] == 1
+    assert flagged and all(statuses[k]["WarningLamp"] == 1 for k in flagged)
+    assert flagged[-1] < len(statuses) - 1 and statuses[-1]["FaultFlags"] == 0 and statuses[-1]["WarningLamp"] == 0
+
+
 def test_a_backlog_after_a_stall_is_not_a_silent_plant() -> None:
     """The watchdog judges the bus's silence by arrival times: a controller stalled past its
     watchdog (descheduled; here one slow step) that finds the next cycle waiting stays active."""

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import can
 import pytest
+from cantools.database import EncodeError
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -305,3 +306,87 @@ def test_not_a_dbc(tmp_path: Path) -> None:
     bad.write_text("this is not a dbc\n")
     with pytest.raises(c.DbcError, match=r"junk\.dbc"):
         c.load_database(bad)
+
+
+# --- the rules each check states, one at a time (docs/bus.md) ------------------------------
+
+
+def test_a_one_frame_loss_across_the_counter_wrap_is_tolerated_and_counted() -> None:
+    """15 then 1: the counter's delta is taken modulo 16, so one frame (0) is lost, not 2 ahead."""
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frames = [fresh_frame(tx) for _ in range(18)]
+    assert all(rx.decode(f) is not None for f in frames[:16])  # counters 0..15
+    assert rx.decode(frames[17]) is not None and rx.lost == 1 and rx.rejected == 0
+
+
+def test_eight_ahead_is_a_skip_and_nine_ahead_is_stale() -> None:
+    """The boundary between "too far ahead" (resynchronised) and "behind" (never followed)."""
+    tx = c.Codec(DBC)
+    frames = [fresh_frame(tx) for _ in range(10)]
+    rx = c.Codec(DBC)
+    assert rx.decode(frames[0]) is not None
+    assert rx.decode(frames[c.STALE_DELTA]) is None and rx.rejections[c.SKIPPED] == 1
+    rx = c.Codec(DBC)
+    assert rx.decode(frames[0]) is not None
+    assert rx.decode(frames[c.STALE_DELTA + 1]) is None and rx.rejections[c.STALE] == 1
+
+
+def test_run_control_is_exempt_from_the_sequence_check() -> None:
+    """An event message comes from whichever test manager started last: two fresh senders
+    both start at counter 0, and both are heard."""
+    rx = c.Codec(DBC)
+    signals = {"Command": c.RUN_COMMANDS["start"], "RunId": 1}
+    for _ in range(2):
+        assert rx.decode(c.Codec(DBC).encode("RunControl", signals)) is not None
+    assert rx.rejected == 0
+
+
+def test_resync_forgets_the_last_counter() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frame = fresh_frame(tx)
+    assert rx.decode(frame) is not None
+    rx.resync()
+    assert rx.decode(frame) is not None and rx.rejected == 0  # a repeat, but the sender restarted
+
+
+def test_a_dlc_that_disagrees_with_the_data_is_rejected() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frame = fresh_frame(tx)
+    frame.dlc = 7  # eight data bytes, a DLC of 7
+    assert rx.decode(frame) is None and rx.rejections[c.DLC] == 1
+
+
+def test_a_frame_cantools_cannot_decode_is_counted_malformed(monkeypatch: pytest.MonkeyPatch) -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frame = fresh_frame(tx)
+
+    def broken(*args: object, **kwargs: object) -> dict:
+        raise ValueError("undecodable")
+
+    monkeypatch.setattr(rx._by_id[frame.arbitration_id], "decode_simple", broken)
+    assert rx.decode(frame) is None and rx.rejections[c.MALFORMED] == 1 and rx.rejected == 1
+
+
+def test_a_value_below_its_dbc_minimum_with_a_valid_crc_is_rejected(tmp_path: Path) -> None:
+    """The shipped DBC can encode no value below a minimum; a user's DBC can (here a wheel
+    speed's minimum raised to 10 rad/s), and the check is the same as above the maximum."""
+    text = DBC.read_text()
+    line = next(x for x in text.splitlines() if "SG_ WheelSpeed_FL " in x)
+    lo, hi = line[line.index("[") + 1 : line.index("]")].split("|")
+    dbc = tmp_path / "raised.dbc"
+    dbc.write_text(text.replace(line, line.replace(f"[{lo}|{hi}]", f"[10|{hi}]")))
+    tx, rx = c.Codec(dbc), c.Codec(dbc)
+    low = tx.encode("WheelSpeedsFront", {"WheelSpeed_FL": 5.0, "WheelSpeed_FR": 50.0}, checked=False)
+    assert rx.decode(low) is None and rx.rejections[c.RANGE] == 1
+    assert rx.decode(tx.encode("WheelSpeedsFront", {"WheelSpeed_FL": 10.0, "WheelSpeed_FR": 50.0})) is not None
+
+
+def test_encoding_a_value_outside_the_dbc_range_raises_unless_unchecked() -> None:
+    tx = c.Codec(DBC)
+    signals = {"SensorCounter": 0, "BrakeTorque_FL": 5000, "BrakeTorque_FR": 0, "BrakeTorque_RL": 0}
+    signals["BrakeTorque_RR"] = 0
+    with pytest.raises(EncodeError):
+        tx.encode("BrakeTorqueCommand", signals)
+    with pytest.raises(EncodeError):
+        tx.encode("BrakeTorqueCommand", {**signals, "BrakeTorque_FL": -1})
+    tx.encode("BrakeTorqueCommand", {**signals, "BrakeTorque_FL": 4000})

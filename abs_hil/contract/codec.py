@@ -284,8 +284,8 @@ class Codec:
         protect: bool = True,
         checked: bool = True,
     ) -> can.Message:
-        """Encode, number and protect one frame. Values outside the DBC range raise ValueError
-        unless ``checked=False`` (the caller clamped them already).
+        """Encode, number and protect one frame. Values outside the DBC range raise cantools'
+        ``EncodeError`` unless ``checked=False`` (the caller clamped them already).
         ``protect=False`` leaves the CRC byte zero (for offline quantisation only)."""
         msg = self._by_name[name]
         if counter is None:
