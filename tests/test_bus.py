@@ -370,3 +370,90 @@ def test_a_stall_slips_the_realtime_schedule_instead_of_bursting_steps() -> None
     assert summary["overruns"] >= 1 and summary["slipped_s"] >= stall_s - cfg.rate_hz**-1
     # a catch-up burst would end the stop on time; a slipped schedule ends it the stall later
     assert wall_s >= (summary["steps"] + 1) / cfg.rate_hz + stall_s - 2 / cfg.rate_hz
+
+
+def _hand_driven(**overrides: object) -> tuple[PlantNode, can.BusABC]:
+    bus = open_bus(BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}"))
+    return PlantNode(bus, scenario("high_mu"), PlantNodeConfig(**{**HAND_DRIVEN, **overrides})), bus
+
+
+def test_one_missed_command_within_the_timeout_keeps_abs() -> None:
+    node, bus = _hand_driven()
+    codec = c.Codec()
+    try:
+        assert [_cycle(node, codec, a) for a in (True, False, True)] == [True] * 3
+        assert node.missing_commands == 1 and node.fallback_episodes == 0
+    finally:
+        bus.shutdown()
+
+
+def test_the_default_command_timeout_is_10_ms_or_two_cycles() -> None:
+    assert PlantNodeConfig(mode="realtime", rate_hz=1000.0).command_timeout == pytest.approx(0.010)
+    assert PlantNodeConfig(mode="realtime", rate_hz=50.0).command_timeout == pytest.approx(0.040)
+    assert PlantNodeConfig(mode="realtime", rate_hz=1000.0, command_timeout_s=0.5).command_timeout == 0.5
+
+
+@pytest.mark.parametrize(
+    ("max_age", "accepted"), [(0, [True, False, False]), (1, [True, True, False]), (None, [True] * 3)]
+)
+def test_a_command_older_than_max_command_age_is_not_applied(max_age: int | None, accepted: list[bool]) -> None:
+    """Answers to the cycle just published (age 0), the one before (1) and the one before that (2)."""
+    node, bus = _hand_driven(max_command_age=max_age)
+    codec = c.Codec()
+    try:
+        node._counter = 5
+        got = []
+        for age in range(3):
+            frame = c.torque_command_frame(codec, (5 - age) % 16, BrakeCommand((900.0 + age,) * 4))
+            got.append(node._handle(frame, None))
+        assert got == accepted and node.stale_commands == accepted.count(False)
+    finally:
+        bus.shutdown()
+
+
+def test_a_command_after_the_deadline_is_late_and_not_applied() -> None:
+    """The deadline is 0.8 of a cycle (5 ms at 200 Hz): 3.5 ms after the publication is in
+    time, 4.5 ms is late (arrival times as the bus stamps them)."""
+    node, bus = _hand_driven(command_deadline=0.8)
+    codec = c.Codec()
+    try:
+        got = []
+        for after_s in (0.0035, 0.0045):
+            node._counter = (node._counter + 1) % 16
+            node._published_at = time.time()
+            frame = c.torque_command_frame(codec, node._counter, BrakeCommand((900.0,) * 4))
+            frame.timestamp = node._published_at + after_s
+            got.append(node._handle(frame, None))
+        assert got == [True, False] and node.late_commands == 1 and node.stale_commands == 1
+    finally:
+        bus.shutdown()
+
+
+def test_valve_commands_reach_the_hydraulic_plant_and_base_braking_records_the_driver() -> None:
+    """A hand-driven hydraulic plant: the valve modes of a valid command are what it applies;
+    in base braking the valves are at rest and the driver's torque is what it records."""
+    node, bus = _hand_driven(actuator="hydraulic")
+    codec = c.Codec()
+    try:
+        node._counter = 1
+        dump = (2, 2, 2, 2)  # ValveMode dump on every wheel
+        assert node._handle(c.valve_command_frame(codec, 1, dump), None)
+        node._apply(0.0)
+        assert node._valves == dump and not node.base_braking
+        node._last_valid -= 2.0 * node.cfg.command_timeout
+        node._apply(0.0)
+        assert node.base_braking and node._valves is None
+        assert node._command == node.scenario.driver_torque_nm
+    finally:
+        bus.shutdown()
+
+
+def test_base_braking_applies_and_records_the_driver_torque_not_the_last_command() -> None:
+    node, bus = _hand_driven()
+    codec = c.Codec()
+    try:
+        assert _cycle(node, codec, True) and node._command == (900.0,) * 4
+        _fall_back(node, codec)
+        assert node._command == node.scenario.driver_torque_nm != (900.0,) * 4
+    finally:
+        bus.shutdown()

@@ -390,3 +390,49 @@ def test_encoding_a_value_outside_the_dbc_range_raises_unless_unchecked() -> Non
     with pytest.raises(EncodeError):
         tx.encode("BrakeTorqueCommand", {**signals, "BrakeTorque_FL": -1})
     tx.encode("BrakeTorqueCommand", {**signals, "BrakeTorque_FL": 4000})
+
+
+def test_rejections_are_counted_per_message_and_cause() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    for _ in range(2):
+        frame = fresh_frame(tx)
+        frame.data = bytes([frame.data[0] ^ 0xFF]) + bytes(frame.data[1:])
+        assert rx.decode(frame) is None
+    assert rx.rejections_by_message[("WheelSpeedsFront", c.CRC)] == 2 and rx.rejections[c.CRC] == 2
+
+
+def test_a_command_for_three_wheels_is_refused() -> None:
+    with pytest.raises(ValueError):
+        c.valve_command_frame(c.Codec(DBC), 0, (0, 0, 0))
+
+
+REAR = c.SENSOR_MESSAGES.index("WheelSpeedsRear")
+
+
+def _assembled(lost: dict[int, int], steps: range, hold_cycles: int = 1) -> dict[int, object]:
+    """Each cycle's output when frame ``lost[step]`` of that cycle is lost."""
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    assembler = c.SensorAssembler(0.001, hold_cycles=hold_cycles)
+    assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
+    outs = {}
+    for step in steps:
+        out = None
+        for k, frame in enumerate(cycle(tx, step, (50.0 + step,) * 4, 17.0, -9.0, (3000.0,) * 4)):
+            if lost.get(step) != k and (d := rx.decode(frame)) is not None:
+                out = assembler.feed(d)
+        outs[step] = out
+    return outs
+
+
+def test_a_held_frame_says_which_wheels_it_holds_across_the_counter_wrap() -> None:
+    outs = _assembled({16: FRONT, 18: REAR}, range(20))  # cycle k's frames carry counter k % 16
+    assert outs[16][0].held == 0b0011 and outs[16][0].omega == (65.0, 65.0, 66.0, 66.0)  # front held from 15
+    assert outs[18][0].held == 0b1100 and outs[18][0].omega == (68.0, 68.0, 67.0, 67.0)
+    assert outs[17][0].held == 0 and outs[19][0].held == 0
+
+
+def test_a_frame_sixteen_cycles_old_is_not_held() -> None:
+    """Its counter is the cycle's own again, but it is 16 cycles old, not this cycle's."""
+    outs = _assembled(dict.fromkeys(range(2, 18), FRONT), range(1, 18), hold_cycles=15)
+    assert outs[16] is not None and outs[16][0].held == 0b0011  # 15 cycles old: held, as asked
+    assert outs[17] is None

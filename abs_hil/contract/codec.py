@@ -355,12 +355,9 @@ class Codec:
         self.accepted += 1
         return Decoded(name, signals, counter, frame.timestamp)
 
-    def resync(self, name: str | None = None) -> None:
+    def resync(self) -> None:
         """Forget the last counters (a sender restarted, or a new run began)."""
-        if name is None:
-            self._rx.clear()
-        else:
-            self._rx.pop(name, None)
+        self._rx.clear()
 
 
 # --- the typed layer: the contract's messages as the nodes use them -----------------------

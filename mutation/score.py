@@ -1,0 +1,53 @@
+"""The mutation score per module from mutmut's results: killed over the mutants run (the
+equivalent ones are marked ``# pragma: no mutate`` with their reason, so mutmut makes none;
+a mutant whose function no fast test calls counts as not killed), and every mutant not
+killed, by name (``mutmut show NAME`` prints its diff).
+
+    python mutation/score.py [PATTERN...]   only the mutants matching a pattern
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import subprocess
+import sys
+from collections import Counter, defaultdict
+
+#: mutmut's verdicts that a test caught the mutant.
+CAUGHT = ("killed", "timeout", "caught by type check")
+#: mutmut's verdict for a mutant it has not run yet (a run stopped early): not in the score.
+NOT_RUN = "not checked"
+
+
+def results() -> list[tuple[str, str]]:
+    """(mutant name, verdict) of every mutant mutmut has run."""
+    out = subprocess.run(["mutmut", "results", "--all", "true"], capture_output=True, text=True, check=True).stdout
+    rows = [line.strip().rpartition(": ") for line in out.splitlines() if ": " in line]
+    return [(name, verdict) for name, _, verdict in rows]
+
+
+def module_of(name: str) -> str:
+    return name.split(".x_")[0].split(".x\u01c1")[0]
+
+
+def main(patterns: list[str]) -> int:
+    rows = [(n, v) for n, v in results() if not patterns or any(fnmatch.fnmatch(n, p) for p in patterns)]
+    verdicts: dict[str, Counter[str]] = defaultdict(Counter)
+    survivors = []
+    for name, verdict in rows:
+        verdicts[module_of(name)][verdict] += 1
+        if verdict not in (*CAUGHT, NOT_RUN):
+            survivors.append(f"{name}: {verdict}")
+    print("| module | mutants | run | killed | not killed | score |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for module, counts in sorted(verdicts.items()):
+        run = sum(counts.values()) - counts[NOT_RUN]
+        caught = sum(counts[v] for v in CAUGHT)
+        score = f"{100.0 * caught / run:.1f} %" if run else "-"
+        print(f"| {module} | {sum(counts.values())} | {run} | {caught} | {run - caught} | {score} |")
+    print("\n".join(["", "not killed:", *survivors]) if survivors else "\nno mutant that ran survived")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
