@@ -436,3 +436,9 @@ def test_a_frame_sixteen_cycles_old_is_not_held() -> None:
     outs = _assembled(dict.fromkeys(range(2, 18), FRONT), range(1, 18), hold_cycles=15)
     assert outs[16] is not None and outs[16][0].held == 0b0011  # 15 cycles old: held, as asked
     assert outs[17] is None
+
+
+def test_an_unprotected_frame_leaves_its_crc_byte_zero() -> None:
+    """For the offline quantiser only: no CRC is computed, and the byte says so."""
+    frame = c.Codec(DBC).encode("WheelSpeedsFront", {"WheelSpeed_FL": 50.0, "WheelSpeed_FR": 50.0}, protect=False)
+    assert frame.data[0] == 0 and frame.data[1] & 0x0F == 0
