@@ -20,7 +20,7 @@ NOT_RUN = "not checked"
 
 
 def results() -> list[tuple[str, str]]:
-    """(mutant name, verdict) of every mutant mutmut has run."""
+    """(mutant name, verdict) of every mutant mutmut has made (``NOT_RUN``: not run yet)."""
     out = subprocess.run(["mutmut", "results", "--all", "true"], capture_output=True, text=True, check=True).stdout
     rows = [line.strip().rpartition(": ") for line in out.splitlines() if ": " in line]
     return [(name, verdict) for name, _, verdict in rows]
@@ -31,7 +31,12 @@ def module_of(name: str) -> str:
 
 
 def main(patterns: list[str]) -> int:
-    rows = [(n, v) for n, v in results() if not patterns or any(fnmatch.fnmatch(n, p) for p in patterns)]
+    try:
+        made = results()
+    except (OSError, subprocess.CalledProcessError) as exc:
+        print(f"mutation/score.py: cannot read mutmut's results: {exc}", file=sys.stderr)
+        return 2
+    rows = [(n, v) for n, v in made if not patterns or any(fnmatch.fnmatch(n, p) for p in patterns)]
     verdicts: dict[str, Counter[str]] = defaultdict(Counter)
     survivors = []
     for name, verdict in rows:
