@@ -4,4 +4,5 @@ import sys
 
 from abs_hil.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when a spawned worker process imports it
+    sys.exit(main())

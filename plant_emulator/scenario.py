@@ -7,8 +7,10 @@ names the file and the offending key.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -248,8 +250,38 @@ def shipped_scenarios() -> list[str]:
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".yaml"))
 
 
-def load_scenario(name_or_path: str) -> Scenario:
-    """Load and validate a scenario; raise ScenarioError with a one-line message."""
+def parse_override(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` (``vehicle.mass_kg=1250``, ``road.mu=[[0, 0.9], [40, 0.2]]``): a dotted key
+    into the scenario's YAML and a YAML value; ValueError if it is not of that form."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"expected KEY=VALUE (e.g. vehicle.mass_kg=1250), got {text!r}")
+    try:
+        return key.strip(), yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise ValueError(f"{key.strip()}: {value!r} is not a YAML value") from None
+
+
+def apply_overrides(raw: Any, overrides: Mapping[str, Any]) -> Any:
+    """The scenario's YAML data with each dotted key set to its value (sections made as
+    needed); the schema then judges the keys and values as if the file held them."""
+    if not overrides:
+        return raw
+    data = copy.deepcopy(raw) if isinstance(raw, dict) else {}
+    for key, value in overrides.items():
+        *sections, leaf = key.split(".")
+        node = data
+        for section in sections:
+            if not isinstance(node.get(section), dict):
+                node[section] = {}
+            node = node[section]
+        node[leaf] = value
+    return data
+
+
+def load_scenario(name_or_path: str, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Load and validate a scenario, with ``overrides`` (dotted key -> value) set over its
+    YAML; raise ScenarioError with a one-line message."""
     path = scenario_path(name_or_path)
 
     def fail(key: str, why: str) -> None:
@@ -265,7 +297,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or type(exc).__name__
         raise ScenarioError(f"{path}: malformed YAML{at}: {problem}") from None
-    data = _check(raw, _SCHEMA, "", fail)
+    data = _check(apply_overrides(raw, overrides or {}), _SCHEMA, "", fail)
     for key in _REQUIRED:
         if key not in data:
             fail(key, "missing required key")

@@ -25,7 +25,10 @@ def test_bench_quick_reports_every_section_with_its_ratio() -> None:
     for row in r["offline"]:
         assert row["x_real_time"] > 0 and row["ratio_to_target"] == round(row["x_real_time"] / 50.0, 2)
     assert {row["actuator"] for row in r["offline"]} == {"ideal", "lag", "hydraulic"}
-    assert r["batch"]["scenario_s_per_wall_s_pool"] > 0 and r["batch"]["variations"] == 8
+    sweep = r["sweep"]
+    assert "error" not in sweep, sweep
+    assert sweep["stops"] == 16 and sweep["stops_per_s_plain_loop"] > 0 and sweep["stops_per_s_sweep_2_workers"] > 0
+    assert sweep["speedup_2_workers"] > 0 and sweep["cluster_start_s"] > 0
     assert r["codec"]["rejected"] == 0 and r["codec"]["decode_check_frames_per_s"] > 0
     assert r["decode_log"]["frames"] == 100_000 and r["decode_log"]["peak_rss_mb"] > 0
     for name in ("loop_1khz", "loop_1khz_fifo", "loop_2khz_fifo"):

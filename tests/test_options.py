@@ -92,3 +92,18 @@ def test_the_campaign_hands_its_nodes_the_same_configs() -> None:
     assert plant_config(plant).command_timeout_s == pytest.approx(0.03)  # three cycles at 100 Hz
     ctrl = parser.parse_args(controller_command(cfg, BUS))
     assert service_config(ctrl, scenario("low_mu")) == campaign_service(cfg)
+
+
+def test_a_runs_scenario_values_reach_both_nodes_processes() -> None:
+    """`run --set KEY=VALUE` over a bus: the plant and the controller process each load the
+    scenario with the same values."""
+    from abs_hil.cli.common import scenario_from
+    from plant_emulator.scenario import load_scenario
+
+    overrides = ["road.mu=0.72", "vehicle.mass_kg=1250.5"]
+    expected = load_scenario("high_mu", {"road.mu": 0.72, "vehicle.mass_kg": 1250.5})
+    assert expected != scenario("high_mu")
+    plant = build_parser().parse_args(["plant", *plant_args(BUS, "high_mu", PlantNodeConfig(), overrides)])
+    ctrl = build_parser().parse_args(["controller", *controller_args(BUS, "high_mu", ServiceConfig(), overrides)])
+    for args in (plant, ctrl):
+        assert args.overrides == overrides and scenario_from(args) == expected

@@ -27,12 +27,18 @@ from abs_hil.cli import (
     report,
     run,
     simulate,
+    sweep,
+    sweep_report,
+    tune,
 )
 from abs_hil.cli.common import CliError
 
 SUBCOMMANDS = (
     run,
     simulate,
+    sweep,
+    sweep_report,
+    tune,
     report,
     plant,
     controller,

@@ -16,7 +16,7 @@ from abs_hil.cli.common import add_format_argument, print_json
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "bench",
-        help="measure offline speed, batch throughput, the closed loop's timing, codec and log throughput",
+        help="measure offline speed, sweep throughput, the closed loop's timing, codec and log throughput",
         description="Print the performance figures, each with its ratio to the target where "
         "there is one. --quick stays under a minute (short loops, a 100k-frame log, no "
         "vcan); the full run takes about 8 min; --soak adds a 10-minute realtime run.",
@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
             ("offline", lambda: b.offline_speed(cfg)),
             ("offline_estimation", lambda: b.offline_with_estimation(cfg)),
             ("estimator", lambda: b.estimator_cost(cfg)),
-            ("batch", lambda: b.batch_throughput(cfg)),
+            ("sweep", lambda: b.sweep_throughput(cfg, folder)),
             ("codec", lambda: b.codec_throughput(cfg)),
             ("decode_log", lambda: b.decode_log(cfg)),
             ("loop_1khz", lambda: b.closed_loop(cfg, folder, 1000.0)),
@@ -111,7 +111,7 @@ def format_text(r: dict) -> str:
     for name in (
         "offline_estimation",
         "estimator",
-        "batch",
+        "sweep",
         "codec",
         "decode_log",
         "loop_1khz",

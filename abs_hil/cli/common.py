@@ -10,9 +10,11 @@ import sys
 import tempfile
 from pathlib import Path
 
+import yaml
+
 from abs_hil.controllers import CONTROLLERS
 from abs_hil.core.actuators import ACTUATORS
-from plant_emulator.scenario import Scenario, ScenarioError, load_scenario
+from plant_emulator.scenario import Scenario, ScenarioError, load_scenario, parse_override
 
 
 class CliError(Exception):
@@ -20,14 +22,33 @@ class CliError(Exception):
 
 
 def gains_pair(text: str) -> tuple[float, float]:
-    """Parse ``--gains Kf,Kr``."""
+    """Parse ``--gains Kf,Kr``, or a YAML file holding ``gains: [Kf, Kr]`` (as abs-hil tune writes)."""
+    if text.endswith((".yaml", ".yml")):
+        return gains_file(text)
     try:
         kf, kr = (float(v) for v in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected two numbers K_front,K_rear, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected two numbers K_front,K_rear or a YAML file, got {text!r}") from None
     if not (0.0 < kf < math.inf and 0.0 < kr < math.inf):
         raise argparse.ArgumentTypeError(f"gains must be positive numbers (1/s), got {text!r}")
     return kf, kr
+
+
+def gains_file(path: str) -> tuple[float, float]:
+    """The ``gains: [K_front, K_rear]`` of a YAML file."""
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise argparse.ArgumentTypeError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
+    except yaml.YAMLError:
+        raise argparse.ArgumentTypeError(f"{path}: malformed YAML") from None
+    pair = data.get("gains") if isinstance(data, dict) else None
+    if not (isinstance(pair, list) and len(pair) == 2):
+        raise argparse.ArgumentTypeError(f"{path}: gains: expected a pair [K_front, K_rear]")
+    try:
+        return gains_pair(",".join(str(v) for v in pair))
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"{path}: gains: {exc}") from None
 
 
 def positive_float(text: str) -> float:
@@ -143,9 +164,32 @@ def writable_dir(text: str) -> str:
     return os.fspath(path)
 
 
+def override(text: str) -> str:
+    """--set KEY=VALUE: checked for its form here, judged against the scenario's schema on load."""
+    try:
+        parse_override(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def add_set_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        type=override,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="set one scenario value over its YAML, a dotted key and a YAML value "
+        "(e.g. --set vehicle.mass_kg=1250 --set road.mu=0.85); repeatable",
+    )
+
+
 def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
-    """--scenario, --actuator, --plant-step: how the plant is set up."""
+    """--scenario, --set, --actuator, --plant-step: how the plant is set up."""
     parser.add_argument("--scenario", default="high_mu", help="shipped scenario name or YAML path (default high_mu)")
+    add_set_argument(parser)
     parser.add_argument("--actuator", choices=sorted(ACTUATORS), default="ideal", help="brake actuator model")
     parser.add_argument(
         "--plant-step",
@@ -171,7 +215,8 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
         type=gains_pair,
         default=None,
         metavar="KF,KR",
-        help="SMC gains K_front,K_rear in 1/s (default: the scenario's, paper Table 3)",
+        help="SMC gains K_front,K_rear in 1/s, or a YAML file with gains: [KF, KR] (abs-hil tune writes one); "
+        "default: the scenario's, paper Table 3",
     )
     parser.add_argument(
         "--control-period",
@@ -207,8 +252,9 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def scenario_from(args: argparse.Namespace) -> Scenario:
+    """The scenario named by --scenario, with its --set values."""
     try:
-        return load_scenario(args.scenario)
+        return load_scenario(args.scenario, dict(parse_override(text) for text in getattr(args, "overrides", ())))
     except ScenarioError as exc:
         raise CliError(str(exc)) from None
 

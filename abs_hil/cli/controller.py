@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from abs_hil.cli.common import add_controller_arguments, add_format_argument, print_json, scenario_from
+from abs_hil.cli.common import (
+    add_controller_arguments,
+    add_format_argument,
+    add_set_argument,
+    print_json,
+    scenario_from,
+)
 from abs_hil.cli.nodes import (
     add_controller_node_arguments,
     add_dbc_argument,
@@ -36,6 +42,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         default="high_mu",
         help="take the default gains and nominal vehicle from this scenario (default high_mu)",
     )
+    add_set_argument(parser)
     add_controller_node_arguments(parser)
     add_realtime_arguments(parser)
     add_dbc_argument(parser)

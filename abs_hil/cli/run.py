@@ -129,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
                     args.timeout,
                     log_path,
                     realtime_args(args),
+                    args.overrides,
                 )
         except (BusError, NodeFailed, LogError) as exc:
             raise CliError(str(exc)) from None

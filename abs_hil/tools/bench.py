@@ -2,7 +2,7 @@
 where there is something to compare with, a ratio measured in the same run. Nothing here
 asserts a time: the machines are shared and noisy.
 
-Sections: offline simulation speed, batch throughput on every core, the closed loop at
+Sections: offline simulation speed, sweep throughput through the Dask engine, the closed loop at
 1 kHz and 2 kHz between two processes (udp_multicast in a private network namespace, and
 vcan in vcan-vm), codec throughput, decoding a large log (wall time and peak memory), and
 with ``soak`` the memory of both nodes over ten minutes of ABS stops.
@@ -20,7 +20,6 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -163,43 +162,64 @@ def _per_call_us(fn: Callable[[int], object], n: int) -> float:
     return best
 
 
-def _batch_job(job: tuple[float, float, float]) -> float:
-    """One variation of high_mu: road mu, mass factor, gain factor; returns simulated seconds."""
-    import dataclasses
+#: The sweep of the benchmark: high_mu with its road, mass and gains varied (ideal actuator).
+BENCH_SWEEP = {
+    "name": "bench_high_mu",
+    "seed": 1,
+    "scenarios": ["high_mu"],
+    "parameters": {
+        "road.mu": {"uniform": [0.8, 1.1]},
+        "vehicle.mass_kg": {"uniform": [1000, 1250]},
+        "gains": {"choice": [[14, 10], [17, 12], [20, 14]]},
+    },
+    "criteria": {"max_lock_s": {"max": 0.15}},
+}
+SWEEP_OVERHEAD_TARGET = 0.10
+SWEEP_SPEEDUP_TARGET = 1.8
 
-    from plant_emulator.road import Road
 
-    mu, mass, gain = job
-    base = load_scenario("high_mu")
-    sc = dataclasses.replace(
-        base,
-        road=Road.sides(mu, mu).with_axles(base.vehicle.lf_m, base.vehicle.lr_m),
-        vehicle=base.vehicle._replace(mass_kg=base.vehicle.mass_kg * mass),
-    )
-    gains = tuple(g * gain for g in base.gains["smc-ndob"])
-    return float(simulate(sc, RunConfig(controller="smc-ndob", gains=gains)).series["t"][-1])
+def sweep_throughput(cfg: BenchConfig, folder: Path) -> dict:
+    """Stops per second: the plain offline loop in this process, and the sweep engine on an
+    embedded Dask cluster of one and of two workers (both started first, their start timed
+    apart), in alternating rounds, best of each. The full run also times a 1000-run sweep of
+    the same spec, its cluster's start included."""
+    from contextlib import ExitStack
 
+    from abs_hil.tools.sweep.engine import local_cluster, run_batch, run_sweep
+    from abs_hil.tools.sweep.spec import parse_spec
 
-def batch_throughput(cfg: BenchConfig) -> dict:
-    """Scenario-seconds per wall second over a grid of variations: one process, then a pool
-    with one worker per core (the ratio is the parallel speed-up)."""
-    mus = (0.4, 1.0) if cfg.quick else (0.3, 0.5, 0.7, 1.0)
-    jobs = [(mu, mass, gain) for mu in mus for mass in (0.9, 1.1) for gain in (0.8, 1.2)]
-    start = time.perf_counter()
-    serial = sum(_batch_job(j) for j in jobs[: len(jobs) // 2])
-    serial_rate = serial / (time.perf_counter() - start)
-    workers = os.cpu_count() or 1
-    start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        total = sum(pool.map(_batch_job, jobs))
-    pool_rate = total / (time.perf_counter() - start)
-    return {
-        "variations": len(jobs),
-        "workers": workers,
-        "scenario_s_per_wall_s_1_process": round(serial_rate, 1),
-        "scenario_s_per_wall_s_pool": round(pool_rate, 1),
-        "speedup": round(pool_rate / serial_rate, 2),
+    stops, rounds = (16, 2) if cfg.quick else (30, 4)
+    spec = parse_spec({**BENCH_SWEEP, "samples": stops})
+    best = {"plain": 0.0, 1: 0.0, 2: 0.0}
+    with ExitStack() as stack:
+        t0 = time.perf_counter()
+        clusters = {n: stack.enter_context(local_cluster(n)) for n in (1, 2)}
+        start_s = (time.perf_counter() - t0) / 2
+        for round_ in range(rounds):
+            t0 = time.perf_counter()
+            run_batch(spec, range(stops))
+            best["plain"] = max(best["plain"], stops / (time.perf_counter() - t0))
+            for n, cluster in clusters.items():
+                out = run_sweep(spec, str(folder / f"sweep-{round_}-{n}"), cluster.scheduler_address, progress=False)
+                best[n] = max(best[n], stops / (out.wall_s - out.startup_s))
+    result = {
+        "stops": stops,
+        "rounds": rounds,
+        "stops_per_s_plain_loop": round(best["plain"], 2),
+        "stops_per_s_sweep_1_worker": round(best[1], 2),
+        "stops_per_s_sweep_2_workers": round(best[2], 2),
+        "engine_overhead_per_core": round(1.0 - best[1] / best["plain"], 3),
+        "overhead_target": SWEEP_OVERHEAD_TARGET,
+        "speedup_2_workers": round(best[2] / best[1], 2),
+        "speedup_target": SWEEP_SPEEDUP_TARGET,
+        "cluster_start_s": round(start_s, 2),
     }
+    if not cfg.quick:
+        full = parse_spec({**BENCH_SWEEP, "samples": 1000})
+        out = run_sweep(full, str(folder / "sweep-1000"), progress=False)
+        result["sweep_1000_runs_wall_s"] = round(out.wall_s, 1)
+        result["sweep_1000_runs_workers"] = out.workers
+    return result
 
 
 # --- codec and logs ----------------------------------------------------------------------

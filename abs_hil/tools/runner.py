@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from abs_hil.contract.codec import Codec
@@ -134,14 +135,19 @@ def _child_command(subcommand: str, args: list[str]) -> list[str]:
     return [sys.executable, "-m", "abs_hil", subcommand, *args]
 
 
-def controller_args(spec: BusSpec, scenario_arg: str, cfg: ServiceConfig) -> list[str]:
+def scenario_args(scenario_arg: str, overrides: Sequence[str] = ()) -> list[str]:
+    """--scenario and its --set KEY=VALUE values, as a child node takes them."""
+    return ["--scenario", scenario_arg, *(arg for text in overrides for arg in ("--set", text))]
+
+
+def controller_args(spec: BusSpec, scenario_arg: str, cfg: ServiceConfig, overrides: Sequence[str] = ()) -> list[str]:
     """``abs-hil controller``'s arguments for this config (its nominal vehicle from the scenario)."""
-    return [*spec.to_args(), "--scenario", scenario_arg, *node_args(cfg), "--format", "json"]
+    return [*spec.to_args(), *scenario_args(scenario_arg, overrides), *node_args(cfg), "--format", "json"]
 
 
-def plant_args(spec: BusSpec, scenario_arg: str, cfg: PlantNodeConfig) -> list[str]:
+def plant_args(spec: BusSpec, scenario_arg: str, cfg: PlantNodeConfig, overrides: Sequence[str] = ()) -> list[str]:
     """``abs-hil plant``'s arguments for this config."""
-    return [*spec.to_args(), "--scenario", scenario_arg, *node_args(cfg), "--format", "json"]
+    return [*spec.to_args(), *scenario_args(scenario_arg, overrides), *node_args(cfg), "--format", "json"]
 
 
 def _last_line(text: str) -> str:
@@ -159,14 +165,16 @@ def run_in_processes(
     timeout_s: float,
     log_path: str | None = None,
     realtime: tuple[list[str], list[str]] = ([], []),
+    overrides: Sequence[str] = (),
 ) -> RunOutcome:
     """Controller and plant as two OS processes on the given bus (the log recorded here);
-    ``realtime`` holds extra arguments for the plant and the controller (--rt-priority, --cpu)."""
+    ``realtime`` holds extra arguments for the plant and the controller (--rt-priority, --cpu),
+    ``overrides`` the scenario's --set values, which both take."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     recording = Recording(spec, log_path, plant_cfg.dbc)
     failures: list[str] = []
     controller = subprocess.Popen(
-        _child_command("controller", [*controller_args(spec, scenario_arg, service_cfg), *realtime[1]]),
+        _child_command("controller", [*controller_args(spec, scenario_arg, service_cfg, overrides), *realtime[1]]),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -176,7 +184,7 @@ def run_in_processes(
     plant: subprocess.Popen | None = None
     try:
         plant = subprocess.Popen(
-            _child_command("plant", [*plant_args(spec, scenario_arg, plant_cfg), *realtime[0]]),
+            _child_command("plant", [*plant_args(spec, scenario_arg, plant_cfg, overrides), *realtime[0]]),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,

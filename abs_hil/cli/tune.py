@@ -1,0 +1,49 @@
+"""``abs-hil tune``: a controller's gains tuned with Optuna over a sweep's variations, on Dask."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from abs_hil.cli.common import CliError, add_format_argument, positive_int, print_json, writable_dir
+from abs_hil.cli.sweep import add_cluster_arguments, load
+from abs_hil.controllers import CONTROLLERS
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "tune",
+        help="tune a controller's gains with Optuna over a sweep's variations, on Dask",
+        description="Minimise a KPI (the worst over the spec's runs, or a quantile), or two at once "
+        "(their Pareto front), over the gains; the spec's criteria are constraints. Writes "
+        "best_gains.yaml (for --gains), trials.parquet, tune.md, tune.json and tune.png.",
+    )
+    parser.add_argument("spec", metavar="SPEC.yaml", help="a sweep spec with a tune: section (see sweeps/)")
+    parser.add_argument(
+        "--algo", "--controller", dest="controller", choices=sorted(CONTROLLERS), required=True, help="controller"
+    )
+    parser.add_argument("--trials", type=positive_int, metavar="N", help="trials (default: the spec's tune.trials)")
+    parser.add_argument("--runs", type=positive_int, metavar="N", help="each trial over the spec's first N runs only")
+    add_cluster_arguments(parser)
+    parser.add_argument("--out", type=writable_dir, metavar="DIR", help="output folder (default tune-out/NAME)")
+    add_format_argument(parser)
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from abs_hil.tools.sweep.engine import SweepError
+    from abs_hil.tools.sweep.spec import SpecError
+    from abs_hil.tools.sweep.tune import tune
+
+    spec = load(args.spec)
+    out = args.out or writable_dir(str(Path("tune-out") / spec.name))
+    try:
+        outcome = tune(spec, args.controller, out, args.trials, args.scheduler, args.workers, args.runs)
+    except (SpecError, SweepError) as exc:
+        raise CliError(str(exc)) from None
+    if args.format == "json":
+        print_json({"out": out, "best": outcome.best, "start": outcome.start, "pareto": outcome.pareto})
+        return 0
+    print((Path(out) / "tune.md").read_text(encoding="utf-8").split("\n## Every trial")[0].rstrip())
+    print(f"\nwritten: {out}/best_gains.yaml (use: --gains {out}/best_gains.yaml), trials.parquet, tune.md, tune.png")
+    return 0
