@@ -1,2 +1,2 @@
 """Analysis of stops and recordings: KPIs from logs, time-series files, figures, the paper's
-report and the scenario matrix."""
+report."""

@@ -24,8 +24,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from abs_hil.analysis.matrix import build_matrix
     from abs_hil.analysis.report import build_report
+    from abs_hil.tools.matrix import build_matrix
 
     if args.only != "matrix":
         result = build_report(args.out)

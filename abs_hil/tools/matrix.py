@@ -1,17 +1,18 @@
 """The regulation matrix of ``abs-hil report``: every controller on every shipped scenario
 with every actuator, with the controller's own estimates and with the bench's truth inputs
-side by side, one table per scenario (runs spread over the CPU's cores)."""
+side by side, one table per scenario (the runs on an embedded Dask cluster, a worker per core)."""
 
 from __future__ import annotations
 
 import json
-import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+
+from distributed import Client
 
 from abs_hil.controllers import CONTROLLERS
 from abs_hil.core.actuators import ACTUATORS
 from abs_hil.nodes.loop import RunConfig, simulate
+from abs_hil.tools.sweep.engine import local_cluster
 from plant_emulator.scenario import load_scenario, shipped_scenarios
 
 COLUMNS = (
@@ -48,8 +49,8 @@ def _cell(row: dict, key: str, fmt: str) -> str:
 def build_matrix(out_dir: str | Path, workers: int | None = None) -> dict:
     """Run the matrix; write matrix.md and matrix.json into out_dir."""
     jobs = [(s, c, a, t) for s in shipped_scenarios() for c in CONTROLLERS for a in ACTUATORS for t in (False, True)]
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
-        rows = list(pool.map(run_one, jobs))
+    with local_cluster(workers) as cluster, Client(cluster) as client:
+        rows = client.gather(client.map(run_one, jobs, pure=False))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     lines = [
