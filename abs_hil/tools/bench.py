@@ -178,40 +178,67 @@ SWEEP_OVERHEAD_TARGET = 0.10
 SWEEP_SPEEDUP_TARGET = 1.8
 
 
+_PLAIN_LOOP = """
+import json, sys, time
+from abs_hil.tools.sweep.engine import run_batch, warm_up
+from abs_hil.tools.sweep.spec import parse_spec
+spec = parse_spec(json.loads(sys.argv[1]))
+warm_up(spec)
+t0 = time.perf_counter()
+run_batch(spec, range(spec.total_runs))
+print(time.perf_counter() - t0)
+"""
+
+
+def _plain_rate(spec_data: dict, stops: int, processes: int) -> float:
+    """Stops per second of ``processes`` plain offline loops side by side, each its own process
+    running the same stops (timed inside, after the warm-up)."""
+    argv = [sys.executable, "-c", _PLAIN_LOOP, json.dumps(spec_data)]
+    children = [subprocess.Popen(argv, stdout=subprocess.PIPE, text=True) for _ in range(processes)]
+    walls = [float(child.communicate(timeout=600)[0]) for child in children]
+    return processes * stops / max(walls)
+
+
 def sweep_throughput(cfg: BenchConfig, folder: Path) -> dict:
-    """Stops per second: the plain offline loop in this process, and the sweep engine on an
-    embedded Dask cluster of one and of two workers (both started first, their start timed
-    apart), in alternating rounds, best of each. The full run also times a 1000-run sweep of
-    the same spec, its cluster's start included."""
+    """Stops per second through the sweep engine against the plain offline loop, in
+    alternating rounds (best of each): the plain loop in one process and in two side by side
+    (the host's own speed-up: what two cores give two independent processes here), and the
+    engine on an embedded Dask cluster of one and of two workers (both started first, their
+    start timed apart). The full run also times a 1000-run sweep, its cluster's start included."""
     from contextlib import ExitStack
 
-    from abs_hil.tools.sweep.engine import local_cluster, run_batch, run_sweep
+    from abs_hil.tools.sweep.engine import local_cluster, run_sweep
     from abs_hil.tools.sweep.spec import parse_spec
 
-    stops, rounds = (16, 2) if cfg.quick else (30, 4)
-    spec = parse_spec({**BENCH_SWEEP, "samples": stops})
-    best = {"plain": 0.0, 1: 0.0, 2: 0.0}
+    stops, rounds = (16, 2) if cfg.quick else (30, 3)
+    spec_data = {**BENCH_SWEEP, "samples": stops}
+    spec = parse_spec(spec_data)
+    best = dict.fromkeys(("plain", "plain_2", 1, 2), 0.0)
     with ExitStack() as stack:
         t0 = time.perf_counter()
         clusters = {n: stack.enter_context(local_cluster(n)) for n in (1, 2)}
         start_s = (time.perf_counter() - t0) / 2
         for round_ in range(rounds):
-            t0 = time.perf_counter()
-            run_batch(spec, range(stops))
-            best["plain"] = max(best["plain"], stops / (time.perf_counter() - t0))
+            best["plain"] = max(best["plain"], _plain_rate(spec_data, stops, 1))
+            best["plain_2"] = max(best["plain_2"], _plain_rate(spec_data, stops, 2))
             for n, cluster in clusters.items():
                 out = run_sweep(spec, str(folder / f"sweep-{round_}-{n}"), cluster.scheduler_address, progress=False)
                 best[n] = max(best[n], stops / (out.wall_s - out.startup_s))
+    host_speedup = best["plain_2"] / best["plain"]
+    speedup = best[2] / best[1]
     result = {
         "stops": stops,
         "rounds": rounds,
         "stops_per_s_plain_loop": round(best["plain"], 2),
+        "stops_per_s_plain_loops_2_processes": round(best["plain_2"], 2),
         "stops_per_s_sweep_1_worker": round(best[1], 2),
         "stops_per_s_sweep_2_workers": round(best[2], 2),
         "engine_overhead_per_core": round(1.0 - best[1] / best["plain"], 3),
         "overhead_target": SWEEP_OVERHEAD_TARGET,
-        "speedup_2_workers": round(best[2] / best[1], 2),
+        "speedup_2_workers": round(speedup, 2),
         "speedup_target": SWEEP_SPEEDUP_TARGET,
+        "host_speedup_2_processes": round(host_speedup, 2),
+        "speedup_ratio_to_host": round(speedup / host_speedup, 2),
         "cluster_start_s": round(start_s, 2),
     }
     if not cfg.quick:
