@@ -113,7 +113,7 @@ def _cell(value: Any, numeric: bool) -> Any:
 
 def run_one(spec: SweepSpec, index: int, gains: tuple[float, float] | None = None) -> dict[str, Any]:
     """One run's row: its index, scenario, parameters, KPIs, verdicts and command line. A run
-    whose drawn values the scenario rejects (a clipped-free normal below zero) is a row with
+    whose drawn values the scenario rejects (an unclipped normal drawn below zero) is a row with
     its error and no KPIs."""
     run = spec.run(index)
     if gains is not None:  # a tuning trial's gains, over whatever the spec says
