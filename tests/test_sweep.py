@@ -489,3 +489,28 @@ def test_parse_tune_defaults_to_the_scenarios_gains() -> None:
     assert ts.start == (54.0, 24.0)  # high_mu's SMC gains (paper Table 3)
     with pytest.raises(SpecError, match="missing"):
         parse_tune(parse_spec({k: v for k, v in TUNE.items() if k != "tune"}), "smc")
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_sweep_in_one_clean_exit_and_keeps_what_finished(tmp_path: Path) -> None:
+    """SIGINT to the sweep's process group, as a terminal's Ctrl-C sends it: exit 130, no
+    traceback from the client or its workers, every finished batch kept for --resume."""
+    out = tmp_path / "o"
+    client = subprocess.Popen(
+        [sys.executable, "-m", "abs_hil", "sweep", write_spec(tmp_path, LONG), "--workers", "2", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as a shell's foreground job has it
+    )
+    try:
+        wait_for(lambda: parts(out) or client.poll() is not None, 180, "a first finished batch")
+        assert client.poll() is None, "the sweep ended before it could be interrupted"
+        os.killpg(client.pid, signal.SIGINT)
+        _, stderr = client.communicate(timeout=60)
+    finally:
+        kill(client)
+    assert client.returncode == 130 and "Traceback" not in stderr, stderr
+    done = table_of(out).column("run").to_pylist()
+    assert 0 < len(done) < 60 and len(set(done)) == len(done)

@@ -265,6 +265,7 @@ def local_cluster(workers: int | None = None):
             host="127.0.0.1",
             dashboard_address="127.0.0.1:0",  # its HTTP server on any free local port (8787 may be taken)
             silence_logs=logging.ERROR,
+            preload=["abs_hil.tools.sweep.worker"],
         )
 
 
