@@ -250,6 +250,13 @@ def shipped_scenarios() -> list[str]:
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".yaml"))
 
 
+def yaml_problem(exc: yaml.YAMLError) -> str:
+    """A YAML error as a message's tail: where (line, column) and what."""
+    mark = getattr(exc, "problem_mark", None)
+    at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+    return f"malformed YAML{at}: {getattr(exc, 'problem', None) or type(exc).__name__}"
+
+
 def parse_override(text: str) -> tuple[str, Any]:
     """``KEY=VALUE`` (``vehicle.mass_kg=1250``, ``road.mu=[[0, 0.9], [40, 0.2]]``): a dotted key
     into the scenario's YAML and a YAML value; ValueError if it is not of that form."""
@@ -293,10 +300,7 @@ def load_scenario(name_or_path: str, overrides: Mapping[str, Any] | None = None)
     try:
         raw = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or type(exc).__name__
-        raise ScenarioError(f"{path}: malformed YAML{at}: {problem}") from None
+        raise ScenarioError(f"{path}: {yaml_problem(exc)}") from None
     data = _check(apply_overrides(raw, overrides or {}), _SCHEMA, "", fail)
     for key in _REQUIRED:
         if key not in data:

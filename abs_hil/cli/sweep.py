@@ -53,6 +53,8 @@ def load(path: str):
 
 def run(args: argparse.Namespace) -> int:
     from abs_hil.tools.sweep.engine import ResultStore, SweepError, run_sweep
+    from abs_hil.tools.sweep.report import failure_rates
+    from abs_hil.tools.sweep.spec import criterion_label
 
     spec = load(args.spec)
     out = args.out or writable_dir(str(Path("sweeps-out") / spec.name))
@@ -62,8 +64,8 @@ def run(args: argparse.Namespace) -> int:
     except SweepError as exc:
         raise CliError(str(exc)) from None
     selected = table.filter(table.column("run").to_numpy() < outcome.selected_runs)
-    failed = selected.num_rows - sum(selected.column("passed").to_pylist())
-    errors = sum(e is not None for e in selected.column("error").to_pylist())
+    counts = {f["criterion"]: f["failed"] for f in failure_rates(selected, spec.criteria)}
+    failed, errors = counts["any"], counts["could not run"]
     rate = outcome.computed / outcome.wall_s if outcome.wall_s > 0 else 0.0
     summary = {
         "spec": spec.name,
@@ -87,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
             f"({outcome.computed} computed, {outcome.already_done} already done) in {outcome.wall_s:.1f} s "
             f"on {outcome.workers} worker(s), {rate:.2f} runs/s"
         )
-        criteria = ", ".join(f"{kpi} {'<=' if op == 'max' else '>='} {limit:g}" for kpi, op, limit in spec.criteria)
+        criteria = ", ".join(criterion_label(*c) for c in spec.criteria)
         print(f"  failed {failed} of {selected.num_rows}" + (f" (criteria: {criteria})" if criteria else ""))
         if errors:
             print(f"  {errors} run(s) could not run (drawn values the scenario rejects): see the error column")

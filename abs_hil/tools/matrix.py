@@ -12,7 +12,7 @@ from distributed import Client
 from abs_hil.controllers import CONTROLLERS
 from abs_hil.core.actuators import ACTUATORS
 from abs_hil.nodes.loop import RunConfig, simulate
-from abs_hil.tools.sweep.engine import local_cluster
+from abs_hil.tools.sweep.engine import estimate_errors_p99, local_cluster
 from plant_emulator.scenario import load_scenario, shipped_scenarios
 
 COLUMNS = (
@@ -35,10 +35,7 @@ def run_one(job: tuple[str, str, str, bool]) -> dict:
     scenario, controller, actuator, truth_inputs = job
     cfg = RunConfig(controller=controller, actuator=actuator, select_low_rear=True, truth_inputs=truth_inputs)
     row = simulate(load_scenario(scenario), cfg).summary()
-    errors = row["estimation"] or {}
-    row["speed_error_p99"] = errors.get("speed", {}).get("rel_p99")
-    row["load_error_p99"] = errors.get("wheel_load", {}).get("rel_p99")
-    return row
+    return row | estimate_errors_p99(row)
 
 
 def _cell(row: dict, key: str, fmt: str) -> str:

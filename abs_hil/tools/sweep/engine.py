@@ -1,7 +1,7 @@
 """The sweep engine: batches of runs as Dask tasks, one Parquet file per finished batch.
 
-Each task runs a batch of stops in one worker process (its numba cache loaded once, on the
-worker's first batch). A batch's rows are written when its task finishes, to a temporary
+Each task runs a batch of stops in one worker process (numba's cached kernels loaded once
+per worker, before the first batch). A batch's rows are written when its task finishes, to a temporary
 file renamed into place, so a killed client leaves only whole batches behind and
 ``resume`` recomputes exactly the runs that no file holds. Dask reruns the tasks of a worker
 that dies. Serially (``workers=0``) the same batches run in this process, without Dask.
@@ -28,7 +28,7 @@ import pyarrow.parquet as pq
 import yaml
 
 from abs_hil.nodes.loop import RunConfig, simulate
-from abs_hil.tools.sweep.spec import FLAG_COLUMNS, KPI_COLUMNS, Run, SweepSpec
+from abs_hil.tools.sweep.spec import FLAG_COLUMNS, KPI_COLUMNS, Run, SweepSpec, excess
 from plant_emulator.scenario import ScenarioError, load_scenario
 
 RUNS_DIR = "runs"
@@ -88,13 +88,19 @@ def run_config(spec: SweepSpec, values: dict[str, Any]) -> RunConfig:
     )
 
 
-def kpis_of(summary: dict) -> dict[str, Any]:
-    """A run summary's KPIs and flags as table columns (the estimate's p99 errors flattened)."""
+def estimate_errors_p99(summary: dict) -> dict[str, float | None]:
+    """A run summary's estimate errors (relative p99 during ABS above 10 km/h) as two columns;
+    None with truth inputs."""
     errors = summary.get("estimation") or {}
-    row = {k: summary.get(k) for k in (*KPI_COLUMNS, *FLAG_COLUMNS)}
-    row["speed_error_p99"] = errors.get("speed", {}).get("rel_p99")
-    row["load_error_p99"] = errors.get("wheel_load", {}).get("rel_p99")
-    return row
+    return {
+        "speed_error_p99": errors.get("speed", {}).get("rel_p99"),
+        "load_error_p99": errors.get("wheel_load", {}).get("rel_p99"),
+    }
+
+
+def kpis_of(summary: dict) -> dict[str, Any]:
+    """A run summary's KPIs and flags as table columns."""
+    return {k: summary.get(k) for k in (*KPI_COLUMNS, *FLAG_COLUMNS)} | estimate_errors_p99(summary)
 
 
 def judge(spec: SweepSpec, row: dict[str, Any]) -> dict[str, bool]:
@@ -102,7 +108,7 @@ def judge(spec: SweepSpec, row: dict[str, Any]) -> dict[str, bool]:
     verdicts = {}
     for kpi, op, limit in spec.criteria:
         value = row.get(kpi)
-        verdicts[f"pass.{kpi}"] = value is not None and (value <= limit if op == "max" else value >= limit)
+        verdicts[f"pass.{kpi}"] = value is not None and excess(op, limit, value) <= 0.0
     verdicts["passed"] = row.get("error") is None and all(verdicts.values())
     return verdicts
 
@@ -167,9 +173,14 @@ def setup_of(spec: SweepSpec) -> dict[str, Any]:
     }
 
 
+def _canonical(data: Any) -> str:
+    """A spec's YAML data as one text: equal texts, the same runs."""
+    return json.dumps(data, sort_keys=True, default=str)
+
+
 def spec_digest(spec: SweepSpec) -> str:
     """Identifies a spec's runs: the same digest, the same parameters run by run."""
-    return hashlib.sha256(json.dumps(spec.raw, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return hashlib.sha256(_canonical(spec.raw).encode()).hexdigest()[:16]
 
 
 class ResultStore:
@@ -190,7 +201,7 @@ class ResultStore:
                 stored = yaml.safe_load(spec_file.read_text(encoding="utf-8"))
             except (OSError, yaml.YAMLError) as exc:
                 raise SweepError(f"{spec_file}: cannot read the spec it ran: {exc}") from None
-            if json.dumps(stored, sort_keys=True, default=str) != json.dumps(spec.raw, sort_keys=True, default=str):
+            if _canonical(stored) != _canonical(spec.raw):
                 raise SweepError(f"{self.dir}: holds a sweep of another spec (resume runs the spec it ran)")
         self.parts.mkdir(parents=True, exist_ok=True)
         for stale in self.parts.glob("*.tmp"):  # a batch being written when the client died
@@ -298,7 +309,12 @@ def map_batches(
     client, spec: SweepSpec, work: Sequence[tuple[list[int], tuple[float, float] | None]], key: str
 ) -> Iterable[tuple[int, list[dict]]]:
     """Each task's place in ``work`` (batches of runs, each with its gains or None) and its rows,
-    as tasks finish; Dask reruns a lost worker's tasks."""
+    as tasks finish; Dask reruns a lost worker's tasks. With no client, the batches run here,
+    one after the other."""
+    if client is None:
+        for k, (batch, gains) in enumerate(work):
+            yield k, run_batch(spec, batch, gains)
+        return
     from distributed import as_completed
 
     futures = {
@@ -336,21 +352,16 @@ def run_sweep(
     start = time.perf_counter()
     startup_s = 0.0
     with ExitStack() as stack:
-        if workers == 0:
-            n_workers = 1
-            results = (run_batch(spec, batch) for batch in batches(todo, 1))
-        else:
-            client = connect(scheduler, workers, stack) if todo else None
-            n_workers = worker_count(client) if client else 0
-            if client:
-                client.run(warm_up, spec)
+        client, n_workers = None, 1 if workers == 0 else 0
+        if todo and workers != 0:
+            client = connect(scheduler, workers, stack)
+            n_workers = worker_count(client)
+            client.run(warm_up, spec)
             startup_s = time.perf_counter() - start
-            work = [(batch, None) for batch in batches(todo, n_workers)]
-            key = f"abs-hil-sweep-{spec_digest(spec)}"
-            results = (rows for _, rows in map_batches(client, spec, work, key)) if todo else ()
+        work = [(batch, None) for batch in batches(todo, n_workers)]
         hidden = None if progress is None else not progress
         bar = stack.enter_context(tqdm(total=len(todo), unit="run", disable=hidden, smoothing=0.1))
-        for rows in results:
+        for _, rows in map_batches(client, spec, work, f"abs-hil-sweep-{spec_digest(spec)}"):
             store.write(rows, table_schema)
             bar.update(len(rows))
     wall_s = time.perf_counter() - start

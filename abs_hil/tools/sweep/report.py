@@ -12,7 +12,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from abs_hil.tools.sweep.engine import ResultStore
-from abs_hil.tools.sweep.spec import KPI_COLUMNS
+from abs_hil.tools.sweep.spec import KPI_COLUMNS, criterion_label
 
 #: The KPIs of the histograms and of the KPI-against-parameter figures (and any criterion's).
 MAIN_KPIS = ("bd_ratio", "max_lock_s", "iaca_nm", "heading_deviation_deg", "ise", "speed_error_p99")
@@ -50,7 +50,7 @@ def failure_rates(table: pa.Table, criteria: list[list]) -> list[dict]:
     rows = []
     for kpi, op, limit in criteria:
         failed = n - sum(table.column(f"pass.{kpi}").to_pylist())
-        rows.append({"criterion": f"{kpi} {'<=' if op == 'max' else '>='} {limit:g}", "failed": failed})
+        rows.append({"criterion": criterion_label(kpi, op, limit), "failed": failed})
     errors = sum(e is not None for e in table.column("error").to_pylist())
     rows.append({"criterion": "could not run", "failed": errors})
     rows.append({"criterion": "any", "failed": n - sum(table.column("passed").to_pylist())})

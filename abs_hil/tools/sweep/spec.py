@@ -9,7 +9,6 @@ seeded with (seed, i, the parameter's name), so adding a parameter does not move
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import zlib
@@ -22,7 +21,7 @@ import yaml
 
 from abs_hil.controllers import CONTROLLERS
 from abs_hil.core.actuators import ACTUATORS
-from plant_emulator.scenario import ScenarioError, load_scenario
+from plant_emulator.scenario import ScenarioError, load_scenario, yaml_problem
 
 #: Parameters of the controller's set-up rather than of the scenario's YAML.
 CONFIG_PARAMETERS = ("tire_model_error", "gains")
@@ -59,6 +58,16 @@ _TOP_KEYS = (
     "criteria",
     "tune",
 )
+
+
+def excess(op: str, limit: float, value: float) -> float:
+    """How far a value is past a criterion's limit ({max: limit} or {min: limit}); <= 0 passes."""
+    return value - limit if op == "max" else limit - value
+
+
+def criterion_label(kpi: str, op: str, limit: float) -> str:
+    """``bd_ratio <= 1.1``."""
+    return f"{kpi} {'<=' if op == 'max' else '>='} {limit:g}"
 
 
 class SpecError(ValueError):
@@ -147,9 +156,10 @@ class SweepSpec:
                 break
             local -= size
         scenario, params = self.scenarios[place]
-        grids = [p for p in params if p.kind == "grid"]
-        points = list(itertools.product(*(p.values for p in grids)))
-        point = dict(zip((p.key for p in grids), points[local // self.samples], strict=True))
+        point, rest = {}, local // self.samples
+        for p in reversed([p for p in params if p.kind == "grid"]):  # the last grid varies fastest
+            rest, digit = divmod(rest, len(p.values))
+            point[p.key] = p.values[digit]
         values = {}
         for p in params:
             if p.kind == "grid":
@@ -367,7 +377,5 @@ def load_spec(path: str) -> SweepSpec:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise SpecError(f"{path}: malformed YAML{at}: {getattr(exc, 'problem', None) or type(exc).__name__}") from None
+        raise SpecError(f"{path}: {yaml_problem(exc)}") from None
     return parse_spec(data, path)

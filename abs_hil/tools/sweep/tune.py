@@ -9,6 +9,7 @@ run breaks one is infeasible); the first trial is the starting gains.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -24,8 +25,8 @@ import yaml
 
 from abs_hil.controllers import CONTROLLERS
 from abs_hil.nodes.loop import default_gains
-from abs_hil.tools.sweep.engine import batches, connect, map_batches, run_batch, spec_digest, worker_count
-from abs_hil.tools.sweep.spec import KPI_COLUMNS, SpecError, SweepSpec
+from abs_hil.tools.sweep.engine import batches, connect, map_batches, spec_digest, worker_count
+from abs_hil.tools.sweep.spec import KPI_COLUMNS, SpecError, SweepSpec, excess
 from plant_emulator.scenario import load_scenario
 
 _TUNE_KEYS = ("objective", "aggregate", "gains", "start", "trials")
@@ -117,12 +118,7 @@ def constraint_values(spec: SweepSpec, rows: list[dict]) -> list[float]:
     out = []
     for kpi, op, limit in spec.criteria:
         values = [r[kpi] for r in rows if r[kpi] is not None]
-        if len(values) != len(rows):
-            out.append(math.inf)
-        elif op == "max":
-            out.append(max(values) - limit)
-        else:
-            out.append(limit - min(values))
+        out.append(math.inf if len(values) != len(rows) else max(excess(op, limit, v) for v in values))
     return out
 
 
@@ -150,7 +146,7 @@ def tune(
     best gains (best_gains.yaml), the history (trials.parquet) and tune.md/tune.json."""
     import optuna
 
-    spec = _with_controller(spec, controller)
+    spec = dataclasses.replace(spec, controller=controller)
     ts = parse_tune(spec, controller)
     n_trials = trials or ts.trials
     indices = list(range(min(spec.total_runs, limit or spec.total_runs)))
@@ -176,12 +172,6 @@ def tune(
     return _finish(study, spec, ts, history, out_dir, parallel, time.perf_counter() - start_time, len(indices))
 
 
-def _with_controller(spec: SweepSpec, controller: str) -> SweepSpec:
-    from dataclasses import replace
-
-    return replace(spec, controller=controller)
-
-
 def _gains(trial) -> tuple[float, float]:
     return (trial.params["k_front"], trial.params["k_rear"])
 
@@ -190,8 +180,6 @@ def _evaluate(client, spec: SweepSpec, indices: list[int], trials: list, workers
     """Every trial's rows in run order: all their runs at once, spread over the cluster (or, with
     no client, here one after the other)."""
     gains = [_gains(t) for t in trials]
-    if client is None:
-        return [run_batch(spec, indices, g) for g in gains]
     work = [(batch, g) for g in gains for batch in batches(indices, workers)]
     per_trial = len(work) // len(gains)
     rows: list[dict[int, dict]] = [{} for _ in gains]
