@@ -14,7 +14,7 @@ import yaml
 from netns import ABS_HIL, GROUP, NETNS, in_netns
 
 from abs_hil.cli import main
-from abs_hil.controllers.rule_based import dump_priority
+from abs_hil.controllers.valves import dump_priority
 from abs_hil.core import hydraulics as hy
 from abs_hil.tools.compliance import criteria as c
 from abs_hil.tools.compliance.vehicle import VehicleDataError, default_path, load_vehicle_data
@@ -96,14 +96,27 @@ def test_the_locking_wheel_dumps_first_when_its_circuit_accumulator_is_full() ->
     """FL and RR share a circuit: with its accumulator full, RR locking (slip 0.8) dumps and FL
     (0.2) holds, so the pump's flow serves RR; with room, both dump; the other circuit is untouched."""
     modes = np.array([hy.DUMP, hy.DUMP, hy.DUMP, hy.DUMP])
-    dump_priority(modes, np.array([0.2, 0.2, 0.2, 0.8]), (0.0, 0.0))
+    dump_priority(modes, np.array([0.2, 0.2, 0.2, 0.8]), (0.0, 0.0), False)
     assert modes.tolist() == [hy.HOLD, hy.DUMP, hy.DUMP, hy.DUMP]
     modes = np.array([hy.DUMP] * 4)
-    dump_priority(modes, np.array([0.2, 0.2, 0.2, 0.8]), (0.5, 0.0))
+    dump_priority(modes, np.array([0.2, 0.2, 0.2, 0.8]), (0.5, 0.0), False)
     assert modes.tolist() == [hy.DUMP] * 4
     modes = np.array([hy.DUMP] * 4)
-    dump_priority(modes, np.array([0.2, 0.25, 0.2, 0.25]), (0.0, 0.0))  # nobody locking
+    dump_priority(modes, np.array([0.2, 0.25, 0.2, 0.25]), (0.0, 0.0), False)  # nobody locking
     assert modes.tolist() == [hy.DUMP] * 4
+
+
+def test_behind_the_valve_output_a_rear_wheel_not_locking_leaves_a_full_accumulator_to_the_front() -> None:
+    """With ``rear_yields``: a full circuit's rear wheel holds unless it locks; the front dumps."""
+    modes = np.array([hy.DUMP] * 4)
+    dump_priority(modes, np.array([0.2, 0.25, 0.2, 0.25]), (0.0, 0.0), True)
+    assert modes.tolist() == [hy.DUMP, hy.DUMP, hy.HOLD, hy.HOLD]
+    modes = np.array([hy.DUMP] * 4)
+    dump_priority(modes, np.array([0.2, 0.25, 0.2, 0.25]), (0.0, 0.5), True)  # RL's circuit has room
+    assert modes.tolist() == [hy.DUMP, hy.DUMP, hy.DUMP, hy.HOLD]
+    modes = np.array([hy.DUMP] * 4)
+    dump_priority(modes, np.array([0.2, 0.2, 0.2, 0.8]), (0.0, 0.0), True)  # RR locks: it goes first
+    assert modes.tolist() == [hy.HOLD, hy.DUMP, hy.HOLD, hy.DUMP]
 
 
 # --- the vehicle data ------------------------------------------------------------------------

@@ -51,15 +51,35 @@ def test_estimated_smc_ndob_with_hydraulics_stays_within_two_percent(name: str) 
     assert s["output"] == "valve" and s["bd_ratio"] <= 1.02 and not s["wheel_lock"]
 
 
+def test_estimated_rule_based_with_hydraulics_stays_within_four_percent() -> None:
+    s = summary("high_mu", "rule-based", "hydraulic")
+    assert s["inputs"] == "estimated" and s["bd_ratio"] <= 1.04 and s["max_lock_s"] <= 0.150
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+@pytest.mark.parametrize("controller", ["smc-ndob", "rule-based"])
 @pytest.mark.parametrize("name", shipped_scenarios())
-def test_no_wheel_locks_longer_than_150_ms_on_any_shipped_scenario(name: str) -> None:
-    s = summary(name)
+def test_no_wheel_locks_longer_than_150_ms_on_any_shipped_scenario(name: str, controller: str, actuator: str) -> None:
+    s = summary(name, controller, actuator)
     assert s["inputs"] == "estimated" and s["max_lock_s"] <= 0.150
 
 
 @pytest.mark.parametrize("name", ESTIMATED_SCENARIOS)
 def test_the_speed_estimate_is_within_two_percent_during_abs(name: str) -> None:
     speed = summary(name)["estimation"]["speed"]
+    assert speed["samples"] > 500 and speed["rel_p99"] <= 0.02
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+@pytest.mark.parametrize("controller", ["smc-ndob", "rule-based"])
+@pytest.mark.parametrize("name", [n for n in ESTIMATED_SCENARIOS if n not in ("spare_tyre", "checkerboard")])
+def test_the_speed_estimate_holds_under_each_controller_and_actuator(name: str, controller: str, actuator: str) -> None:
+    """The same wheels cycle differently under each law and modulator; the estimate holds.
+    Left out, as docs/estimation.md says: the spare tyre (its tolerance is learned in the
+    first cycle only, and the rule-based cycles read it up to 4.5 % off) and checkerboard
+    (under the rule-based ABS the car yaws at up to 0.5 rad/s near the end of the stop and
+    slides sideways, and no wheel measures its speed: 2.3 % off)."""
+    speed = summary(name, controller, actuator)["estimation"]["speed"]
     assert speed["samples"] > 500 and speed["rel_p99"] <= 0.02
 
 

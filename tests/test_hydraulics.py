@@ -170,6 +170,8 @@ def test_rule_parameters_come_from_one_yaml_and_bad_ones_are_one_line(tmp_path: 
     assert 0.0 < params.slip_hold < params.slip_dump < 0.3
     rules = rule_vector(params, controller_config(load_scenario("high_mu"), RunConfig(), (0.0, 0.0)))
     assert valve_rule(params.slip_dump + 0.01, 0.0, rules) == hy.DUMP
+    assert valve_rule(params.slip_dump + 0.01, params.reaccel_threshold_mps2 + 1.0, rules) == hy.HOLD  # recovering
+    assert valve_rule(0.99, 9.81, rules) == hy.DUMP  # locked: its relative acceleration is the car's deceleration
     assert valve_rule((params.slip_hold + params.slip_dump) / 2, 0.0, rules) == hy.HOLD
     assert valve_rule(0.02, 0.0, rules) == hy.APPLY
     assert valve_rule(params.slip_hold + 0.01, params.decel_threshold_mps2 - 1.0, rules) == hy.DUMP  # -a
@@ -266,8 +268,11 @@ def test_bad_mu_profiles_are_one_line(tmp_path: Path, road: str, where: str) -> 
 
 def test_hydraulic_stops_converge() -> None:
     """The physics' convergence, with the truth inputs: an estimator's discrete decisions (a
-    probe now or a cycle later) are no integration error."""
-    for scenario, controller in (("high_mu", "smc-ndob"), ("low_mu", "rule-based")):
+    probe now or a cycle later) are no integration error. Nor are a threshold law's: the
+    rule-based ABS's stops scatter by up to 0.5 % between any two plant steps (0.5 ms down to
+    62.5 us, before its re-acceleration rule too), as a switching law's do; base braking
+    (controller none) shows the modulator's own convergence."""
+    for scenario, controller in (("high_mu", "smc-ndob"), ("low_mu", "smc-ndob"), ("low_mu", "none")):
         cfg = RunConfig(controller=controller, actuator="hydraulic", truth_inputs=True)
         coarse = simulate(load_scenario(scenario), cfg)
         fine = simulate(load_scenario(scenario), replace(cfg, plant_step_s=0.00025))

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from abs_hil.contract.messages import BrakeCommand, Measurement, Truth, VehicleEstimate
-from abs_hil.controllers.estimation import NominalVehicle, VehicleEstimator
+from abs_hil.controllers.estimation import ALL_WHEELS, NominalVehicle, VehicleEstimator
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.actuators import ActuatorParams
 
@@ -88,7 +88,7 @@ class Controller(ABC):
         then the reaction to lost sensors."""
         if self.actuator_bypassed:  # over the last period the driver braked, whatever we sent
             self.applied(m.driver_torque)  # the observer and the monitoring must see what brakes
-        estimate = self.estimate = self.estimator.update(m, self._applied, self.actuator_bypassed)
+        estimate = self.estimate = self.estimator.update(m, self._applied, self.actuator_bypassed, self.releasable())
         if estimate.abs_off:
             command = BrakeCommand(m.driver_torque, (hy.APPLY,) * 4)  # base braking: valves at rest
         else:
@@ -111,6 +111,11 @@ class Controller(ABC):
         self.step(m)
         self.step(m._replace(t=self.config.control_period_s))
         self.reset()
+
+    def releasable(self) -> int:
+        """Which wheels' brakes the actuator could empty now, for a probe (bit i: wheel i):
+        every wheel's, unless the controller models a modulator that could not."""
+        return ALL_WHEELS
 
     def applied(self, brake_torque: tuple[float, ...]) -> None:
         """The torque the actuator is estimated to deliver for the last command (a valve

@@ -41,6 +41,11 @@ from abs_hil.core.tire import tire_force_x
 if TYPE_CHECKING:
     from abs_hil.controllers.base import ControllerConfig
 
+#: The ``releasable`` mask of an actuator that can release every wheel at any time.
+ALL_WHEELS = 0b1111
+#: A wheel the actuator could not empty at once is probed only when the speed's std exceeds
+#: this many times ``probe_sigma``.
+PROBE_URGENT = 2.0
 #: The nominal wheel load never drops below this [N] (no wheel lift).
 NOMINAL_FZ_MIN_N = 50.0
 KMH = 1.0 / 3.6
@@ -528,10 +533,18 @@ def read_free_wheels(memory: np.ndarray, omega: tuple, yaw_rate: float, torque_p
 
 @compiled
 def run_probe(
-    memory: np.ndarray, probe_read: bool, driver: tuple, t_s: float, bypassed: bool, params: np.ndarray
+    memory: np.ndarray,
+    probe_read: bool,
+    driver: tuple,
+    t_s: float,
+    bypassed: bool,
+    releasable: int,
+    params: np.ndarray,
 ) -> None:
     """Start or end a probe: when the estimate has become too uncertain, release a rear
-    wheel until it has been read (or for at most ``probe_max``)."""
+    wheel until it has been read (or for at most ``probe_max``). ``releasable``: bit i, the
+    actuator could empty wheel i's brake now (a modulator whose accumulator is full cannot:
+    such a probe would cost braking and read nothing)."""
     ts, v = params[PARAMS.period], memory[MEMORY.v]
     k = int(memory[MEMORY.probe_wheel])
     if k >= 0:
@@ -544,7 +557,10 @@ def run_probe(
     for i in range(4):
         lost += int(memory[MEMORY.lost + i])
     braking = driver[0] + driver[1] + driver[2] + driver[3] > 0.0
-    uncertain = math.sqrt(memory[MEMORY.p_vv]) > params[PARAMS.probe_sigma] * v
+    sigma = math.sqrt(memory[MEMORY.p_vv])
+    uncertain = sigma > params[PARAMS.probe_sigma] * v
+    # a wheel the actuator could not empty is probed only once the estimate is twice as uncertain
+    usable = ALL_WHEELS if sigma > PROBE_URGENT * params[PARAMS.probe_sigma] * v else releasable
     if (
         braking
         and not bypassed
@@ -554,8 +570,10 @@ def run_probe(
         and t_s - memory[MEMORY.probe_end] >= params[PARAMS.probe_gap]
     ):
         k = int(memory[MEMORY.next_probe])
-        if memory[MEMORY.lost + k]:
+        if memory[MEMORY.lost + k] or not (usable >> k) & 1:
             k = 5 - k  # the other rear wheel
+        if memory[MEMORY.lost + k] or not (usable >> k) & 1:
+            return
         memory[MEMORY.next_probe] = 5.0 - k
         memory[MEMORY.probe_wheel] = k
         memory[MEMORY.probe_t] = 0.0
@@ -575,12 +593,14 @@ def estimate_vehicle(
     driver: tuple,
     held: int,
     bypassed: bool,
+    releasable: int,
     params: np.ndarray,
 ) -> None:
     """One control cycle of the estimator and the sensor monitoring; results in ``out``.
 
     ``held``: bit i, wheel i's reading is a held last value. ``bypassed``: the modulator is
-    in its failsafe (the driver brakes every wheel): no probe can release a wheel. Over a
+    in its failsafe (the driver brakes every wheel): no probe can release a wheel;
+    ``releasable``: bit i, the actuator could release wheel i now (see ``run_probe``). Over a
     lost cycle (``t_s`` a period or more later than expected) the speed is predicted through
     the gap on readings interpolated from the last one to this one, and no wheel's step is
     judged: it spans the gap."""
@@ -604,7 +624,7 @@ def estimate_vehicle(
             memory[MEMORY.accel_prev] = accel_k
         correct_from_wheels(memory, omega, yaw_rate, t_s, params)
         probe_read = read_free_wheels(memory, omega, yaw_rate, torque_prev, params)
-        run_probe(memory, probe_read, driver, t_s, bypassed, params)
+        run_probe(memory, probe_read, driver, t_s, bypassed, releasable, params)
     gain = -math.expm1(-ts / params[PARAMS.load_lag])
     fx = accel_x if not memory[MEMORY.inertial_fault] else memory[MEMORY.accel_ref] + memory[MEMORY.b]
     memory[MEMORY.fx_load] += (fx - memory[MEMORY.fx_load]) * gain
@@ -694,10 +714,13 @@ class VehicleEstimator:
         self._out = np.zeros(size(EstimateOut))
         self._caps: tuple[float, ...] = (math.inf,) * 4
 
-    def update(self, m: Measurement, torque_prev: tuple[float, ...], bypassed: bool = False) -> VehicleEstimate:
+    def update(
+        self, m: Measurement, torque_prev: tuple[float, ...], bypassed: bool = False, releasable: int = ALL_WHEELS
+    ) -> VehicleEstimate:
         """This cycle's estimate (or, with truth inputs, the truth; monitored all the same);
         ``torque_prev`` is what braked the wheels over the last period, ``bypassed`` whether
-        the driver, not the controller, brakes (the modulator's failsafe)."""
+        the driver, not the controller, brakes (the modulator's failsafe), ``releasable``
+        which wheels' brakes the actuator could empty now (bit i: wheel i)."""
         estimate_vehicle(
             self._memory,
             self._out,
@@ -710,6 +733,7 @@ class VehicleEstimator:
             m.driver_torque,
             m.held,
             bypassed,
+            releasable,
             self._params,
         )
         o = self._out.tolist()  # one conversion: indexing the array costs more

@@ -23,7 +23,7 @@ from abs_hil.contract.messages import VehicleEstimate
 from abs_hil.controllers.axles import DEGRADED_SLIP_SHARE, front_allowance_nm
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
 from abs_hil.controllers.estimation import BLIND_SHARE, blind_wheel_torque
-from abs_hil.controllers.valves import PressureEstimate
+from abs_hil.controllers.valves import PressureEstimate, dump_priority
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.compiled import compiled
 from abs_hil.core.layout import offsets, pack, size
@@ -40,6 +40,7 @@ class RuleParams:
     slip_dump: float = 0.16
     decel_threshold_mps2: float = -70.0
     accel_threshold_mps2: float = 100.0
+    reaccel_threshold_mps2: float = 40.0
     reapply_fast_fraction: float = 0.9
     reapply_apply_s: float = 0.004
     reapply_hold_s: float = 0.008
@@ -71,6 +72,7 @@ class RuleSlots(NamedTuple):
     slip_dump: int = 1
     decel_threshold: int = 1
     accel_threshold: int = 1
+    reaccel_threshold: int = 1
     reapply_fast_fraction: int = 1
     reapply_apply: int = 1
     reapply_hold: int = 1
@@ -106,6 +108,7 @@ def rule_vector(p: RuleParams, config: ControllerConfig) -> np.ndarray:
         slip_dump=p.slip_dump,
         decel_threshold=p.decel_threshold_mps2,
         accel_threshold=p.accel_threshold_mps2,
+        reaccel_threshold=p.reaccel_threshold_mps2,
         reapply_fast_fraction=p.reapply_fast_fraction,
         reapply_apply=p.reapply_apply_s,
         reapply_hold=p.reapply_hold_s,
@@ -127,38 +130,20 @@ def wheel_deceleration(omega: float, omega_prev: float, r_eff_m: float, dt_s: fl
 
 
 @compiled
-def valve_rule(slip: float, accel: float, rules: np.ndarray) -> int:
+def valve_rule(slip: float, accel: float, rules: np.ndarray, degraded: bool = False) -> int:
     """The threshold rules, in order (slip positive here: 0.1 = 10 %; accel relative to the
-    vehicle): dump beyond the dump slip, or on -a above the hold slip; hold while the wheel
-    re-accelerates beyond +a, or above the hold slip; apply otherwise."""
-    if slip > rules[RULES.slip_dump] or (accel < rules[RULES.decel_threshold] and slip > rules[RULES.slip_hold]):
+    vehicle): dump beyond the dump slip until the wheel re-accelerates (in the degraded mode,
+    where a blind wheel follows this one's modes, until the slip is back: the blind wheel
+    needs the margin), or on -a above the hold slip; hold while the wheel re-accelerates
+    beyond +a, or above the hold slip; apply otherwise."""
+    recovering = accel > rules[RULES.reaccel_threshold] and not degraded
+    if (slip > rules[RULES.slip_dump] and not recovering) or (
+        accel < rules[RULES.decel_threshold] and slip > rules[RULES.slip_hold]
+    ):
         return hy.DUMP
     if accel > rules[RULES.accel_threshold] or slip > rules[RULES.slip_hold]:
         return hy.HOLD
     return hy.APPLY
-
-
-#: A circuit's accumulator with less free room than this (a share of it) takes no full dump.
-ACCUMULATOR_FULL_SHARE = 0.05
-#: A wheel this deep in slip is locking: its dump goes first.
-LOCKING_SLIP = 0.3
-
-
-@compiled
-def dump_priority(modes: np.ndarray, slip: np.ndarray, accumulator_free: tuple[float, float]) -> None:
-    """With a circuit's low-pressure accumulator full, only the pump makes room, as fast as it
-    runs: of its two wheels that both dump, while one of them is locking, the one deeper in slip
-    dumps and the other holds, so that the pump's flow serves the locking wheel (in place)."""
-    for i in range(4):
-        j = 3 - i  # the diagonal partner: FL-RR, FR-RL (hy.CIRCUIT)
-        if (
-            i < j
-            and accumulator_free[hy.CIRCUIT[i]] < ACCUMULATOR_FULL_SHARE
-            and modes[i] == hy.DUMP
-            and modes[j] == hy.DUMP
-            and max(slip[i], slip[j]) > LOCKING_SLIP
-        ):
-            modes[j if slip[i] >= slip[j] else i] = hy.HOLD
 
 
 @compiled
@@ -222,7 +207,7 @@ def rule_modes(
         if degraded:  # the degraded mode: the thresholds at a share of the slip
             slip /= DEGRADED_SLIP_SHARE[i // 2]
         slips[i] = slip
-        mode = valve_rule(slip, row[MEMORY.accel_filtered], rules)
+        mode = valve_rule(slip, row[MEMORY.accel_filtered], rules, degraded)
         if mode == hy.DUMP and row[MEMORY.mode] != hy.DUMP and not lost >> i & 1:  # a lost wheel's is its last
             row[MEMORY.lock_bar] = pressure[i]
         elif (
@@ -249,7 +234,7 @@ def rule_modes(
             rules[RULES.yaw_limit] != 0.0,
             rules[RULES.select_low] != 0.0,
         )
-    dump_priority(modes, slips, accumulator_free)
+    dump_priority(modes, slips, accumulator_free, False)
     for i in range(4):
         if lost >> i & 1:  # but no more pressure than its partner's, or than a blind wheel may take
             limit = min(blind_wheel_torque(decel_seen, fz[i], r_eff) / rules[RULES.gain + i], pressure[i ^ 1])  # [bar]
@@ -280,6 +265,9 @@ class RuleBased(Controller):
         self._memory = np.zeros((4, size(RuleMemory)))
         self._memory[:, MEMORY.omega_prev] = self._memory[:, MEMORY.lock_bar] = math.nan
         self._memory[:, MEMORY.mode] = hy.APPLY
+
+    def releasable(self) -> int:
+        return self.pressure.releasable()
 
     def control(self, m: Measurement, estimate: VehicleEstimate, caps: tuple[float, ...]) -> BrakeCommand:
         c, e = self.config, estimate

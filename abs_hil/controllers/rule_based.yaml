@@ -5,7 +5,9 @@
 # 2nd ed., section 8.3). Slip is positive here (0.10 = 10 %); accelerations are the
 # wheel's circumferential acceleration r dw/dt relative to the vehicle's.
 slip_hold: 0.12               # above this slip: no more pressure (hold); the tire's peak is at 0.11-0.13
-slip_dump: 0.16               # above this slip: dump
+slip_dump: 0.16               # above this slip: dump ...
+reaccel_threshold_mps2: 40.0  # ... until the wheel re-accelerates this much faster than the car: then hold
+                              # (a locked wheel's is the car's deceleration, under 10 m/s^2: it dumps on)
 decel_threshold_mps2: -70.0   # -a: dump on a wheel decelerating this much faster than the car (above slip_hold)
 accel_threshold_mps2: 100.0   # +a: hold while the wheel re-accelerates this much faster
 reapply_fast_fraction: 0.9    # re-apply at once up to this fraction of the pressure where the last dump began ...

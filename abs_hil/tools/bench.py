@@ -128,7 +128,7 @@ def estimator_cost(cfg: BenchConfig) -> dict:
     ``update`` a controller calls (kernel plus unpacking), on a braking measurement."""
     from abs_hil.contract.messages import Measurement
     from abs_hil.controllers import ControllerConfig
-    from abs_hil.controllers.estimation import VehicleEstimator, estimate_vehicle
+    from abs_hil.controllers.estimation import ALL_WHEELS, VehicleEstimator, estimate_vehicle
 
     est = VehicleEstimator(ControllerConfig())
     n = 20_000 if cfg.quick else 200_000
@@ -138,7 +138,7 @@ def estimator_cost(cfg: BenchConfig) -> dict:
     p = est._params  # the bench times the kernel as the update calls it
     kernel = _per_call_us(
         lambda k: estimate_vehicle(
-            est._memory, est._out, k * 1e-3, m.omega, -9.0, 0.1, 0.01, torque, m.driver_torque, 0, False, p
+            est._memory, est._out, k * 1e-3, m.omega, -9.0, 0.1, 0.01, torque, m.driver_torque, 0, False, ALL_WHEELS, p
         ),
         n,
     )
