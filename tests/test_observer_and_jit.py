@@ -75,3 +75,48 @@ def test_compiled_and_plain_python_give_the_same_stops() -> None:
         assert p.returncode == 0, p.stderr
         runs.append(json.loads(p.stdout))
     assert runs[0] == runs[1]
+
+
+# --- the compiled code's cache ------------------------------------------------------------
+
+
+def _copy_sources(root: Path) -> None:
+    for package in ("abs_hil", "plant_emulator"):
+        for path in (ROOT / package).rglob("*.py"):
+            target = root / path.relative_to(ROOT)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(path.read_bytes())
+
+
+def test_an_edit_in_any_module_gives_the_compiled_code_another_cache(tmp_path: Path) -> None:
+    """numba's own cache misses an edit of a function called from another file: the cache is
+    per version of all the sources, so the rule-based logic cannot run an old dump_priority."""
+    from abs_hil.core.compiled import source_digest
+
+    _copy_sources(tmp_path)
+    before = source_digest(tmp_path)
+    assert source_digest(tmp_path) == before
+    valves = tmp_path / "abs_hil/controllers/valves.py"
+    valves.write_text(valves.read_text().replace("ACCUMULATOR_FULL_SHARE = 0.05", "ACCUMULATOR_FULL_SHARE = 0.06"))
+    assert source_digest(tmp_path) != before
+
+
+def test_the_cache_directory_is_the_source_version_s_and_stale_ones_go(tmp_path: Path) -> None:
+    """A child process compiles into <cache>/abs-hil/numba/<digest>; another version's
+    directory unused for more than a week is removed, a recent one is kept."""
+    from abs_hil.core.compiled import STALE_CACHE_S, source_digest
+
+    base = tmp_path / "abs-hil" / "numba"
+    old, recent = base / "0000000000000000", base / "1111111111111111"
+    for d in (old, recent):
+        d.mkdir(parents=True)
+    stale = os.stat(old).st_mtime - STALE_CACHE_S - 60
+    os.utime(old, (stale, stale))
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(XDG_CACHE_HOME=str(tmp_path), PYTHONPATH=str(ROOT))
+    code = "import os, abs_hil.core.compiled, numba; print(os.environ['NUMBA_CACHE_DIR'], numba.config.CACHE_DIR)"
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert p.returncode == 0, p.stderr
+    here = str(base / source_digest())
+    assert p.stdout.split() == [here, here]
+    assert not old.exists() and recent.exists()
