@@ -9,6 +9,8 @@ import sys
 
 from netns import ROOT, needs_netns
 
+ECHO = (sys.executable, "-m", "abs_hil", "echo")
+
 
 @needs_netns
 def test_bench_quick_reports_every_section_with_its_ratio() -> None:
@@ -36,3 +38,41 @@ def test_bench_quick_reports_every_section_with_its_ratio() -> None:
         assert "error" not in loop, loop
         assert loop["cycles"] > 1000 and loop["latency_p50_us"] <= loop["latency_p99_us"] <= loop["latency_max_us"]
         assert 0.0 <= loop["missed_pct"] <= 100.0
+    for name in ("loop_vs_echo_udp", "loop_vs_echo_virtual"):
+        ab = r[name]
+        assert "error" not in ab, ab
+        assert ab["rounds"] == 2 and len(ab["rounds_echo"]) == len(ab["rounds_loop"]) == 2
+        for key, short in (("latency_p99_us", "latency_p99"), ("missed_pct", "missed")):
+            loop, echo = ab["loop"][key], ab["echo"][key]
+            assert ab["ratio"][short] == (round(loop / echo, 2) if echo else None)
+        assert all(row["cycles"] > 1000 for row in ab["rounds_echo"] + ab["rounds_loop"])
+    for name in ("lockstep_virtual", "lockstep_udp"):
+        lockstep = r[name]
+        assert "error" not in lockstep, lockstep
+        assert lockstep["x_real_time"] > 0 and lockstep["ratio_to_target"] > 0
+        assert lockstep["echo_x_real_time"] > 0
+        assert lockstep["ratio_to_echo"] == round(lockstep["x_real_time"] / lockstep["echo_x_real_time"], 3)
+
+
+def echo(*argv: str) -> dict:
+    """``abs-hil echo ARGV --format json`` on a fresh interpreter; its JSON."""
+    p = subprocess.run([*ECHO, *argv, "--format", "json"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return json.loads(p.stdout)
+
+
+def test_the_lockstep_echo_answers_every_cycle() -> None:
+    """In lockstep each cycle waits for its answer (up to the plant node's 1 s): none is missed."""
+    r = echo("both", "--interface", "virtual", "--channel", "echo_lk", "--mode", "lockstep", "--seconds", "0.5")
+    assert r["plant"]["cycles"] == r["controller"]["answered"] == 500 and r["plant"]["missing_commands"] == 0
+    assert r["plant"]["x_real_time"] > 0
+
+
+def test_the_echo_answers_every_cycle_it_is_counted_for() -> None:
+    """Plant and controller echo as threads on the virtual bus: each cycle is published, and
+    every cycle the plant counts as answered was answered by the controller."""
+    r = echo("both", "--interface", "virtual", "--channel", "echo_test", "--rate", "500", "--seconds", "1")
+    plant, controller = r["plant"], r["controller"]
+    assert plant["cycles"] == 500
+    assert plant["cycles"] - plant["missing_commands"] <= controller["answered"] <= plant["cycles"]
+    assert controller["latency"]["count"] == controller["answered"] > 0

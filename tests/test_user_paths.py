@@ -127,6 +127,13 @@ BAD_INPUT: dict[str, list[tuple[tuple[str, ...], int]]] = {
     ],
     "bench": [(("bench", "--format", "xml"), 2)],
     "busload": [(("busload", "--rate", "0"), 2), (("busload", "--dbc", "{dbc}"), 2)],
+    "echo": [
+        (("echo", "sideways", "--interface", "virtual"), 2),
+        (("echo", "plant", "--interface", "virtual", "--rate", "0"), 2),
+        (("echo", "plant", "--interface", "virtual", "--seconds", "-1"), 2),
+        (("echo", "plant", "--interface", "no_such_interface"), 2),
+        (("echo", "both", "--interface", "virtual", "--dbc", "{dbc}"), 2),
+    ],
     "netns": [(("netns", "--", "{tmp}/no_such_command"), 127)],
 }
 

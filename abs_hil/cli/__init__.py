@@ -16,6 +16,7 @@ from abs_hil.cli import (
     compliance,
     controller,
     decode,
+    echo,
     faults,
     inject,
     kpi,
@@ -53,6 +54,7 @@ SUBCOMMANDS = (
     inject,
     faults,
     bench,
+    echo,
     busload,
     netns,
 )

@@ -18,10 +18,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "bench",
         help="measure offline speed, sweep throughput, the closed loop's timing, codec and log throughput",
         description="Print the performance figures, each with its ratio to the target where "
-        "there is one. --quick stays under a minute (short loops, a 100k-frame log, no "
-        "vcan); the full run takes about 8 min; --soak adds a 10-minute realtime run.",
+        "there is one, and the realtime loop beside the transport's own limit (abs-hil echo, "
+        "measured in turn with it). --quick takes about three minutes (short loops, a 100k-frame "
+        "log, no vcan); the full run about 20 min; --soak adds a 10-minute realtime run.",
     )
-    parser.add_argument("--quick", action="store_true", help="a fast subset (under 60 s)")
+    parser.add_argument("--quick", action="store_true", help="a fast subset (about three minutes)")
     parser.add_argument("--soak", action="store_true", help="also a 10-minute realtime soak: memory of both nodes")
     add_format_argument(parser)
     parser.set_defaults(func=run)
@@ -67,10 +68,16 @@ def run(args: argparse.Namespace) -> int:
             ("loop_1khz", lambda: b.closed_loop(cfg, folder, 1000.0)),
             ("loop_1khz_fifo", lambda: b.closed_loop(cfg, folder, 1000.0, realtime=True)),
             ("loop_2khz_fifo", lambda: b.closed_loop(cfg, folder, 2000.0, realtime=True)),
+            ("loop_vs_echo_udp", lambda: b.loop_against_echo(cfg, folder, "udp_multicast")),
+            ("loop_vs_echo_virtual", lambda: b.loop_against_echo(cfg, folder, "virtual")),
+            ("lockstep_virtual", lambda: b.lockstep_speed(cfg, "virtual")),
+            ("lockstep_udp", lambda: b.lockstep_speed(cfg, "udp_multicast")),
         ]
         if not cfg.quick:
             sections.append(("loop_vcan_1khz", lambda: b.closed_loop_vcan(cfg, folder, 1000.0)))
             sections.append(("loop_vcan_200hz", lambda: b.closed_loop_vcan(cfg, folder, 200.0)))
+            # vcan-vm's one CPU: 200 Hz, as its own loop section shows, and two rounds
+            sections.append(("loop_vs_echo_vcan", lambda: b.loop_against_echo(cfg, folder, "vcan0", 200.0, rounds=2)))
         if cfg.soak:
             sections.append(("soak", lambda: b.soak(cfg, folder)))
         for name, section in sections:
@@ -91,6 +98,23 @@ def run(args: argparse.Namespace) -> int:
 
 def _kv(d: dict) -> str:
     return ", ".join(f"{k} {v}" for k, v in d.items())
+
+
+def _against_echo(name: str, ab: dict) -> str:
+    """The real loop's figures beside the echo's, and their ratios."""
+    if "error" in ab:
+        return f"{name}: {_kv(ab)}"
+    head = f"{name}: {ab['transport']}, {ab['rounds']} rounds of {ab['seconds_each']:g} s, loop / echo:"
+    rows = [
+        f"  {key:16} {ab['loop'][key]:>9} / {ab['echo'][key]:<9} = {ab['ratio'][short]}x"
+        for key, short in (
+            ("latency_p50_us", "latency_p50"),
+            ("latency_p99_us", "latency_p99"),
+            ("latency_p99.9_us", "latency_p99.9"),
+            ("missed_pct", "missed"),
+        )
+    ]
+    return "\n".join([head, *rows])
 
 
 def format_text(r: dict) -> str:
@@ -119,8 +143,13 @@ def format_text(r: dict) -> str:
         "loop_2khz_fifo",
         "loop_vcan_1khz",
         "loop_vcan_200hz",
+        "lockstep_virtual",
+        "lockstep_udp",
         "soak",
     ):
         if name in r:
             lines.append(f"{name}: {_kv(r[name])}")
+    for name in ("loop_vs_echo_udp", "loop_vs_echo_virtual", "loop_vs_echo_vcan"):
+        if name in r:
+            lines.append(_against_echo(name, r[name]))
     return "\n".join(lines)

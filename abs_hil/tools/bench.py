@@ -20,7 +20,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import can
@@ -63,11 +63,13 @@ class BenchConfig:
     loop_seconds: float = 60.0
     soak_seconds: float = 600.0
     decode_frames: int = 1_000_000
+    ab_rounds: int = 4  # the real loop against the echo: rounds of A then B ...
+    ab_seconds: float = 10.0  # ... each this long
 
     @classmethod
     def make(cls, quick: bool, soak: bool) -> BenchConfig:
         if quick:
-            return cls(quick=True, soak=soak, loop_seconds=4.0, decode_frames=100_000)
+            return cls(quick=True, soak=soak, loop_seconds=4.0, decode_frames=100_000, ab_rounds=2, ab_seconds=3.0)
         return cls(soak=soak)
 
 
@@ -411,6 +413,166 @@ def closed_loop_vcan(cfg: BenchConfig, folder: Path, rate_hz: float) -> dict:
     command = [str(VCAN_VM), "--timeout", str(int(cfg.loop_seconds * 2 + 120)), "--", "bash", "-c", inner]
     run = _run_loop(command, cfg.loop_seconds * 2 + 200)
     return _loop_figures(run, rate_hz, "vcan0 (vcan-vm, one CPU)")
+
+
+#: How each transport runs the nodes: the bus arguments, and how a script runs there.
+AB_TRANSPORTS = {
+    "udp_multicast": "--interface udp_multicast --channel 239.74.163.9",
+    "virtual": "--interface virtual --channel bench",
+    "vcan0": "--iface vcan0",
+}
+#: The echo's targets for the real loop (ratios): latency p99, missed cycles.
+ECHO_P99_TARGET_X = 1.5
+ECHO_MISSED_TARGET_X = 2.0
+
+
+def _ab_script(cfg: BenchConfig, transport: str, scenario: Path, rate_hz: float) -> str:
+    """A shell script that runs the echo and the real loop in turn, ``ab_rounds`` times, each
+    printing one JSON line tagged with what it was."""
+    bus, py, secs = AB_TRANSPORTS[transport], f"{sys.executable} -m abs_hil", cfg.ab_seconds
+    if transport == "virtual":  # one process, two threads, as 'abs-hil run' has it there
+        echo = f"{py} echo both {bus} --rate {rate_hz:g} --seconds {secs:g} --format json | tr -d '\\n'"
+    else:  # two processes
+        echo = (
+            f"{py} echo controller {bus} --format json > /tmp/abs_hil_echo_$$.json & "
+            f"sleep 1; {py} echo plant {bus} --rate {rate_hz:g} --seconds {secs:g} --format json "
+            f"| tr -d '\\n'; wait; printf ', '; tr -d '\\n' < /tmp/abs_hil_echo_$$.json"
+        )
+        echo = f"{{ printf '['; {echo}; printf ']'; }}"
+    loop = (
+        f"{py} run {bus} --mode realtime --rate {rate_hz:g} --scenario {scenario} --no-log --format json "
+        f"--timeout {secs + 60:g} | tr -d '\\n'"
+    )
+    one = f"printf 'echo '; {echo}; echo; printf 'loop '; {loop}; echo"
+    return "; ".join([one] * cfg.ab_rounds)
+
+
+def _ab_rows(stdout: str) -> tuple[list[dict], list[dict]]:
+    """The echo's and the loop's figures, round by round, from the script's output."""
+    echoes, loops = [], []
+    for line in stdout.splitlines():
+        tag, _, body = line.partition(" ")
+        if tag not in ("echo", "loop") or not body.strip():
+            continue
+        data = json.loads(body)
+        if tag == "echo":
+            parts = data if isinstance(data, list) else [data]
+            merged = {k: v for part in parts for k, v in part.items()}
+            lat, plant = merged["controller"]["latency"], merged["plant"]
+            echoes.append(_ab_figures(lat, plant["missing_commands"], plant["cycles"]))
+        else:
+            plant, ctrl = data["plant"], data.get("controller_node") or {}
+            loops.append(_ab_figures(ctrl.get("latency", {}), plant["missing_commands"], plant["steps"] + 1))
+    return echoes, loops
+
+
+def _ab_figures(latency: dict, missing: int, cycles: int) -> dict:
+    return {
+        "latency_p50_us": latency.get("p50_us"),
+        "latency_p99_us": latency.get("p99_us"),
+        "latency_p99.9_us": latency.get("p99.9_us"),
+        "missed_pct": round(100.0 * missing / max(cycles, 1), 3),
+        "cycles": cycles,
+    }
+
+
+def _median(values: list[float]) -> float:
+    ordered = sorted(values)
+    mid = len(ordered) // 2
+    return ordered[mid] if len(ordered) % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
+
+
+def _ratio(loop: float, echo: float) -> float | None:
+    return round(loop / echo, 2) if echo else None
+
+
+def loop_against_echo(
+    cfg: BenchConfig, folder: Path, transport: str, rate_hz: float = 1000.0, rounds: int | None = None
+) -> dict:
+    """The realtime loop against the transport's own limit, side by side: the echo (``abs-hil
+    echo``: the same frames, the same process layout, nothing else done) and the real loop in
+    turn (A/B/A/B), ``rounds`` (default ``ab_rounds``) rounds of ``ab_seconds``. Each figure
+    is the median over the rounds; each ratio is the loop's median over the echo's (None
+    where the echo's is 0)."""
+    cfg = replace(cfg, ab_rounds=rounds or cfg.ab_rounds)
+    scenario = _long_stop(folder, cfg.ab_seconds)
+    script = _ab_script(cfg, transport, scenario, rate_hz)
+    # a node's start (numba's import and cache) takes up to a minute in vcan-vm's one CPU
+    start_s = 150 if transport == "vcan0" else 60
+    timeout = cfg.ab_rounds * (2 * cfg.ab_seconds + 2 * start_s) + 120
+    if transport == "udp_multicast":
+        command = in_netns(script)
+    elif transport == "vcan0":
+        if not VCAN_VM.is_file() or not shutil.which("linux"):
+            raise RuntimeError(f"vcan-vm not available ({VCAN_VM}; needs user-mode-linux)")
+        command = [str(VCAN_VM), "--timeout", str(int(timeout)), "--", "bash", "-c", script]
+    else:
+        command = ["sh", "-c", script]
+    p = subprocess.run(command, capture_output=True, text=True, timeout=timeout + 60)
+    echoes, loops = _ab_rows(p.stdout)
+    if not echoes or len(echoes) != len(loops):
+        reason = (p.stderr.strip().splitlines() or [f"exit {p.returncode}"])[-1]
+        raise RuntimeError(f"{len(echoes)} echo and {len(loops)} loop rounds finished: {reason}")
+    keys = ("latency_p50_us", "latency_p99_us", "latency_p99.9_us", "missed_pct")
+    echo = {k: round(_median([r[k] for r in echoes]), 3) for k in keys}
+    loop = {k: round(_median([r[k] for r in loops]), 3) for k in keys}
+    ratios = {k.removesuffix("_us").removesuffix("_pct"): _ratio(loop[k], echo[k]) for k in keys}
+    return {
+        "transport": transport + (" (namespace)" if transport == "udp_multicast" else ""),
+        "rate_hz": rate_hz,
+        "rounds": len(loops),
+        "seconds_each": cfg.ab_seconds,
+        "loop": loop,
+        "echo": echo,
+        "ratio": ratios,
+        "latency_p99_ratio_to_target": None
+        if ratios["latency_p99"] is None
+        else round(ratios["latency_p99"] / ECHO_P99_TARGET_X, 2),
+        "missed_ratio_to_target": None
+        if ratios["missed"] is None
+        else round(ratios["missed"] / ECHO_MISSED_TARGET_X, 2),
+        "rounds_echo": echoes,
+        "rounds_loop": loops,
+    }
+
+
+#: Lockstep targets (x real time): on the embedded virtual bus, and between two processes.
+LOCKSTEP_TARGET_X = {"virtual": 10.0, "udp_multicast": 5.0}
+
+
+def _lockstep_echo_script(transport: str, seconds: float) -> str:
+    """The echo in lockstep on the transport, the way ``abs-hil run`` lays the nodes out."""
+    bus, py = AB_TRANSPORTS[transport], f"{sys.executable} -m abs_hil echo"
+    if transport == "virtual":
+        return f"{py} both {bus} --mode lockstep --seconds {seconds:g} --format json | tr -d '\\n'; echo"
+    return (
+        f"{py} controller {bus} --format json > /dev/null & sleep 1; "
+        f"{py} plant {bus} --mode lockstep --seconds {seconds:g} --format json | tr -d '\\n'; echo; wait"
+    )
+
+
+def lockstep_speed(cfg: BenchConfig, transport: str) -> dict:
+    """``abs-hil run`` in lockstep, high_mu SMC+NDOB: simulated seconds per wall second of
+    the run itself (the nodes' start-up excluded), beside the transport's own lockstep
+    ceiling (the echo exchanging the same frames as fast as the answers come, as many
+    cycles as the stop has); best of 2 each, alternating (1 each with --quick)."""
+    bus = AB_TRANSPORTS[transport]
+    inner = f"{sys.executable} -m abs_hil run {bus} --scenario high_mu --no-log --format json | tr -d '\\n'; echo"
+    wrap = in_netns if transport == "udp_multicast" else (lambda script: ["sh", "-c", script])
+    runs, echoes = [], []
+    for _ in range(1 if cfg.quick else 2):
+        run = _run_loop(wrap(inner), 300)
+        runs.append(run["sim_s"] / run["wall_s"])
+        echo = _run_loop(wrap(_lockstep_echo_script(transport, run["sim_s"])), 300)
+        echoes.append(echo["plant"]["x_real_time"])
+    best, ceiling = max(runs), max(echoes)
+    return {
+        "transport": transport + (" (namespace, two processes)" if transport == "udp_multicast" else " (threads)"),
+        "x_real_time": round(best, 2),
+        "ratio_to_target": round(best / LOCKSTEP_TARGET_X[transport], 2),
+        "echo_x_real_time": round(ceiling, 2),
+        "ratio_to_echo": round(best / ceiling, 3),
+    }
 
 
 def soak(cfg: BenchConfig, folder: Path) -> dict:
