@@ -565,12 +565,12 @@ def lockstep_speed(cfg: BenchConfig, transport: str) -> dict:
         runs.append(run["sim_s"] / run["wall_s"])
         echo = _run_loop(wrap(_lockstep_echo_script(transport, run["sim_s"])), 300)
         echoes.append(echo["plant"]["x_real_time"])
-    best, ceiling = max(runs), max(echoes)
+    best, ceiling = round(max(runs), 2), round(max(echoes), 2)  # the ratios are of the printed figures
     return {
         "transport": transport + (" (namespace, two processes)" if transport == "udp_multicast" else " (threads)"),
-        "x_real_time": round(best, 2),
+        "x_real_time": best,
         "ratio_to_target": round(best / LOCKSTEP_TARGET_X[transport], 2),
-        "echo_x_real_time": round(ceiling, 2),
+        "echo_x_real_time": ceiling,
         "ratio_to_echo": round(best / ceiling, 3),
     }
 
