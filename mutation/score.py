@@ -11,7 +11,9 @@ from __future__ import annotations
 import fnmatch
 import subprocess
 import sys
+import tomllib
 from collections import Counter, defaultdict
+from pathlib import Path
 
 #: mutmut's verdicts that a test caught the mutant.
 CAUGHT = ("killed", "timeout", "caught by type check")
@@ -24,6 +26,27 @@ def results() -> list[tuple[str, str]]:
     out = subprocess.run(["mutmut", "results", "--all", "true"], capture_output=True, text=True, check=True).stdout
     rows = [line.strip().rpartition(": ") for line in out.splitlines() if ": " in line]
     return [(name, verdict) for name, _, verdict in rows]
+
+
+ROOT = Path(__file__).resolve().parents[1]
+PRAGMA = "# pragma: no mutate"
+REASON = "# equivalent mutant"
+
+
+def equivalents() -> list[str]:
+    """Every line of the mutated modules marked ``# pragma: no mutate``, with the reason the
+    comment above it gives (``# equivalent mutant...``), as ``path:line: reason``."""
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mutmut"]
+    out = []
+    for path in config["only_mutate"]:
+        lines = (ROOT / path).read_text().splitlines()
+        for number, line in enumerate(lines, start=1):
+            if PRAGMA in line:
+                above = [x.strip() for x in lines[max(number - 4, 0) : number - 1]]
+                start = next((k for k, x in enumerate(above) if x.startswith(REASON)), None)
+                reason = " ".join(x.lstrip("# ") for x in above[start:]) if start is not None else "NO REASON GIVEN"
+                out.append(f"{path}:{number}: {reason}")
+    return out
 
 
 def module_of(name: str) -> str:
@@ -51,6 +74,7 @@ def main(patterns: list[str]) -> int:
         score = f"{100.0 * caught / run:.1f} %" if run else "-"
         print(f"| {module} | {sum(counts.values())} | {run} | {caught} | {run - caught} | {score} |")
     print("\n".join(["", "not killed:", *survivors]) if survivors else "\nno mutant that ran survived")
+    print("\n".join(["", "equivalent, so not made (# pragma: no mutate):", *equivalents()]))
     return 0
 
 

@@ -376,8 +376,10 @@ def test_a_value_below_its_dbc_minimum_with_a_valid_crc_is_rejected(tmp_path: Pa
     dbc = tmp_path / "raised.dbc"
     dbc.write_text(text.replace(line, line.replace(f"[{lo}|{hi}]", f"[10|{hi}]")))
     tx, rx = c.Codec(dbc), c.Codec(dbc)
-    low = tx.encode("WheelSpeedsFront", {"WheelSpeed_FL": 5.0, "WheelSpeed_FR": 50.0}, checked=False)
-    assert rx.decode(low) is None and rx.rejections[c.RANGE] == 1
+    for below in (5.0, 9.99):  # far below, and a fraction below
+        low = tx.encode("WheelSpeedsFront", {"WheelSpeed_FL": below, "WheelSpeed_FR": 50.0}, checked=False)
+        assert rx.decode(low) is None
+    assert rx.rejections[c.RANGE] == 2
     assert rx.decode(tx.encode("WheelSpeedsFront", {"WheelSpeed_FL": 10.0, "WheelSpeed_FR": 50.0})) is not None
 
 
@@ -401,9 +403,19 @@ def test_rejections_are_counted_per_message_and_cause() -> None:
     assert rx.rejections_by_message[("WheelSpeedsFront", c.CRC)] == 2 and rx.rejections[c.CRC] == 2
 
 
-def test_a_command_for_three_wheels_is_refused() -> None:
+@pytest.mark.parametrize("wheels", [3, 5])
+def test_a_command_for_other_than_four_wheels_is_refused(wheels: int) -> None:
     with pytest.raises(ValueError):
-        c.valve_command_frame(c.Codec(DBC), 0, (0, 0, 0))
+        c.valve_command_frame(c.Codec(DBC), 0, (0,) * wheels)
+    with pytest.raises(ValueError):
+        c.torque_command_frame(c.Codec(DBC), 0, BrakeCommand((100.0,) * wheels))
+
+
+def test_an_unprotected_torque_command_leaves_its_crc_byte_zero() -> None:
+    """The offline quantiser's command: the DBC's encoding without E2E."""
+    frame = c.torque_command_frame(c.Codec(DBC), 3, BrakeCommand((1500.0,) * 4), protect=False)
+    assert frame.data[0] == 0 and c.Codec(DBC).decode(frame, verify=False).signals["BrakeTorque_RR"] == 1500
+    assert c.torque_command_frame(c.Codec(DBC), 3, BrakeCommand((1500.0,) * 4)).data[0] != 0
 
 
 REAR = c.SENSOR_MESSAGES.index("WheelSpeedsRear")
@@ -442,3 +454,170 @@ def test_an_unprotected_frame_leaves_its_crc_byte_zero() -> None:
     """For the offline quantiser only: no CRC is computed, and the byte says so."""
     frame = c.Codec(DBC).encode("WheelSpeedsFront", {"WheelSpeed_FL": 50.0, "WheelSpeed_FR": 50.0}, protect=False)
     assert frame.data[0] == 0 and frame.data[1] & 0x0F == 0
+
+
+def test_every_frame_not_ours_is_counted_foreign_one_by_one() -> None:
+    """Remote and error frames on a contract ID, extended IDs and IDs the contract lacks are
+    not the contract's frames: never decoded, never a rejection, each one counted."""
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    ours = fresh_frame(tx)
+    fid = ours.arbitration_id
+    others = [
+        can.Message(arbitration_id=fid, is_remote_frame=True, dlc=8, is_extended_id=False),
+        can.Message(arbitration_id=fid, is_error_frame=True, data=ours.data, is_extended_id=False),
+        can.Message(arbitration_id=fid, data=ours.data, is_extended_id=True),
+        can.Message(arbitration_id=0x7FF, data=ours.data, is_extended_id=False),
+        can.Message(arbitration_id=0x7FE, data=ours.data, is_extended_id=False),
+    ]
+    assert [(rx.decode(f), rx.foreign) for f in others] == [(None, k) for k in range(1, 6)]
+    assert rx.rejected == 0 and rx.decode(ours) is not None and rx.accepted == 1
+
+
+def test_each_rejection_is_counted_against_its_message_and_cause(monkeypatch: pytest.MonkeyPatch) -> None:
+    """What a bus analysis reads: which message was rejected, and why, for every cause."""
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frames = [fresh_frame(tx) for _ in range(12)]  # WheelSpeedsFront, counters 0..11
+    assert rx.decode(frames[0]) is not None
+    short = fresh_frame(c.Codec(DBC))
+    short.data, short.dlc = short.data[:7], 7
+    bad_crc = fresh_frame(c.Codec(DBC))
+    bad_crc.data = bytes([bad_crc.data[0] ^ 1, *bad_crc.data[1:]])
+    steps = [(short, c.DLC), (bad_crc, c.CRC), (frames[0], c.REPEATED), (frames[5], c.SKIPPED), (frames[1], c.STALE)]
+    for frame, cause in steps:
+        assert rx.decode(frame) is None and rx.last_rejection == cause
+    valve = tx.encode("ValveModeCommand", {"SensorCounter": 0, **{f"ValveMode_{w}": 0 for w in c.WHEEL_SUFFIX}})
+    data = bytearray(valve.data)
+    data[2] |= 0x03  # no such valve mode
+    valve.data = c.apply_profile2_crc(bytes(data), tx._data_ids["ValveModeCommand"][data[1] & 0x0F])
+    assert rx.decode(valve) is None
+    monkeypatch.setattr(rx._by_id[frames[6].arbitration_id], "decode_simple", lambda *a, **k: 1 / 0)
+    assert rx.decode(frames[6]) is None
+    wheel = "WheelSpeedsFront"
+    expected = {(wheel, cause): 1 for _, cause in steps} | {("ValveModeCommand", c.RANGE): 1, (wheel, c.MALFORMED): 1}
+    assert dict(rx.rejections_by_message) == expected and rx.rejected == 7
+
+
+def test_after_a_skip_the_receiver_follows_the_new_counter() -> None:
+    """Resynchronised on the skipped frame: that frame again is a repeat, the one before it
+    stale, the one after it accepted."""
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frames = [fresh_frame(tx) for _ in range(8)]
+    assert rx.decode(frames[0]) is not None
+    assert rx.decode(frames[4]) is None and rx.last_rejection == c.SKIPPED
+    assert rx.decode(frames[4]) is None and rx.last_rejection == c.REPEATED
+    assert rx.decode(frames[3]) is None and rx.last_rejection == c.STALE
+    assert rx.decode(frames[5]) is not None and rx.lost == 0
+
+
+def test_lost_frames_add_up_over_a_run() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frames = [fresh_frame(tx) for _ in range(8)]
+    assert all(rx.decode(frames[k]) is not None for k in (0, 2, 4, 5, 7))
+    assert rx.lost == 3 and rx.rejected == 0
+
+
+def test_a_decoded_frame_keeps_its_bus_timestamp() -> None:
+    """The controller's latency and watchdog go by the time the bus saw the frame."""
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    frame = fresh_frame(tx)
+    frame.timestamp = 1234.5678
+    d = rx.decode(frame)
+    assert d is not None and d.timestamp == 1234.5678 and d.counter == 0 and d.name == "WheelSpeedsFront"
+
+
+def _edited_dbc(tmp_path: Path, old: str, new: str) -> Path:
+    text = DBC.read_text()
+    assert old in text
+    path = tmp_path / "edited.dbc"
+    path.write_text(text.replace(old, new))
+    return path
+
+
+def test_a_signal_without_a_range_in_a_users_dbc_takes_any_value(tmp_path: Path) -> None:
+    """[0|0] in a DBC states no range: the range check passes every value of such a signal."""
+    dbc = _edited_dbc(
+        tmp_path,
+        '(0.000244140625,0) [0|250] "rad/s" AbsController\n SG_ WheelSpeed_FR',
+        '(0.000244140625,0) [0|0] "rad/s" AbsController\n SG_ WheelSpeed_FR',
+    )
+    tx, rx = c.Codec(dbc), c.Codec(dbc)
+    assert rx.ranges["WheelSpeedsFront"]["WheelSpeed_FL"] == (None, None)
+    frame = tx.encode("WheelSpeedsFront", {"WheelSpeed_FL": 255.0, "WheelSpeed_FR": 50.0})
+    assert (d := rx.decode(frame)) is not None and d.signals["WheelSpeed_FL"] == 255.0
+
+
+EXTRA = 'BO_ 1000 Extra: 8 PlantEmulator\n SG_ CRC : 0|8@1+ (1,0) [0|255] "" AbsController\n\nBO_ 257 WheelSpeedsRear:'
+
+
+def test_a_message_without_data_ids_in_a_users_dbc_is_named_with_its_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every message needs its E2E Data-ID list, also one the nodes never send; the error
+    names the file it came from, given on the command line or by $ABS_HIL_DBC."""
+    dbc = _edited_dbc(tmp_path, "BO_ 257 WheelSpeedsRear:", EXTRA)
+    with pytest.raises(c.DbcError, match=f"^{dbc}: message 'Extra' has no E2E_DataIDList"):
+        c.Codec(dbc)
+    monkeypatch.setenv("ABS_HIL_DBC", str(dbc))
+    with pytest.raises(c.DbcError, match=f"^{dbc}: message 'Extra'"):
+        c.Codec()
+
+
+TRUTH_FRAMES = (c.SENSOR_MESSAGES.index("WheelLoads"), c.SENSOR_MESSAGES.index("VehicleReference"))
+
+
+@pytest.mark.parametrize("lost", TRUTH_FRAMES)
+def test_a_lost_truth_frame_costs_an_ecu_nothing_and_a_truth_inputs_run_its_cycle(lost: int) -> None:
+    """The truth is the bench's: without --truth-inputs a cycle is complete without it (and
+    carries none if half of it is missing); with it, a cycle lacking it is incomplete."""
+    for need_truth, complete in ((False, True), (True, False)):
+        tx, rx = c.Codec(DBC), c.Codec(DBC)
+        assembler = c.SensorAssembler(0.001, need_truth=need_truth)
+        assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
+        out = None
+        for k, frame in enumerate(cycle(tx, 1, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)):
+            if k != lost:
+                out = assembler.feed(rx.decode(frame))
+        assert (out is not None) == complete and assembler.incomplete == (0 if complete else 1)
+        if out is not None:
+            assert out[0].truth is None
+
+
+def test_with_truth_inputs_a_held_truth_frame_is_counted_held() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    assembler = c.SensorAssembler(0.001, hold_cycles=1, need_truth=True)
+    assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
+    outs = []
+    for step in range(2):
+        for k, frame in enumerate(cycle(tx, step, (50.0,) * 4, 17.0 + step, -9.0, (3000.0,) * 4)):
+            if not (step == 1 and k == TRUTH_FRAMES[1]):  # cycle 1's VehicleReference lost
+                out = assembler.feed(rx.decode(frame))
+        outs.append(out)
+    assert outs[1] is not None and assembler.held == 1 and outs[1][0].truth.v_ref == pytest.approx(17.0, abs=0.01)
+
+
+def test_by_default_nothing_is_held_and_no_truth_is_needed() -> None:
+    """The offline quantiser's and the log analysis' assembler: every cycle as it came."""
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    assembler = c.SensorAssembler(0.001)
+    assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
+    outs = []
+    for step in range(2):
+        out = None
+        for k, frame in enumerate(cycle(tx, step, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)):
+            if not (step == 1 and k == FRONT) and k not in TRUTH_FRAMES:
+                out = assembler.feed(rx.decode(frame))
+        outs.append(out)
+    assert outs[0] is not None and outs[0][0].truth is None and outs[1] is None and assembler.held == 0
+
+
+def test_a_held_truth_frame_is_no_held_sensor_frame_for_an_ecu() -> None:
+    """Without --truth-inputs the controller uses no truth, so holding one is not holding a
+    sensor: the cycle counts nothing held."""
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    assembler = c.SensorAssembler(0.001, hold_cycles=1)
+    assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
+    for step in range(2):
+        for k, frame in enumerate(cycle(tx, step, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)):
+            if not (step == 1 and k == LOADS):
+                out = assembler.feed(rx.decode(frame))
+    assert out is not None and out[0].held == 0 and assembler.held == 0 and out[0].truth is not None

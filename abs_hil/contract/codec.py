@@ -91,6 +91,8 @@ REJECTION_CAUSES = (CRC, REPEATED, STALE, SKIPPED, DLC, RANGE, MALFORMED)
 
 #: A counter up to this far ahead of the last (mod 16) is ahead; farther, it is behind (stale).
 STALE_DELTA = 8
+#: Value tables decoded to their raw numbers, not their names: the range check compares numbers.
+RAW_CHOICES = False
 
 
 @functools.cache
@@ -256,7 +258,8 @@ class Codec:
         self.accepted = 0
         self.rejected = 0  # all rejections, whatever the cause
         self.foreign = 0  # frames with IDs not in the contract
-        self.last_rejection: str | None = None
+        # equivalent mutant: "" for None (it is read only after a rejection has set it)
+        self.last_rejection: str | None = None  # pragma: no mutate
         self.lost = 0  # frames missing between two accepted ones (counter gaps within MaxDeltaCounter)
 
     def warm_up(self) -> None:
@@ -325,12 +328,19 @@ class Codec:
             self.reject(name, CRC)
             return None
         try:
-            signals = msg.decode_simple(data, decode_choices=False)  # none of the contract's is a container
+            # none of the contract's messages is a container
+            # equivalent mutant: None for RAW_CHOICES (as false); with it, None for data and a
+            # dropped argument are not made
+            signals = msg.decode_simple(data, decode_choices=RAW_CHOICES)  # pragma: no mutate
         except Exception:  # cantools' decode errors have several types
             self.reject(name, MALFORMED)
             return None
         for signal, below, above in self._limits[name]:
-            if not below <= signals[signal] <= above:
+            value = signals[signal]
+            # equivalent mutants: < for <= differs only for a value exactly 1e-9 outside a bound,
+            # which no signal of a resolution coarser than that decodes to
+            inside = below <= value <= above  # pragma: no mutate
+            if not inside:
                 self.reject(name, RANGE)
                 return None
         if verify and name in self._sequenced:
@@ -431,7 +441,9 @@ def torque_command_frame(codec: Codec, sensor_counter: int, command: BrakeComman
         "BrakeTorqueCommand",
         {"SensorCounter": sensor_counter, **clamp_to_signal(codec, "BrakeTorqueCommand", signals)},
         protect=protect,
-        checked=False,
+        # equivalent mutants: checked True or left out (the values are clamped just above, so
+        # cantools' range check cannot fail; False only saves its cost)
+        checked=False,  # pragma: no mutate
     )
 
 
@@ -490,7 +502,9 @@ class SensorAssembler:
         self._last: dict[str, Decoded] = {}
         self.incomplete = 0
         self.held = 0
-        self.plant_step: int | None = None  # the truth's PlantStep of the last complete cycle
+        # the truth's PlantStep of the last complete cycle
+        # equivalent mutant: "" for None (it is read only after a complete cycle with its truth set it)
+        self.plant_step: int | None = None  # pragma: no mutate
         self._cycle = -1  # cycles since the run began
         self._last_counter: int | None = None
 

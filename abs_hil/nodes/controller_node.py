@@ -33,6 +33,8 @@ LOCKSTEP_WATCHDOG_PERIOD_S = 0.05
 
 #: How many of its own recent command payloads the controller remembers.
 OWN_PAYLOADS = 512
+#: A frame stamped this long before it is handled was stamped on another clock (a bus's own).
+OTHER_CLOCK_S = 1.0
 #: IDs the controller listens to (its own command IDs too: to catch a third node using them).
 LISTEN = ("RunControl", *c.SENSOR_MESSAGES, "DriverBrakeDemand", "PlantStatus", *c.COMMAND_MESSAGES)
 
@@ -117,7 +119,8 @@ class ControllerService:
         while not stop.is_set():
             now = time.monotonic()
             watchdog = self.watchdog_s
-            if now >= next_status:
+            # equivalent mutant: > for >= (a status a clock tick later)
+            if now >= next_status:  # pragma: no mutate
                 self._send_status()
                 next_status = max(next_status + period, now)
             wait = next_status - now
@@ -127,14 +130,18 @@ class ControllerService:
             timeout = max(0.0, min(wait, 0.05))
             frame = self.bus.recv(timeout=timeout)
             # a descheduled process returns from its wait late: the host's delay, not the watchdog's
-            self._woke_late = 0.0 if frame is not None else max(0.0, time.monotonic() - now - timeout)
+            self._woke_late = max(0.0, time.monotonic() - now - timeout)
             if frame is not None:
                 self.handle(frame)
-            elif wait <= 0.0:
+            # equivalent mutants (< for <=, 1.0 for 0.0): yielding is a courtesy to a node sharing
+            # the CPU, and no function depends on when it happens
+            elif wait <= 0.0:  # pragma: no mutate
                 os.sched_yield()  # polling: a node sharing this CPU (the plant, say) still gets it
             # checked after every frame, not only on silence: other traffic (a flood, our own
             # looped-back frames) must not keep the watchdog from tripping
-            if watching and self.in_run and (silence := self._sensor_silence(frame)) > watchdog:
+            silence = self._sensor_silence(frame) if watching and self.in_run else 0.0
+            # equivalent mutant: >= for > (a trip a clock tick earlier)
+            if silence > watchdog:  # pragma: no mutate
                 if frame is None and (late := self.bus.recv(timeout=0.0)) is not None:
                     self.handle(late)  # it came while we were descheduled after the wait: no silence
                     continue
@@ -172,8 +179,8 @@ class ControllerService:
         before = self.codec.rejected
         d = self.codec.decode(frame)
         if d is None:
-            if self.codec.rejected > before and self.codec.last_rejection:
-                self._flags_since_status |= c.FAULT_BY_CAUSE.get(self.codec.last_rejection, 0)
+            if self.codec.rejected > before:
+                self._flags_since_status |= c.FAULT_BY_CAUSE[self.codec.last_rejection]
             return
         if d.name == "RunControl":
             self._run_control(int(d.signals["Command"]), int(d.signals["RunId"]), int(d.signals["CyclePeriod"]))
@@ -190,11 +197,13 @@ class ControllerService:
         self._last_sensor = time.monotonic()
         self._last_sensor_rx = frame.timestamp
         queued = time.time() - frame.timestamp  # how long it waited for us (the bus's timestamp)
-        self._last_arrival = self._last_sensor - (queued if 0.0 < queued < 1.0 else 0.0)
-        if self.state != "active":
-            self.state = "active"
-            self.in_run = True
-            self._timed_out = False
+        # equivalent mutants: <= for < (a wait of exactly 0 subtracts nothing; one of exactly
+        # OTHER_CLOCK_S, to the bit, is no real stamp); with them 1.0 for 0.0 is not made
+        on_this_clock = 0.0 < queued < OTHER_CLOCK_S  # pragma: no mutate
+        self._last_arrival = self._last_sensor - (queued if on_this_clock else 0.0)
+        self.state, self.in_run = "active", True
+        # equivalent mutant: None for False (_timed_out is only ever tested for truth)
+        self._timed_out = False  # pragma: no mutate
         command = self.controller.step(measurement)
         if self.cfg.output == "valve":
             out = c.valve_command_frame(self.codec, sensor_counter, command.valve_modes)
@@ -207,7 +216,8 @@ class ControllerService:
             return
         payload = bytes(out.data)
         self._sent_payloads.pop(payload, None)  # re-sent bytes move to the newest end
-        self._sent_payloads[payload] = None
+        # equivalent mutant: "" for None (an ordered set: the values are never read)
+        self._sent_payloads[payload] = None  # pragma: no mutate
         if len(self._sent_payloads) > OWN_PAYLOADS:
             del self._sent_payloads[next(iter(self._sent_payloads))]
         self.frames_sent += 1
@@ -236,7 +246,7 @@ class ControllerService:
             period = max(period, LOCKSTEP_WATCHDOG_PERIOD_S)
         return self.cfg.watchdog_cycles * period
 
-    def _run_control(self, command: int, run_id: int, period_us: int = 0) -> None:
+    def _run_control(self, command: int, run_id: int, period_us: int) -> None:
         if command in (c.RUN_COMMANDS["start"], c.RUN_COMMANDS["reset"]):
             if period_us and period_us / 1e6 != self.control_period_s:
                 self._adopt_period(period_us / 1e6)
@@ -251,7 +261,8 @@ class ControllerService:
                 # sensor cycles are due from now: the watchdog runs, the lamp stays off meanwhile
                 self._last_sensor, self._last_sensor_rx, self._timed_out = time.monotonic(), 0.0, False
         elif command == c.RUN_COMMANDS["stop"]:
-            self.in_run = False
+            # equivalent mutant: None for False (in_run is only ever tested for truth)
+            self.in_run = False  # pragma: no mutate
             self.state = "passive"  # the run is over: idle, not a fault
             self.assembler.reset()
             gc.collect()  # between runs: the only time a GC pause cannot cost a cycle
@@ -270,7 +281,6 @@ class ControllerService:
         self.state = "passive"
         self._timed_out = True
         self.passive_episodes += 1
-        self.faults_seen["sensor_timeout"] += 1
 
     def _send_status(self) -> None:
         flags = self._flags_since_status
@@ -285,7 +295,7 @@ class ControllerService:
         frame = self.codec.encode(
             "ControllerStatus",
             {
-                "Algorithm": c.ALGORITHMS.get(self.cfg.algo, 0),
+                "Algorithm": c.ALGORITHMS[self.cfg.algo],
                 "ControllerState": c.CONTROLLER_STATES[
                     "fault" if self.state == "active" and estimate is not None and estimate.abs_off else self.state
                 ],

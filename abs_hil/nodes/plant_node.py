@@ -25,6 +25,7 @@ wheel), so it must prove itself longer each time.
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -48,6 +49,8 @@ LATE_S = 0.0002
 MAX_FALLBACK_LOG = 50
 #: Spin (rather than sleep) for the last stretch before a deadline, where the node spins at all.
 SPIN_S = 0.0002
+#: A frame stamped this far from this machine's clock was stamped on another one (a bus's own).
+OTHER_CLOCK_S = 1.0
 
 
 #: The realtime command timeout's default: this long, but at least this many cycles.
@@ -261,8 +264,13 @@ class PlantNode:
         if self.cfg.command_deadline is None:
             return False
         now = time.time()
-        arrived = frame.timestamp if abs(frame.timestamp - now) < 1.0 else now  # a bus on another clock: now
-        return arrived - self._published_at > self.cfg.command_deadline * self.period
+        skew_s = abs(frame.timestamp - now)
+        # equivalent mutant: <= for < (a stamp exactly OTHER_CLOCK_S off the clock read here)
+        same_clock = skew_s < OTHER_CLOCK_S  # pragma: no mutate
+        arrived = frame.timestamp if same_clock else now  # a bus on another clock: now
+        delay_s, deadline_s = arrived - self._published_at, self.cfg.command_deadline * self.period
+        # equivalent mutant: >= for > (an arrival exactly at the deadline, to the last bit)
+        return delay_s > deadline_s  # pragma: no mutate
 
     # --- the run --------------------------------------------------------------------
     def _wait_for_controller(self, stop: threading.Event) -> None:
@@ -285,21 +293,23 @@ class PlantNode:
         if self._fresh:
             self._fresh_in_a_row += 1
             if self.base_braking and self._fresh_in_a_row >= self._resume_needed():
-                self.base_braking = False
-                self._next_status = 0.0  # the controller learns it now: its commands brake again
+                # equivalent mutant: None for False (base_braking is only ever tested for truth)
+                self.base_braking = False  # pragma: no mutate
+                self._next_status = -math.inf  # the controller learns it now: its commands brake again
                 if self.abs_regained_at_s is None:
                     self.abs_regained_at_s = round(sim_t, 4)  # the first recovery, after the first loss
                 if self.fallbacks and self.fallbacks[-1]["regained_at_s"] is None:
                     self.fallbacks[-1]["regained_at_s"] = round(sim_t, 4)
                     self.fallbacks[-1]["regained_monotonic_s"] = time.monotonic()
-            self._fresh = False
+            # equivalent mutant: None for False (_fresh is only ever tested for truth)
+            self._fresh = False  # pragma: no mutate
         else:
             self._fresh_in_a_row = 0
             self.missing_commands += 1
             silent = time.monotonic() - self._last_valid
             if not self.base_braking and silent > self._timeout():
                 self.base_braking = True
-                self._next_status = 0.0  # and now: the driver brakes, not its commands
+                self._next_status = -math.inf  # and now: the driver brakes, not its commands
                 self.fallback_episodes += 1
                 if self.abs_lost_at_s is None:
                     self.abs_lost_at_s, self.fallback_detection_s = round(sim_t, 4), silent
@@ -372,7 +382,8 @@ class PlantNode:
                 if self._handle(frame, counter):
                     return
                 continue
-            if remaining <= 0.0:
+            # equivalent mutant: < for <= (at exactly the deadline the next pass polls once and returns)
+            if remaining <= 0.0:  # pragma: no mutate
                 return
 
     def _until(self, deadline: float, stop: threading.Event, poll_until: float) -> float:

@@ -1,0 +1,413 @@
+"""The plant node's command rules, one at a time, driven by hand: which command it applies,
+when it falls back to base braking and what it reports (the running node: test_bus.py)."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+
+import can
+import pytest
+
+from abs_hil.contract import codec as c
+from abs_hil.contract.messages import BrakeCommand, VehicleEstimate
+from abs_hil.nodes import plant_node
+from abs_hil.nodes.bus import BusSpec, open_bus
+from abs_hil.nodes.plant_node import MAX_FALLBACK_LOG, PlantNode, PlantNodeConfig
+from conftest import scenario
+
+#: No deadline and a 1 s timeout: a descheduled test process cannot run into them; the
+#: silence is made by hand.
+HAND = {
+    "mode": "realtime",
+    "rate_hz": 200.0,
+    "command_timeout_s": 1.0,
+    "command_deadline": None,
+    "lockstep_timeout_s": 30.0,
+}
+
+
+class Plant:
+    """A plant node on a virtual bus, fed by hand; ``ecu`` is the controller's side."""
+
+    def __init__(self, **cfg: object) -> None:
+        spec = BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}")
+        self.bus, self.peer = open_bus(spec), open_bus(spec)
+        self.node = PlantNode(self.bus, scenario("high_mu"), PlantNodeConfig(**{**HAND, **cfg}))  # type: ignore[arg-type]
+        self.ecu = c.Codec()
+
+    def close(self) -> None:
+        self.bus.shutdown()
+        self.peer.shutdown()
+
+    def publish(self) -> int:
+        """A new cycle is published now; its counter."""
+        self.node._counter = (self.node._counter + 1) % 16
+        self.node._published_at = time.time()
+        return self.node._counter
+
+    def torque(self, answers: int, nm: float = 900.0) -> can.Message:
+        return c.torque_command_frame(self.ecu, answers, BrakeCommand((nm,) * 4))
+
+    def silent_for(self, seconds: float) -> None:
+        self.node._last_valid = time.monotonic() - seconds
+
+
+@pytest.fixture
+def plant() -> Plant:
+    p = Plant()
+    yield p
+    p.close()
+
+
+def test_a_valid_command_for_the_cycle_is_applied_and_counted(plant: Plant) -> None:
+    counter = plant.publish()
+    before = time.monotonic()
+    assert plant.node._handle(plant.torque(counter, 1234.0), None)
+    node = plant.node
+    assert node._command == (1234.0,) * 4 and node.valid_commands == 1 and node.stale_commands == 0
+    assert node._last_valid >= before
+    node._apply(0.0)
+    assert not node.base_braking and node.missing_commands == 0
+
+
+def test_a_rejected_command_is_never_applied(plant: Plant) -> None:
+    counter = plant.publish()
+    frame = plant.torque(counter, 1234.0)
+    frame.data = bytes([frame.data[0] ^ 1, *frame.data[1:]])
+    assert not plant.node._handle(frame, None)
+    assert plant.node._command == plant.node.scenario.driver_torque_nm and plant.node.valid_commands == 0
+
+
+def test_in_lockstep_a_command_for_another_cycle_is_stale(plant: Plant) -> None:
+    plant.node._counter = 3
+    assert not plant.node._handle(plant.torque(2), 3) and not plant.node._handle(plant.torque(4), 3)
+    assert plant.node.stale_commands == 2 and plant.node.valid_commands == 2
+    assert plant.node._handle(plant.torque(3), 3) and plant.node.stale_commands == 2
+    assert plant.node.valid_commands == 3
+
+
+def test_a_command_for_the_other_actuator_is_refused(plant: Plant) -> None:
+    counter = plant.publish()
+    for _ in range(2):
+        assert not plant.node._handle(c.valve_command_frame(plant.ecu, counter, (2, 2, 2, 2)), None)
+    assert plant.node.wrong_output_commands == 2 and plant.node.valid_commands == 0
+    hydraulic = Plant(actuator="hydraulic")
+    try:
+        counter = hydraulic.publish()
+        assert not hydraulic.node._handle(hydraulic.torque(counter), None)
+        assert hydraulic.node.wrong_output_commands == 1 and hydraulic.node._valves is None
+        assert hydraulic.node._handle(c.valve_command_frame(hydraulic.ecu, counter, (1, 2, 0, 1)), None)
+        assert hydraulic.node._valves == (1, 2, 0, 1)
+    finally:
+        hydraulic.close()
+
+
+def test_the_controllers_estimate_is_recorded_and_is_no_command(plant: Plant) -> None:
+    node = plant.node
+    out = node.plant.outputs()
+    counter = node._counter = node._publish(out)
+    node.recorder.add(out, (0.0,) * 4)
+    estimate = VehicleEstimate(30.5, -9.0, (3100.0, 3000.0, 2400.0, 2300.0), (100.0,) * 4, wheel_faults=0b10)
+    for frame in c.estimate_frames(plant.ecu, counter, estimate):
+        assert not node._handle(frame, None)
+    assert node.estimates_received == 2 and node.valid_commands == 0 and node.controller_wheel_faults == 0b10
+    series = node.recorder.series()
+    assert series["v_est"][0] == pytest.approx(30.5, abs=0.01)
+    assert tuple(series["fz_est"][0]) == (3100.0, 3000.0, 2400.0, 2300.0)
+
+
+def test_the_controllers_status_and_estimates_are_no_command(plant: Plant) -> None:
+    status = {"Algorithm": c.ALGORITHMS["rule-based"], "ControllerState": 1, "OutputMode": 0, "WarningLamp": 0}
+    frame = plant.ecu.encode(
+        "ControllerStatus", {**status, "FaultFlags": 0, "RunId": 1, "Rejections": 0, "CyclesLow": 0}
+    )
+    assert not plant.node._handle(frame, None)
+    assert plant.node.controller_seen and plant.node.controller_algo == c.ALGORITHMS["rule-based"]
+    run = plant.ecu.encode("RunControl", {"Command": c.RUN_COMMANDS["start"], "RunId": 1})
+    assert not plant.node._handle(run, None) and plant.node.valid_commands == 0
+
+
+def test_a_command_answering_the_cycle_before_is_applied_only_if_allowed(plant: Plant) -> None:
+    """The default max_command_age is 0: only the cycle just published; the age is counted
+    across the counter wrap."""
+    plant.node._counter = 0
+    assert not plant.node._handle(plant.torque(15), None) and not plant.node._handle(plant.torque(14), None)
+    assert plant.node.stale_commands == 2
+    wrap = Plant(max_command_age=1)
+    try:
+        wrap.node._counter = 0
+        assert wrap.node._handle(wrap.torque(15), None)
+        assert not wrap.node._handle(wrap.torque(14), None) and wrap.node.stale_commands == 1
+    finally:
+        wrap.close()
+
+
+def test_a_late_command_is_refused_only_past_the_deadline(plant: Plant) -> None:
+    """0.8 of a 5 ms cycle: 3.9 ms after the publication is in time, 4.1 ms is late; a
+    timestamp not on this machine's clock counts as arriving now; no deadline, no refusal."""
+    late = Plant(command_deadline=0.8)
+    try:
+        got = []
+        for after_s in (0.0039, 0.0041, 0.0039, 0.0045):
+            counter = late.publish()
+            frame = late.torque(counter)
+            frame.timestamp = late.node._published_at + after_s
+            got.append(late.node._handle(frame, None))
+        assert got == [True, False, True, False] and late.node.late_commands == 2 and late.node.stale_commands == 2
+    finally:
+        late.close()
+    other_clock = Plant(rate_hz=2.0, command_deadline=0.8)  # 0.4 s: longer than a busy host's stall
+    try:
+        counter = other_clock.publish()
+        frame = other_clock.torque(counter)
+        frame.timestamp = other_clock.node._published_at - 50.0  # not this clock: taken as now, in time
+        assert other_clock.node._handle(frame, None)
+        other_clock.node._published_at -= 0.41  # published 0.41 s ago, arriving now
+        frame = other_clock.torque(counter)
+        frame.timestamp = 5.0
+        assert not other_clock.node._handle(frame, None) and other_clock.node.late_commands == 1
+        counter = other_clock.publish()
+        other_clock.node._published_at -= 1.5  # published 1.5 s ago, and stamped then: not this clock
+        frame = other_clock.torque(counter)
+        frame.timestamp = other_clock.node._published_at + 0.001
+        assert not other_clock.node._handle(frame, None) and other_clock.node.late_commands == 2
+    finally:
+        other_clock.close()
+    counter = plant.publish()
+    frame = plant.torque(counter)
+    frame.timestamp = plant.node._published_at + 1.0
+    assert plant.node._handle(frame, None)  # --command-deadline none
+
+
+def test_in_lockstep_no_deadline_applies(plant: Plant) -> None:
+    late = Plant(mode="lockstep", command_deadline=0.8)
+    try:
+        counter = late.publish()
+        frame = late.torque(counter)
+        frame.timestamp = late.node._published_at + 0.5
+        assert late.node._handle(frame, counter)
+    finally:
+        late.close()
+
+
+def test_base_braking_only_after_the_command_timeout(plant: Plant) -> None:
+    node = plant.node
+    plant.silent_for(0.9)
+    node._apply(0.5)
+    assert not node.base_braking and node.missing_commands == 1
+    plant.silent_for(1.1)
+    node._apply(0.6)
+    assert node.base_braking and node.fallback_episodes == 1 and node.base_braking_cycles == 1
+    assert node.abs_lost_at_s == 0.6 and node.fallback_detection_s >= 1.1
+    node._apply(0.7)  # still silent: the same episode
+    assert node.fallback_episodes == 1 and node.base_braking_cycles == 2 and node.missing_commands == 3
+    assert node._command == node.scenario.driver_torque_nm
+
+
+def test_in_lockstep_the_timeout_is_the_lockstep_one() -> None:
+    lock = Plant(mode="lockstep", lockstep_timeout_s=5.0, command_timeout_s=0.001)
+    try:
+        lock.silent_for(2.0)
+        lock.node._apply(0.0)
+        assert not lock.node.base_braking
+        lock.silent_for(5.5)
+        lock.node._apply(0.0)
+        assert lock.node.base_braking
+    finally:
+        lock.close()
+
+
+class Clock:
+    """The plant node's monotonic clock, set by hand."""
+
+    def __init__(self) -> None:
+        self.now = 5000.0
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def time(self) -> float:
+        return time.time()
+
+
+def test_base_braking_after_more_than_the_timeout_not_at_it(plant: Plant, monkeypatch: pytest.MonkeyPatch) -> None:
+    clock = Clock()
+    monkeypatch.setattr(plant_node, "time", clock)
+    plant.node._last_valid = clock.now - 1.0  # exactly the 1 s timeout
+    plant.node._apply(0.0)
+    assert not plant.node.base_braking
+    clock.now += 1e-6
+    plant.node._apply(0.0)
+    assert plant.node.base_braking and plant.node.fallback_detection_s == pytest.approx(1.0 + 1e-6, abs=1e-9)
+
+
+def test_each_fallback_is_logged_with_when_and_after_how_long_and_when_regained(
+    plant: Plant, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Simulated times to 0.1 ms, the silence to 10 us, and this machine's monotonic times (for
+    lining up with the other processes' logs); the first loss and the first recovery are
+    also reported on their own."""
+    clock = Clock()
+    monkeypatch.setattr(plant_node, "time", clock)
+    node = plant.node
+    node._last_valid = clock.now - 1.2345678
+    node._apply(0.123456)
+    assert node.abs_lost_at_s == 0.1235 and node.fallback_detection_s == pytest.approx(1.2345678, abs=1e-9)
+    clock.now += 0.5
+    for _ in range(3):
+        counter = plant.publish()
+        assert node._handle(plant.torque(counter), None)
+        node._apply(0.654321)
+    assert not node.base_braking and node.abs_regained_at_s == 0.6543
+    clock.now += 0.25
+    node._last_valid = clock.now - 2.0000049
+    node._apply(0.9)
+    assert node.fallbacks == [
+        {
+            "lost_at_s": 0.1235,
+            "after_s": 1.23457,
+            "regained_at_s": 0.6543,
+            "lost_monotonic_s": 5000.0,
+            "regained_monotonic_s": 5000.5,
+        },
+        {
+            "lost_at_s": 0.9,
+            "after_s": 2.0,
+            "regained_at_s": None,
+            "lost_monotonic_s": 5000.75,
+            "regained_monotonic_s": None,
+        },
+    ]
+    assert node.abs_lost_at_s == 0.1235 and node.abs_regained_at_s == 0.6543  # the first ones stay
+
+
+def test_the_fallback_log_keeps_the_first_episodes_and_counts_them_all(plant: Plant) -> None:
+    """Each episode lost at k s and regained at k + 0.5 s; the log keeps the first 50 as they were."""
+    node = plant.node
+    node.cfg = PlantNodeConfig(**{**HAND, "resume_cycles": 1, "resume_backoff_s": 0.0})
+    for k in range(MAX_FALLBACK_LOG + 3):
+        plant.silent_for(1.5)
+        node._apply(float(k))
+        assert node.base_braking
+        counter = plant.publish()
+        assert node._handle(plant.torque(counter), None)
+        node._apply(k + 0.5)
+        assert not node.base_braking
+    assert node.fallback_episodes == MAX_FALLBACK_LOG + 3 and len(node.fallbacks) == MAX_FALLBACK_LOG
+    last = node.fallbacks[-1]
+    assert (last["lost_at_s"], last["regained_at_s"]) == (MAX_FALLBACK_LOG - 1, MAX_FALLBACK_LOG - 0.5)
+
+
+def test_the_plant_says_base_braking_and_its_end_at_once(plant: Plant) -> None:
+    """PlantStatus goes out in the same cycle as a fallback or a resume, not a status period later."""
+    node = plant.node
+    node._status(time.monotonic())
+    sent = []
+
+    def status_now() -> int | None:
+        node._status(time.monotonic())
+        while (frame := plant.peer.recv(0.0)) is not None:
+            sent.append(plant.ecu.decode(frame))
+        return int(sent[-1].signals["PlantState"]) if sent and sent[-1] is not None else None
+
+    status_now()
+    sent.clear()
+    assert status_now() is None  # within the status period: nothing new
+    plant.silent_for(1.5)
+    node._apply(0.0)
+    assert status_now() == c.PLANT_STATES["base_braking"]
+    for _ in range(3):
+        counter = plant.publish()
+        node._handle(plant.torque(counter), None)
+        node._apply(0.0)
+    assert status_now() == c.PLANT_STATES["braking"]
+
+
+def test_the_resume_debounce_grows_with_each_fallback_up_to_the_cap() -> None:
+    p = Plant(resume_cycles=2, resume_backoff_s=0.05)  # 10 cycles at 200 Hz
+    try:
+        needed = []
+        for episodes in range(6):
+            p.node.fallback_episodes = episodes
+            needed.append(p.node._resume_needed())
+        assert needed == [2, 2, 4, 8, 10, 10]
+        p.node.fallback_episodes = 200
+        assert p.node._resume_needed() == 10
+    finally:
+        p.close()
+    unbounded = Plant(resume_cycles=1, resume_backoff_s=1e12)  # no cap in reach: the doubling stops at 2^30
+    try:
+        unbounded.node.fallback_episodes = 31
+        assert unbounded.node._resume_needed() == 1 << 30
+        unbounded.node.fallback_episodes = 100
+        assert unbounded.node._resume_needed() == 1 << 30
+    finally:
+        unbounded.close()
+
+
+def test_lockstep_waits_for_its_cycles_command_and_skips_others() -> None:
+    p = Plant(mode="lockstep", lockstep_timeout_s=5.0)
+    try:
+        counter = p.publish()
+        p.peer.send(p.torque((counter - 1) % 16, 100.0))  # an older cycle's
+        p.peer.send(p.torque(counter, 200.0))
+        p.peer.send(p.torque(counter, 300.0))  # after the one awaited: left for the next cycle
+        started = time.monotonic()
+        p.node._await_command(counter, threading.Event())
+        assert time.monotonic() - started < 4.0
+        assert p.node._command == (200.0,) * 4 and p.node.stale_commands == 1 and p.node._fresh
+    finally:
+        p.close()
+
+
+def test_lockstep_without_an_answer_waits_the_timeout_then_goes_on() -> None:
+    p = Plant(mode="lockstep", lockstep_timeout_s=0.2)
+    try:
+        started = time.monotonic()
+        p.node._await_command(p.publish(), threading.Event())
+        assert time.monotonic() - started >= 0.2 and not p.node._fresh
+    finally:
+        p.close()
+
+
+def test_lockstep_in_base_braking_waits_one_period_not_the_timeout() -> None:
+    p = Plant(mode="lockstep", lockstep_timeout_s=30.0)
+    try:
+        p.node.base_braking = True
+        started = time.monotonic()
+        p.node._await_command(p.publish(), threading.Event())
+        assert 0.005 <= time.monotonic() - started < 20.0
+    finally:
+        p.close()
+
+
+def test_lockstep_never_waits_on_the_bus_longer_than_50_ms_at_a_time() -> None:
+    """So that a stop is heard within 50 ms, whatever the lockstep timeout."""
+    p = Plant(mode="lockstep", lockstep_timeout_s=0.3)
+    asked: list[float] = []
+    recv = p.bus.recv
+
+    def recording(timeout: float | None = None) -> can.Message | None:
+        asked.append(timeout)
+        return recv(timeout)
+
+    p.bus.recv = recording  # type: ignore[method-assign]
+    try:
+        p.node._await_command(p.publish(), threading.Event())
+        assert len(asked) >= 6 and all(t is not None and 0.0 <= t <= 0.05 for t in asked)
+    finally:
+        p.close()
+
+
+def test_lockstep_stops_waiting_when_told_to() -> None:
+    p = Plant(mode="lockstep", lockstep_timeout_s=30.0)
+    try:
+        stop = threading.Event()
+        threading.Timer(0.1, stop.set).start()
+        started = time.monotonic()
+        p.node._await_command(p.publish(), stop)
+        assert time.monotonic() - started < 20.0
+    finally:
+        p.close()
