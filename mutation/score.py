@@ -15,6 +15,9 @@ import tomllib
 from collections import Counter, defaultdict
 from pathlib import Path
 
+ROOT = Path(__file__).resolve().parents[1]
+#: An equivalent mutant's line, and the comment above it that gives the reason.
+PRAGMA, REASON = "# pragma: no mutate", "# equivalent mutant"
 #: mutmut's verdicts that a test caught the mutant.
 CAUGHT = ("killed", "timeout", "caught by type check")
 #: mutmut's verdict for a mutant it has not run yet (a run stopped early): not in the score.
@@ -26,11 +29,6 @@ def results() -> list[tuple[str, str]]:
     out = subprocess.run(["mutmut", "results", "--all", "true"], capture_output=True, text=True, check=True).stdout
     rows = [line.strip().rpartition(": ") for line in out.splitlines() if ": " in line]
     return [(name, verdict) for name, _, verdict in rows]
-
-
-ROOT = Path(__file__).resolve().parents[1]
-PRAGMA = "# pragma: no mutate"
-REASON = "# equivalent mutant"
 
 
 def equivalents() -> list[str]:

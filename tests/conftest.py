@@ -19,6 +19,20 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     simulate(load_scenario("high_mu"), RunConfig(actuator="hydraulic", output="valve"))
 
 
+class HandClock:
+    """Stands in for a node module's ``time``: its monotonic and wall clocks both read ``now``,
+    which only a test (or a scripted bus) moves, so timing rules are stated exactly."""
+
+    def __init__(self, now: float) -> None:
+        self.now = now
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def time(self) -> float:
+        return self.now
+
+
 @cache
 def scenario(name: str) -> Scenario:
     return load_scenario(name)

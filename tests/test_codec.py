@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from collections.abc import Collection
 from pathlib import Path
 
 import can
@@ -55,6 +56,7 @@ def cycle(tx: c.Codec, step: int, omega: tuple, v: float, a: float, fz: tuple, y
 
 FRONT = c.SENSOR_MESSAGES.index("WheelSpeedsFront")
 LOADS = c.SENSOR_MESSAGES.index("WheelLoads")
+REFERENCE = c.SENSOR_MESSAGES.index("VehicleReference")
 
 
 # the DBC's ranges (beyond them the sender saturates: test_sensor_values_saturate_at_the_dbc_range)
@@ -107,17 +109,15 @@ def test_the_ecu_clock_counts_cycles_on_the_inertial_sensor_counter() -> None:
     assert times[20] == pytest.approx(0.002 * 21)  # the lost cycle still counts
 
 
-def test_the_truth_is_required_only_with_truth_inputs() -> None:
+@pytest.mark.parametrize("lost", [c.TRUTH_MESSAGES, ("WheelLoads",), ("VehicleReference",)])
+def test_the_truth_is_required_only_with_truth_inputs(lost: tuple[str, ...]) -> None:
+    """The truth is the bench's: without --truth-inputs a cycle is complete without it (and
+    carries none if any of it is missing); with it, a cycle lacking any of it is incomplete."""
+    frames = {c.SENSOR_MESSAGES.index(name) for name in lost}
     for need_truth, complete in ((False, True), (True, False)):
-        tx, rx = c.Codec(DBC), c.Codec(DBC)
-        assembler = c.SensorAssembler(0.001, need_truth=need_truth)
-        assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
-        frames = cycle(tx, 1, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)
-        out = None
-        for name, frame in zip(c.SENSOR_MESSAGES, frames, strict=True):
-            if name not in c.TRUTH_MESSAGES:  # the truth frames lost
-                out = assembler.feed(rx.decode(frame))
-        assert (out is not None) == complete
+        outs, assembler = _assembled({1: frames}, range(1, 2), need_truth=need_truth)
+        out = outs[1]
+        assert (out is not None) == complete and assembler.incomplete == (0 if complete else 1)
         if complete:
             assert out[0].truth is None
 
@@ -421,23 +421,24 @@ def test_an_unprotected_torque_command_leaves_its_crc_byte_zero() -> None:
 REAR = c.SENSOR_MESSAGES.index("WheelSpeedsRear")
 
 
-def _assembled(lost: dict[int, int], steps: range, hold_cycles: int = 1) -> dict[int, object]:
-    """Each cycle's output when frame ``lost[step]`` of that cycle is lost."""
+def _assembled(lost: dict[int, Collection[int]], steps: range, **options: object) -> tuple[dict, c.SensorAssembler]:
+    """Each cycle's output when frames ``lost[step]`` of that cycle are lost (the truth's speed
+    is 17 + step m/s), and the assembler, made with ``options`` (its defaults where none given)."""
     tx, rx = c.Codec(DBC), c.Codec(DBC)
-    assembler = c.SensorAssembler(0.001, hold_cycles=hold_cycles)
+    assembler = c.SensorAssembler(0.001, **options)  # type: ignore[arg-type]
     assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
     outs = {}
     for step in steps:
         out = None
-        for k, frame in enumerate(cycle(tx, step, (50.0 + step,) * 4, 17.0, -9.0, (3000.0,) * 4)):
-            if lost.get(step) != k and (d := rx.decode(frame)) is not None:
+        for k, frame in enumerate(cycle(tx, step, (50.0 + step,) * 4, 17.0 + step, -9.0, (3000.0,) * 4)):
+            if k not in lost.get(step, ()) and (d := rx.decode(frame)) is not None:
                 out = assembler.feed(d)
         outs[step] = out
-    return outs
+    return outs, assembler
 
 
 def test_a_held_frame_says_which_wheels_it_holds_across_the_counter_wrap() -> None:
-    outs = _assembled({16: FRONT, 18: REAR}, range(20))  # cycle k's frames carry counter k % 16
+    outs, _ = _assembled({16: {FRONT}, 18: {REAR}}, range(20), hold_cycles=1)  # cycle k's frames carry counter k % 16
     assert outs[16][0].held == 0b0011 and outs[16][0].omega == (65.0, 65.0, 66.0, 66.0)  # front held from 15
     assert outs[18][0].held == 0b1100 and outs[18][0].omega == (68.0, 68.0, 67.0, 67.0)
     assert outs[17][0].held == 0 and outs[19][0].held == 0
@@ -445,7 +446,7 @@ def test_a_held_frame_says_which_wheels_it_holds_across_the_counter_wrap() -> No
 
 def test_a_frame_sixteen_cycles_old_is_not_held() -> None:
     """Its counter is the cycle's own again, but it is 16 cycles old, not this cycle's."""
-    outs = _assembled(dict.fromkeys(range(2, 18), FRONT), range(1, 18), hold_cycles=15)
+    outs, _ = _assembled(dict.fromkeys(range(2, 18), (FRONT,)), range(1, 18), hold_cycles=15)
     assert outs[16] is not None and outs[16][0].held == 0b0011  # 15 cycles old: held, as asked
     assert outs[17] is None
 
@@ -562,62 +563,20 @@ def test_a_message_without_data_ids_in_a_users_dbc_is_named_with_its_file(
         c.Codec()
 
 
-TRUTH_FRAMES = (c.SENSOR_MESSAGES.index("WheelLoads"), c.SENSOR_MESSAGES.index("VehicleReference"))
-
-
-@pytest.mark.parametrize("lost", TRUTH_FRAMES)
-def test_a_lost_truth_frame_costs_an_ecu_nothing_and_a_truth_inputs_run_its_cycle(lost: int) -> None:
-    """The truth is the bench's: without --truth-inputs a cycle is complete without it (and
-    carries none if half of it is missing); with it, a cycle lacking it is incomplete."""
-    for need_truth, complete in ((False, True), (True, False)):
-        tx, rx = c.Codec(DBC), c.Codec(DBC)
-        assembler = c.SensorAssembler(0.001, need_truth=need_truth)
-        assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
-        out = None
-        for k, frame in enumerate(cycle(tx, 1, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)):
-            if k != lost:
-                out = assembler.feed(rx.decode(frame))
-        assert (out is not None) == complete and assembler.incomplete == (0 if complete else 1)
-        if out is not None:
-            assert out[0].truth is None
-
-
 def test_with_truth_inputs_a_held_truth_frame_is_counted_held() -> None:
-    tx, rx = c.Codec(DBC), c.Codec(DBC)
-    assembler = c.SensorAssembler(0.001, hold_cycles=1, need_truth=True)
-    assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
-    outs = []
-    for step in range(2):
-        for k, frame in enumerate(cycle(tx, step, (50.0,) * 4, 17.0 + step, -9.0, (3000.0,) * 4)):
-            if not (step == 1 and k == TRUTH_FRAMES[1]):  # cycle 1's VehicleReference lost
-                out = assembler.feed(rx.decode(frame))
-        outs.append(out)
+    outs, assembler = _assembled({1: {REFERENCE}}, range(2), hold_cycles=1, need_truth=True)
     assert outs[1] is not None and assembler.held == 1 and outs[1][0].truth.v_ref == pytest.approx(17.0, abs=0.01)
 
 
 def test_by_default_nothing_is_held_and_no_truth_is_needed() -> None:
     """The offline quantiser's and the log analysis' assembler: every cycle as it came."""
-    tx, rx = c.Codec(DBC), c.Codec(DBC)
-    assembler = c.SensorAssembler(0.001)
-    assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
-    outs = []
-    for step in range(2):
-        out = None
-        for k, frame in enumerate(cycle(tx, step, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)):
-            if not (step == 1 and k == FRONT) and k not in TRUTH_FRAMES:
-                out = assembler.feed(rx.decode(frame))
-        outs.append(out)
+    outs, assembler = _assembled({0: {LOADS, REFERENCE}, 1: {LOADS, REFERENCE, FRONT}}, range(2))
     assert outs[0] is not None and outs[0][0].truth is None and outs[1] is None and assembler.held == 0
 
 
 def test_a_held_truth_frame_is_no_held_sensor_frame_for_an_ecu() -> None:
     """Without --truth-inputs the controller uses no truth, so holding one is not holding a
     sensor: the cycle counts nothing held."""
-    tx, rx = c.Codec(DBC), c.Codec(DBC)
-    assembler = c.SensorAssembler(0.001, hold_cycles=1)
-    assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
-    for step in range(2):
-        for k, frame in enumerate(cycle(tx, step, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4)):
-            if not (step == 1 and k == LOADS):
-                out = assembler.feed(rx.decode(frame))
+    outs, assembler = _assembled({1: {LOADS}}, range(2), hold_cycles=1)
+    out = outs[1]
     assert out is not None and out[0].held == 0 and assembler.held == 0 and out[0].truth is not None

@@ -6,6 +6,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
+from collections.abc import Iterator
 
 import can
 import pytest
@@ -15,7 +16,7 @@ from abs_hil.contract.messages import BrakeCommand, VehicleEstimate
 from abs_hil.nodes import plant_node
 from abs_hil.nodes.bus import BusSpec, open_bus
 from abs_hil.nodes.plant_node import MAX_FALLBACK_LOG, PlantNode, PlantNodeConfig
-from conftest import scenario
+from conftest import HandClock, scenario
 
 #: No deadline and a 1 s timeout: a descheduled test process cannot run into them; the
 #: silence is made by hand.
@@ -37,7 +38,10 @@ class Plant:
         self.node = PlantNode(self.bus, scenario("high_mu"), PlantNodeConfig(**{**HAND, **cfg}))  # type: ignore[arg-type]
         self.ecu = c.Codec()
 
-    def close(self) -> None:
+    def __enter__(self) -> Plant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
         self.bus.shutdown()
         self.peer.shutdown()
 
@@ -55,10 +59,9 @@ class Plant:
 
 
 @pytest.fixture
-def plant() -> Plant:
-    p = Plant()
-    yield p
-    p.close()
+def plant() -> Iterator[Plant]:
+    with Plant() as p:
+        yield p
 
 
 def test_a_valid_command_for_the_cycle_is_applied_and_counted(plant: Plant) -> None:
@@ -93,15 +96,12 @@ def test_a_command_for_the_other_actuator_is_refused(plant: Plant) -> None:
     for _ in range(2):
         assert not plant.node._handle(c.valve_command_frame(plant.ecu, counter, (2, 2, 2, 2)), None)
     assert plant.node.wrong_output_commands == 2 and plant.node.valid_commands == 0
-    hydraulic = Plant(actuator="hydraulic")
-    try:
+    with Plant(actuator="hydraulic") as hydraulic:
         counter = hydraulic.publish()
         assert not hydraulic.node._handle(hydraulic.torque(counter), None)
         assert hydraulic.node.wrong_output_commands == 1 and hydraulic.node._valves is None
         assert hydraulic.node._handle(c.valve_command_frame(hydraulic.ecu, counter, (1, 2, 0, 1)), None)
         assert hydraulic.node._valves == (1, 2, 0, 1)
-    finally:
-        hydraulic.close()
 
 
 def test_the_controllers_estimate_is_recorded_and_is_no_command(plant: Plant) -> None:
@@ -135,20 +135,16 @@ def test_a_command_answering_the_cycle_before_is_applied_only_if_allowed(plant: 
     plant.node._counter = 0
     assert not plant.node._handle(plant.torque(15), None) and not plant.node._handle(plant.torque(14), None)
     assert plant.node.stale_commands == 2
-    wrap = Plant(max_command_age=1)
-    try:
+    with Plant(max_command_age=1) as wrap:
         wrap.node._counter = 0
         assert wrap.node._handle(wrap.torque(15), None)
         assert not wrap.node._handle(wrap.torque(14), None) and wrap.node.stale_commands == 1
-    finally:
-        wrap.close()
 
 
 def test_a_late_command_is_refused_only_past_the_deadline(plant: Plant) -> None:
     """0.8 of a 5 ms cycle: 3.9 ms after the publication is in time, 4.1 ms is late; a
     timestamp not on this machine's clock counts as arriving now; no deadline, no refusal."""
-    late = Plant(command_deadline=0.8)
-    try:
+    with Plant(command_deadline=0.8) as late:
         got = []
         for after_s in (0.0039, 0.0041, 0.0039, 0.0045):
             counter = late.publish()
@@ -156,10 +152,7 @@ def test_a_late_command_is_refused_only_past_the_deadline(plant: Plant) -> None:
             frame.timestamp = late.node._published_at + after_s
             got.append(late.node._handle(frame, None))
         assert got == [True, False, True, False] and late.node.late_commands == 2 and late.node.stale_commands == 2
-    finally:
-        late.close()
-    other_clock = Plant(rate_hz=2.0, command_deadline=0.8)  # 0.4 s: longer than a busy host's stall
-    try:
+    with Plant(rate_hz=2.0, command_deadline=0.8) as other_clock:  # 0.4 s: longer than a busy host's stall
         counter = other_clock.publish()
         frame = other_clock.torque(counter)
         frame.timestamp = other_clock.node._published_at - 50.0  # not this clock: taken as now, in time
@@ -173,23 +166,18 @@ def test_a_late_command_is_refused_only_past_the_deadline(plant: Plant) -> None:
         frame = other_clock.torque(counter)
         frame.timestamp = other_clock.node._published_at + 0.001
         assert not other_clock.node._handle(frame, None) and other_clock.node.late_commands == 2
-    finally:
-        other_clock.close()
     counter = plant.publish()
     frame = plant.torque(counter)
     frame.timestamp = plant.node._published_at + 1.0
     assert plant.node._handle(frame, None)  # --command-deadline none
 
 
-def test_in_lockstep_no_deadline_applies(plant: Plant) -> None:
-    late = Plant(mode="lockstep", command_deadline=0.8)
-    try:
+def test_in_lockstep_no_deadline_applies() -> None:
+    with Plant(mode="lockstep", command_deadline=0.8) as late:
         counter = late.publish()
         frame = late.torque(counter)
         frame.timestamp = late.node._published_at + 0.5
         assert late.node._handle(frame, counter)
-    finally:
-        late.close()
 
 
 def test_base_braking_only_after_the_command_timeout(plant: Plant) -> None:
@@ -207,33 +195,17 @@ def test_base_braking_only_after_the_command_timeout(plant: Plant) -> None:
 
 
 def test_in_lockstep_the_timeout_is_the_lockstep_one() -> None:
-    lock = Plant(mode="lockstep", lockstep_timeout_s=5.0, command_timeout_s=0.001)
-    try:
+    with Plant(mode="lockstep", lockstep_timeout_s=5.0, command_timeout_s=0.001) as lock:
         lock.silent_for(2.0)
         lock.node._apply(0.0)
         assert not lock.node.base_braking
         lock.silent_for(5.5)
         lock.node._apply(0.0)
         assert lock.node.base_braking
-    finally:
-        lock.close()
-
-
-class Clock:
-    """The plant node's monotonic clock, set by hand."""
-
-    def __init__(self) -> None:
-        self.now = 5000.0
-
-    def monotonic(self) -> float:
-        return self.now
-
-    def time(self) -> float:
-        return time.time()
 
 
 def test_base_braking_after_more_than_the_timeout_not_at_it(plant: Plant, monkeypatch: pytest.MonkeyPatch) -> None:
-    clock = Clock()
+    clock = HandClock(5000.0)
     monkeypatch.setattr(plant_node, "time", clock)
     plant.node._last_valid = clock.now - 1.0  # exactly the 1 s timeout
     plant.node._apply(0.0)
@@ -249,7 +221,7 @@ def test_each_fallback_is_logged_with_when_and_after_how_long_and_when_regained(
     """Simulated times to 0.1 ms, the silence to 10 us, and this machine's monotonic times (for
     lining up with the other processes' logs); the first loss and the first recovery are
     also reported on their own."""
-    clock = Clock()
+    clock = HandClock(5000.0)
     monkeypatch.setattr(plant_node, "time", clock)
     node = plant.node
     node._last_valid = clock.now - 1.2345678
@@ -326,8 +298,7 @@ def test_the_plant_says_base_braking_and_its_end_at_once(plant: Plant) -> None:
 
 
 def test_the_resume_debounce_grows_with_each_fallback_up_to_the_cap() -> None:
-    p = Plant(resume_cycles=2, resume_backoff_s=0.05)  # 10 cycles at 200 Hz
-    try:
+    with Plant(resume_cycles=2, resume_backoff_s=0.05) as p:  # 10 cycles at 200 Hz
         needed = []
         for episodes in range(6):
             p.node.fallback_episodes = episodes
@@ -335,21 +306,15 @@ def test_the_resume_debounce_grows_with_each_fallback_up_to_the_cap() -> None:
         assert needed == [2, 2, 4, 8, 10, 10]
         p.node.fallback_episodes = 200
         assert p.node._resume_needed() == 10
-    finally:
-        p.close()
-    unbounded = Plant(resume_cycles=1, resume_backoff_s=1e12)  # no cap in reach: the doubling stops at 2^30
-    try:
+    with Plant(resume_cycles=1, resume_backoff_s=1e12) as unbounded:  # no cap in reach: the doubling stops at 2^30
         unbounded.node.fallback_episodes = 31
         assert unbounded.node._resume_needed() == 1 << 30
         unbounded.node.fallback_episodes = 100
         assert unbounded.node._resume_needed() == 1 << 30
-    finally:
-        unbounded.close()
 
 
 def test_lockstep_waits_for_its_cycles_command_and_skips_others() -> None:
-    p = Plant(mode="lockstep", lockstep_timeout_s=5.0)
-    try:
+    with Plant(mode="lockstep", lockstep_timeout_s=5.0) as p:
         counter = p.publish()
         p.peer.send(p.torque((counter - 1) % 16, 100.0))  # an older cycle's
         p.peer.send(p.torque(counter, 200.0))
@@ -358,56 +323,42 @@ def test_lockstep_waits_for_its_cycles_command_and_skips_others() -> None:
         p.node._await_command(counter, threading.Event())
         assert time.monotonic() - started < 4.0
         assert p.node._command == (200.0,) * 4 and p.node.stale_commands == 1 and p.node._fresh
-    finally:
-        p.close()
 
 
 def test_lockstep_without_an_answer_waits_the_timeout_then_goes_on() -> None:
-    p = Plant(mode="lockstep", lockstep_timeout_s=0.2)
-    try:
+    with Plant(mode="lockstep", lockstep_timeout_s=0.2) as p:
         started = time.monotonic()
         p.node._await_command(p.publish(), threading.Event())
         assert time.monotonic() - started >= 0.2 and not p.node._fresh
-    finally:
-        p.close()
 
 
 def test_lockstep_in_base_braking_waits_one_period_not_the_timeout() -> None:
-    p = Plant(mode="lockstep", lockstep_timeout_s=30.0)
-    try:
+    with Plant(mode="lockstep", lockstep_timeout_s=30.0) as p:
         p.node.base_braking = True
         started = time.monotonic()
         p.node._await_command(p.publish(), threading.Event())
         assert 0.005 <= time.monotonic() - started < 20.0
-    finally:
-        p.close()
 
 
 def test_lockstep_never_waits_on_the_bus_longer_than_50_ms_at_a_time() -> None:
     """So that a stop is heard within 50 ms, whatever the lockstep timeout."""
-    p = Plant(mode="lockstep", lockstep_timeout_s=0.3)
-    asked: list[float] = []
-    recv = p.bus.recv
+    asked: list[float | None] = []
+    with Plant(mode="lockstep", lockstep_timeout_s=0.3) as p:
+        recv = p.bus.recv
 
-    def recording(timeout: float | None = None) -> can.Message | None:
-        asked.append(timeout)
-        return recv(timeout)
+        def recording(timeout: float | None = None) -> can.Message | None:
+            asked.append(timeout)
+            return recv(timeout)
 
-    p.bus.recv = recording  # type: ignore[method-assign]
-    try:
+        p.bus.recv = recording  # type: ignore[method-assign]
         p.node._await_command(p.publish(), threading.Event())
-        assert len(asked) >= 6 and all(t is not None and 0.0 <= t <= 0.05 for t in asked)
-    finally:
-        p.close()
+    assert len(asked) >= 6 and all(t is not None and 0.0 <= t <= 0.05 for t in asked)
 
 
 def test_lockstep_stops_waiting_when_told_to() -> None:
-    p = Plant(mode="lockstep", lockstep_timeout_s=30.0)
-    try:
+    with Plant(mode="lockstep", lockstep_timeout_s=30.0) as p:
         stop = threading.Event()
         threading.Timer(0.1, stop.set).start()
         started = time.monotonic()
         p.node._await_command(p.publish(), stop)
         assert time.monotonic() - started < 20.0
-    finally:
-        p.close()

@@ -9,6 +9,7 @@ import math
 import threading
 import time
 import uuid
+from collections.abc import Iterator
 
 import can
 import pytest
@@ -18,6 +19,7 @@ from abs_hil.contract.messages import BrakeCommand, Truth, VehicleEstimate
 from abs_hil.nodes import controller_node
 from abs_hil.nodes.bus import BusSpec, open_bus
 from abs_hil.nodes.controller_node import LOCKSTEP_WATCHDOG_PERIOD_S, OWN_PAYLOADS, ControllerService, ServiceConfig
+from conftest import HandClock
 
 TRUTH = Truth(36.0, -9.0, (3000.0, 3000.0, 2400.0, 2400.0))
 
@@ -32,7 +34,10 @@ class Ecu:
         self.plant, self.reader = c.Codec(), c.Codec()
         self.service = ControllerService(self.bus, ServiceConfig(**cfg))  # type: ignore[arg-type]
 
-    def close(self) -> None:
+    def __enter__(self) -> Ecu:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
         self.bus.shutdown()
         self.peer.shutdown()
 
@@ -68,10 +73,9 @@ class Ecu:
 
 
 @pytest.fixture
-def ecu() -> Ecu:
-    e = Ecu()
-    yield e
-    e.close()
+def ecu() -> Iterator[Ecu]:
+    with Ecu() as e:
+        yield e
 
 
 def test_each_complete_cycle_gets_one_command_answering_its_counter(ecu: Ecu) -> None:
@@ -86,14 +90,11 @@ def test_each_complete_cycle_gets_one_command_answering_its_counter(ecu: Ecu) ->
 
 
 def test_valve_output_answers_with_valve_modes() -> None:
-    ecu = Ecu(output="valve", algo="rule-based")
-    try:
+    with Ecu(output="valve", algo="rule-based") as ecu:
         ecu.start()
         ecu.cycle(0)
         sent = ecu.sent()
         assert [d.name for d in sent] == ["ValveModeCommand"] and sent[0].signals["SensorCounter"] == 0
-    finally:
-        ecu.close()
 
 
 def _bad_frame(ecu: Ecu, cause: str) -> list[can.Message]:
@@ -232,8 +233,7 @@ def test_a_command_sent_again_counts_as_its_newest(ecu: Ecu) -> None:
 
 
 def test_the_status_says_algorithm_state_output_run_rejections_and_cycles() -> None:
-    ecu = Ecu(algo="rule-based", output="valve")
-    try:
+    with Ecu(algo="rule-based", output="valve") as ecu:
         before = ecu.status()
         assert before["ControllerState"] == c.CONTROLLER_STATES["passive"] and before["RunId"] == 0
         assert before["Algorithm"] == c.ALGORITHMS["rule-based"] and before["OutputMode"] == c.OUTPUT_MODES["valve"]
@@ -248,17 +248,12 @@ def test_the_status_says_algorithm_state_output_run_rejections_and_cycles() -> N
         ecu.service.cycles, ecu.service.codec.rejected = 4096 + 5, 70_000
         wrapped = ecu.status()
         assert wrapped["CyclesLow"] == 5 and wrapped["Rejections"] == 65535  # wraps; saturates
-    finally:
-        ecu.close()
 
 
 @pytest.mark.parametrize("algo", ["smc", "smc-ndob", "rule-based"])
 def test_the_status_names_each_algorithm(algo: str) -> None:
-    ecu = Ecu(algo=algo)
-    try:
+    with Ecu(algo=algo) as ecu:
         assert ecu.status()["Algorithm"] == c.ALGORITHMS[algo] != c.ALGORITHMS["none"]
-    finally:
-        ecu.close()
 
 
 def test_the_status_says_fault_while_abs_is_off(ecu: Ecu) -> None:
@@ -355,8 +350,7 @@ def test_with_send_estimates_the_status_brings_the_last_cycles_estimate() -> Non
     """For the bench: AbsVehicleEstimate and AbsLoadEstimate of the last cycle, with each
     status while active; nothing before the first cycle, when passive, or when not asked."""
     for send in (True, False):
-        ecu = Ecu(send_estimates=send)
-        try:
+        with Ecu(send_estimates=send) as ecu:
             ecu.start()
             ecu.service._send_status()
             assert [d.name for d in ecu.sent()] == ["ControllerStatus"]  # no cycle yet
@@ -379,8 +373,6 @@ def test_with_send_estimates_the_status_brings_the_last_cycles_estimate() -> Non
             ecu.service._go_passive(0.01)
             ecu.service._send_status()
             assert [d.name for d in ecu.sent()] == ["ControllerStatus"]
-        finally:
-            ecu.close()
 
 
 def test_a_reset_clears_the_run_but_starts_none(ecu: Ecu) -> None:
@@ -473,8 +465,7 @@ def test_silence_is_judged_by_the_bus_arrival_times(ecu: Ecu) -> None:
 def test_polling_starts_from_the_cycles_arrival_not_its_handling() -> None:
     """With --spin the service polls from that long before the next cycle is due, counted
     from the bus's arrival time of the last one; an arrival time not on this clock is ignored."""
-    ecu = Ecu(spin_us=300.0)
-    try:
+    with Ecu(spin_us=300.0) as ecu:
         ecu.start()
         ecu.cycle(0, timestamp=time.time() - 0.5)
         s = ecu.service
@@ -484,24 +475,9 @@ def test_polling_starts_from_the_cycles_arrival_not_its_handling() -> None:
         assert s._until_polling(s._last_arrival + 0.0025) == float("inf")  # a cycle late: wait for it
         ecu.cycle(1, timestamp=time.time() - 1.5)
         assert s._last_arrival == s._last_sensor
-    finally:
-        ecu.close()
 
 
 # --- the watchdog in virtual time -------------------------------------------------------------
-
-
-class VirtualTime:
-    """The service's clocks, advanced only by its waits on the bus (``ScriptedBus.recv``)."""
-
-    def __init__(self) -> None:
-        self.now = 1000.0
-
-    def monotonic(self) -> float:
-        return self.now
-
-    def time(self) -> float:
-        return self.now
 
 
 class ScriptedBus(can.BusABC):
@@ -510,7 +486,7 @@ class ScriptedBus(can.BusABC):
     wait spanning that time returns that much late, as from a descheduled process. ``flood_s``:
     from then on, another node's frame arrives every 100 us. The run ends at ``end_s``."""
 
-    def __init__(self, clock: VirtualTime, end_s: float, stop: threading.Event, flood_s: float = math.inf) -> None:
+    def __init__(self, clock: HandClock, end_s: float, stop: threading.Event, flood_s: float = math.inf) -> None:
         super().__init__(channel="scripted")
         self.clock, self.end, self.stop, self.flood = clock, clock.now + end_s, stop, clock.now + flood_s
         self.arrivals: list[tuple[float, can.Message]] = []
@@ -552,7 +528,7 @@ class Watched:
     """A controller service serving a scripted bus in virtual time."""
 
     def __init__(self, monkeypatch: pytest.MonkeyPatch, end_s: float, flood_s: float = math.inf, **cfg: object) -> None:
-        self.clock, self.stop = VirtualTime(), threading.Event()
+        self.clock, self.stop = HandClock(1000.0), threading.Event()
         monkeypatch.setattr(controller_node, "time", self.clock)
         monkeypatch.setattr(controller_node.os, "sched_yield", lambda: None)
         self.bus = ScriptedBus(self.clock, end_s, self.stop, flood_s)

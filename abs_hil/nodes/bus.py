@@ -30,6 +30,9 @@ MULTICAST_HELP = (
     "or start the command with 'abs-hil netns -- '"
 )
 NO_BUS = "no bus given: use --iface vcan0, --interface NAME --channel CH, or a python-can configuration file"
+#: A frame stamped this far from this machine's clock was stamped on another one (an
+#: interface's own clock): the nodes then take its arrival as when they handle it.
+OTHER_CLOCK_S = 1.0
 
 
 class BusError(Exception):

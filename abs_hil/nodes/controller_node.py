@@ -24,7 +24,7 @@ import can
 from abs_hil.contract import codec as c
 from abs_hil.contract.messages import VehicleEstimate
 from abs_hil.controllers import Controller, ControllerConfig, gains_for, make_controller
-from abs_hil.nodes.bus import receive_drops
+from abs_hil.nodes.bus import OTHER_CLOCK_S, receive_drops
 from abs_hil.nodes.realtime import no_gc_pauses
 from abs_hil.nodes.stats import Histogram
 
@@ -33,8 +33,6 @@ LOCKSTEP_WATCHDOG_PERIOD_S = 0.05
 
 #: How many of its own recent command payloads the controller remembers.
 OWN_PAYLOADS = 512
-#: A frame stamped this long before it is handled was stamped on another clock (a bus's own).
-OTHER_CLOCK_S = 1.0
 #: IDs the controller listens to (its own command IDs too: to catch a third node using them).
 LISTEN = ("RunControl", *c.SENSOR_MESSAGES, "DriverBrakeDemand", "PlantStatus", *c.COMMAND_MESSAGES)
 

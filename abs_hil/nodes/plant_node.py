@@ -35,7 +35,7 @@ import can
 
 from abs_hil.contract import codec as c
 from abs_hil.contract.messages import TRUTH_INPUTS, BrakeCommand, Truth
-from abs_hil.nodes.bus import receive_drops
+from abs_hil.nodes.bus import OTHER_CLOCK_S, receive_drops
 from abs_hil.nodes.loop import Recorder, RunConfig, RunResult, apply_and_advance, result_from, valve_switch_rate
 from abs_hil.nodes.realtime import host_cpu_ticks, host_steal_pct, no_gc_pauses
 from abs_hil.nodes.stats import Histogram
@@ -49,8 +49,6 @@ LATE_S = 0.0002
 MAX_FALLBACK_LOG = 50
 #: Spin (rather than sleep) for the last stretch before a deadline, where the node spins at all.
 SPIN_S = 0.0002
-#: A frame stamped this far from this machine's clock was stamped on another one (a bus's own).
-OTHER_CLOCK_S = 1.0
 
 
 #: The realtime command timeout's default: this long, but at least this many cycles.
