@@ -6,6 +6,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
+from dataclasses import replace
 
 import can
 import pytest
@@ -14,10 +15,10 @@ from abs_hil.contract import codec as c
 from abs_hil.contract.messages import Truth
 from abs_hil.controllers.base import BrakeCommand, Measurement
 from abs_hil.nodes.bus import BusSpec, open_bus
-from abs_hil.nodes.controller_node import LISTEN, ControllerService, ServiceConfig
+from abs_hil.nodes.controller_node import LISTEN, ControllerService, ServiceConfig, controller_listens
 from abs_hil.nodes.loop import RunConfig, controller_config, default_gains, simulate
 from abs_hil.nodes.plant_node import PlantNode, PlantNodeConfig
-from abs_hil.tools.runner import run_in_threads
+from abs_hil.tools.runner import run_in_process
 from conftest import scenario
 
 
@@ -29,7 +30,7 @@ def service_cfg(name: str, algo: str = "smc-ndob") -> ServiceConfig:
 
 @pytest.mark.parametrize(("name", "algo"), [("high_mu", "smc-ndob"), ("low_mu", "smc-ndob"), ("high_mu", "smc")])
 def test_lockstep_over_the_bus_equals_the_quantised_offline_loop(name: str, algo: str) -> None:
-    outcome = run_in_threads(scenario(name), service_cfg(name, algo), PlantNodeConfig(), threading.Event())
+    outcome = run_in_process(scenario(name), service_cfg(name, algo), PlantNodeConfig(), threading.Event())
     assert outcome.ok
     bus = outcome.summary
     offline = simulate(scenario(name), RunConfig(controller=algo, quantise=True)).summary()
@@ -244,7 +245,7 @@ def test_the_plant_never_applies_a_rejected_command() -> None:
     thread = threading.Thread(target=spoof, daemon=True)
     thread.start()
     try:
-        outcome = run_in_threads(
+        outcome = run_in_process(
             scenario("low_mu"), service_cfg("low_mu"), PlantNodeConfig(), threading.Event(), channel=spec.channel
         )
     finally:
@@ -457,3 +458,94 @@ def test_base_braking_applies_and_records_the_driver_torque_not_the_last_command
         assert node._command == node.scenario.driver_torque_nm != (900.0,) * 4
     finally:
         bus.shutdown()
+
+
+def test_abs_hil_s_virtual_bus_talks_to_python_can_s_own_and_filters_before_queueing() -> None:
+    """abs-hil's virtual buses share python-can's channels: a plain python-can virtual bus
+    hears them and is heard. A frame a receiver's filters exclude is never queued for it;
+    what a receiver got does not change when the sender reuses its message; no bus hears
+    itself."""
+    channel = f"t-{uuid.uuid4().hex[:8]}"
+    ours = open_bus(BusSpec("virtual", channel))
+    picky = open_bus(BusSpec("virtual", channel), filters=[0x100])
+    plain = can.Bus(interface="virtual", channel=channel)
+    try:
+        msg = can.Message(arbitration_id=0x100, data=bytearray(8), is_extended_id=False)
+        ours.send(msg)
+        msg.data[0] = 0xFF  # the sender reuses its message
+        ours.send(can.Message(arbitration_id=0x101, data=b"\x02", is_extended_id=False))
+        assert picky.queue.qsize() == 1  # 0x101 was never queued for it
+        got = picky.recv(timeout=1.0)
+        assert got is not None and got.arbitration_id == 0x100 and bytes(got.data) == bytes(8) and got.is_rx
+        assert [m.arbitration_id for m in (plain.recv(1.0), plain.recv(1.0))] == [0x100, 0x101]
+        assert ours.recv(timeout=0.05) is None
+        plain.send(can.Message(arbitration_id=0x100, data=b"\x01", is_extended_id=False))
+        plain.send(can.Message(arbitration_id=0x200, data=b"\x03", is_extended_id=False))
+        assert picky.queue.qsize() == 1  # a plain bus's frames are filtered as they are queued too
+        for bus in (ours, picky):
+            got = bus.recv(timeout=1.0)
+            assert got is not None and got.arbitration_id == 0x100 and bytes(got.data) == b"\x01"
+    finally:
+        for bus in (ours, picky, plain):
+            bus.shutdown()
+
+
+def test_a_waiting_receive_gives_the_other_node_its_turn() -> None:
+    """With ``idle`` set, a receive that would wait calls it first, and takes what it sent;
+    with nothing sent it calls it again every slice until its timeout."""
+    spec = BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}")
+    waiting, other = open_bus(spec), open_bus(spec)
+    turns = []
+
+    def answer() -> None:
+        turns.append(time.monotonic())
+        if len(turns) == 1:
+            other.send(can.Message(arbitration_id=0x80, data=b"\x01", is_extended_id=False))
+
+    try:
+        waiting.idle = answer
+        got = waiting.recv(timeout=5.0)
+        assert got is not None and got.arbitration_id == 0x80 and len(turns) == 1
+        assert waiting.recv(timeout=0.02) is None
+        assert len(turns) >= 2  # no answer: it kept giving turns until the timeout
+    finally:
+        waiting.shutdown()
+        other.shutdown()
+
+
+def test_lockstep_in_one_process_serves_the_controller_in_the_plant_s_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Lockstep in-process: the controller handles every frame in the plant's thread (no
+    second thread), the run still equals the quantised offline loop, and the controller saw
+    the stop. Realtime in-process serves it in a thread of its own."""
+    threads: list[str] = []
+    handle = ControllerService.handle
+
+    def recording(self: ControllerService, frame: can.Message) -> None:
+        threads.append(threading.current_thread().name)
+        handle(self, frame)
+
+    monkeypatch.setattr(ControllerService, "handle", recording)
+    outcome = run_in_process(scenario("low_mu"), service_cfg("low_mu"), PlantNodeConfig(), threading.Event())
+    assert outcome.ok and set(threads) == {threading.current_thread().name}
+    node = outcome.summary["controller_node"]
+    assert node["cycles"] == outcome.summary["plant"]["steps"] + 1 and node["state"] == "passive"
+    assert node["runs_started"] == 1 and node["passive_episodes"] == 0
+    offline = simulate(scenario("low_mu"), RunConfig(quantise=True)).summary()
+    assert outcome.summary["bd_m"] == offline["bd_m"] and outcome.summary["ise"] == offline["ise"]
+    threads.clear()
+    cfg = PlantNodeConfig(mode="realtime", rate_hz=200.0, command_timeout_s=1.0, command_deadline=None)
+    realtime = run_in_process(scenario("low_mu"), service_cfg("low_mu"), cfg, threading.Event())
+    assert realtime.ok and set(threads) == {"abs-hil-controller"}
+
+
+def test_the_controller_takes_the_bench_s_truth_only_on_truth_inputs() -> None:
+    """Its receive filters leave the truth frames out (an ECU never wakes for them), unless it
+    runs on truth inputs, which need them."""
+    estimated = service_cfg("high_mu")
+    truth = ServiceConfig(controller=replace(estimated.controller, truth_inputs=True))
+    assert not set(c.TRUTH_MESSAGES) & set(controller_listens(estimated))
+    assert set(controller_listens(truth)) == set(LISTEN)
+    outcome = run_in_process(scenario("high_mu"), truth, PlantNodeConfig(), threading.Event())
+    node = outcome.summary["controller_node"]
+    assert outcome.ok and node["inputs"] == "truth inputs" and node["incomplete_cycles"] == 0
+    assert node["cycles"] == outcome.summary["plant"]["steps"] + 1  # every cycle had its truth

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import random
 import subprocess
 import sys
 from collections.abc import Collection
@@ -580,3 +581,52 @@ def test_a_held_truth_frame_is_no_held_sensor_frame_for_an_ecu() -> None:
     outs, assembler = _assembled({1: {LOADS}}, range(2), hold_cycles=1)
     out = outs[1]
     assert out is not None and out[0].held == 0 and assembler.held == 0 and out[0].truth is not None
+
+
+def test_the_encode_check_takes_and_refuses_exactly_what_cantools_strict_does() -> None:
+    """The codec's own range check in front of cantools' unchecked encode: for values in,
+    at, a hair beyond and well beyond every signal's range, a missing or an extra signal and
+    a value table's name, it raises where cantools' strict encode raises, and the frames
+    are byte for byte cantools' own."""
+    tx = c.Codec(DBC)
+    rng = random.Random(15)
+    tried = refused = 0
+    for msg in tx.db.messages:
+        for _ in range(60):
+            values: dict[str, object] = {}
+            for s in msg.signals:
+                low, high = s.minimum or 0.0, s.maximum if s.maximum is not None else 1.0
+                tol = abs(s.conversion.scale) * 1e-6
+                values[s.name] = rng.choice(
+                    [
+                        rng.uniform(low, high),
+                        low,
+                        high,
+                        low - tol / 2,
+                        high + tol / 2,
+                        low - 2 * tol,
+                        high + 2 * tol,
+                        high * 2 + 1,
+                    ]
+                )
+            values["CRC"], values["Counter"] = 0, rng.randrange(16)
+            if rng.random() < 0.1:
+                del values[rng.choice([s.name for s in msg.signals if s.name not in c.E2E_SIGNALS])]
+            elif rng.random() < 0.1:
+                values["NoSuchSignal"] = 1.0
+            elif rng.random() < 0.1 and (named := [s for s in msg.signals if s.choices]):
+                values[named[0].name] = str(next(iter(named[0].choices.values())))
+            signals = {k: v for k, v in values.items() if k not in c.E2E_SIGNALS}
+            try:
+                expected: bytes | None = msg.encode({**c.OPTIONAL_SIGNALS.get(msg.name, {}), **values}, strict=True)
+            except (EncodeError, KeyError):
+                expected = None
+            tried += 1
+            try:
+                frame = tx.encode(msg.name, signals, counter=values["Counter"], protect=False)
+            except (EncodeError, KeyError):
+                refused += 1
+                assert expected is None, (msg.name, values)
+                continue
+            assert expected is not None and bytes(frame.data) == expected, (msg.name, values)
+    assert tried == 60 * len(tx.db.messages) and 0 < refused < tried

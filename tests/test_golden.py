@@ -16,7 +16,7 @@ from test_bus import service_cfg
 
 from abs_hil.nodes.loop import RunConfig, RunResult, simulate
 from abs_hil.nodes.plant_node import PlantNodeConfig
-from abs_hil.tools.runner import run_in_threads
+from abs_hil.tools.runner import run_in_process
 from conftest import scenario
 
 GOLDEN = Path(__file__).with_name("golden.json")
@@ -47,7 +47,7 @@ def offline(name: str, controller: str, actuator: str) -> dict:
 def over_the_bus() -> dict:
     """One lockstep stop over the virtual bus (threads), high_mu, SMC+NDOB: its KPIs (the
     nodes do not hand out their series; the quantised offline loop equals them, test_bus)."""
-    outcome = run_in_threads(scenario("high_mu"), service_cfg("high_mu"), PlantNodeConfig(), threading.Event())
+    outcome = run_in_process(scenario("high_mu"), service_cfg("high_mu"), PlantNodeConfig(), threading.Event())
     assert outcome.ok
     return {"kpis": {k: outcome.summary.get(k) for k in KPI_KEYS}}
 

@@ -19,7 +19,7 @@ from abs_hil.core.actuators import ActuatorParams, HydraulicActuator
 from abs_hil.nodes.controller_node import ServiceConfig
 from abs_hil.nodes.loop import RunConfig, controller_config, default_gains, simulate
 from abs_hil.nodes.plant_node import PlantNodeConfig
-from abs_hil.tools.runner import run_in_threads
+from abs_hil.tools.runner import run_in_process
 from plant_emulator.bounds import bd_min, peak_braking_force, speed_after
 from plant_emulator.scenario import ScenarioError, load_scenario
 
@@ -284,7 +284,7 @@ def test_valve_commands_over_the_bus_equal_the_quantised_offline_loop(algo: str)
     sc = load_scenario("high_mu")
     cfg = RunConfig(controller=algo, actuator="hydraulic", quantise=True)
     ccfg = controller_config(sc, cfg, default_gains(sc, algo))
-    outcome = run_in_threads(
+    outcome = run_in_process(
         sc,
         ServiceConfig(algo=algo, controller=ccfg, output="valve"),
         PlantNodeConfig(actuator="hydraulic"),

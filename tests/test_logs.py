@@ -13,7 +13,7 @@ from test_bus import service_cfg
 from test_cli import abs_hil
 
 from abs_hil.nodes.plant_node import PlantNodeConfig
-from abs_hil.tools.runner import run_in_threads
+from abs_hil.tools.runner import run_in_process
 from conftest import scenario
 
 
@@ -21,7 +21,7 @@ from conftest import scenario
 def recorded(suffix: str, tmp: str) -> tuple[dict, Path]:
     """A lockstep low-mu stop recorded to a log of the given suffix."""
     path = Path(tmp) / f"run{suffix}"
-    outcome = run_in_threads(
+    outcome = run_in_process(
         scenario("low_mu"), service_cfg("low_mu"), PlantNodeConfig(), threading.Event(), log_path=str(path)
     )
     assert outcome.ok
@@ -56,7 +56,7 @@ def test_kpi_reads_the_cycle_period_from_the_log(tmp_path: Path) -> None:
     """A 200 Hz stop: its RunControl start states the period, so kpi needs no --rate."""
     path = tmp_path / "run200.blf"
     plant = PlantNodeConfig(rate_hz=200.0)
-    outcome = run_in_threads(scenario("low_mu"), service_cfg("low_mu"), plant, threading.Event(), log_path=str(path))
+    outcome = run_in_process(scenario("low_mu"), service_cfg("low_mu"), plant, threading.Event(), log_path=str(path))
     assert outcome.ok
     p = abs_hil("kpi", str(path), "--scenario", "low_mu", "--format", "json")
     assert p.returncode == 0, p.stderr

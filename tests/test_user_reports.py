@@ -29,7 +29,7 @@ from abs_hil.nodes.loop import RunConfig, simulate
 from abs_hil.nodes.plant_node import PlantNodeConfig
 from abs_hil.tools.faults import CaseEvidence, ControllerReport, PlantReport, clean_run_faults, timing_misses
 from abs_hil.tools.faults.checks import plant_kill_handled
-from abs_hil.tools.runner import run_in_threads
+from abs_hil.tools.runner import run_in_process
 from conftest import run, scenario
 from plant_emulator.scenario import shipped_scenarios
 
@@ -151,7 +151,7 @@ def test_netns_gives_a_command_the_multicast_route(capfd: pytest.CaptureFixture)
 def test_a_controller_set_for_1_ms_runs_a_200_hz_plant_at_5_ms_exactly_as_offline() -> None:
     cfg = service_cfg("high_mu")
     assert cfg.controller.control_period_s == 0.001
-    outcome = run_in_threads(scenario("high_mu"), cfg, PlantNodeConfig(rate_hz=200.0), threading.Event())
+    outcome = run_in_process(scenario("high_mu"), cfg, PlantNodeConfig(rate_hz=200.0), threading.Event())
     assert outcome.ok
     node = outcome.summary["controller_node"]
     assert node["control_period_s"] == 0.005 and node["watchdog_s"] >= 3 * 0.005

@@ -48,7 +48,7 @@ from abs_hil.nodes.loop import (
 from abs_hil.tools.compliance.procedures import PROCEDURES, OfflineRunner, Stop
 from abs_hil.tools.compliance.suite import SuiteResult, run_suite, write_report
 from abs_hil.tools.compliance.vehicle import LOAD_STATES, VehicleDataError, load_vehicle_data
-from abs_hil.tools.runner import NodeFailed, run_in_processes, run_in_threads
+from abs_hil.tools.runner import NodeFailed, run_in_process, run_in_processes
 from abs_hil.tools.sweep.engine import yaml_scalar
 from plant_emulator.scenario import ScenarioError, load_scenario
 
@@ -131,7 +131,7 @@ class BusRunner:
         plant_cfg = plant_config(args, args.controller, gains_for(args.controller, service_cfg.controller.gains))
         if self.spec.interface in (None, "virtual"):
             service_cfg, plant_cfg = replace(service_cfg, spin_us=0.0), replace(plant_cfg, spin_us=0.0)
-            outcome = run_in_threads(scenario, service_cfg, plant_cfg, self.stop_event, self.spec.channel)
+            outcome = run_in_process(scenario, service_cfg, plant_cfg, self.stop_event, self.spec.channel)
             result = outcome.result
         else:
             overrides = [f"{key}={yaml_scalar(value)}" for key, value in stop.overrides.items()]

@@ -33,7 +33,7 @@ from abs_hil.cli.simulate import format_text
 from abs_hil.controllers import gains_for
 from abs_hil.nodes.bus import BusError, add_bus_arguments
 from abs_hil.nodes.logs import LogError
-from abs_hil.tools.runner import NodeFailed, run_in_processes, run_in_threads
+from abs_hil.tools.runner import NodeFailed, run_in_process, run_in_processes
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
             if spec.interface in (None, "virtual"):
                 # threads share one interpreter lock: a node polling the bus would starve the other
                 service_cfg, plant_cfg = replace(service_cfg, spin_us=0.0), replace(plant_cfg, spin_us=0.0)
-                outcome = run_in_threads(scenario, service_cfg, plant_cfg, stop, spec.channel, log_path)
+                outcome = run_in_process(scenario, service_cfg, plant_cfg, stop, spec.channel, log_path)
             else:
                 outcome = run_in_processes(
                     scenario,

@@ -250,6 +250,21 @@ class Codec:
             for m in self.db.messages
         }
         self._by_id = {m.frame_id: m for m in self.db.messages}
+        #: per message: its signals, and each one's range with cantools' strict tolerance
+        self._encode_limits = {
+            m.name: (
+                {s.name for s in m.signals},
+                tuple(
+                    (
+                        s.name,
+                        -math.inf if s.minimum is None else s.minimum - abs(s.conversion.scale) * 1e-6,
+                        math.inf if s.maximum is None else s.maximum + abs(s.conversion.scale) * 1e-6,
+                    )
+                    for s in m.signals
+                ),
+            )
+            for m in self.db.messages
+        }
         self._data_ids = {m.name: _data_ids(m, dbc_path(str(path) if path else None)) for m in self.db.messages}
         self._tx_counter: Counter[str] = Counter()
         self._rx: dict[str, _RxState] = {}
@@ -294,10 +309,27 @@ class Codec:
         if counter is None:
             counter = self._tx_counter[name] % 16
             self._tx_counter[name] += 1
-        data = msg.encode({**OPTIONAL_SIGNALS.get(name, {}), **signals, "CRC": 0, "Counter": counter}, strict=checked)
+        values = {**OPTIONAL_SIGNALS.get(name, {}), **signals, "CRC": 0, "Counter": counter}
+        if checked and not self._encodable(name, values):
+            msg.encode(values, strict=True)  # cantools' own check raises, naming the signal
+        data = msg.encode(values, strict=False)
         if protect:
             data = apply_profile2_crc(data, self._data_ids[name][counter])
         return can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False)
+
+    def _encodable(self, name: str, values: dict[str, float]) -> bool:
+        """True if cantools' strict encode would take these values: exactly the message's
+        signals, all numbers within their ranges as cantools tolerates them. False only
+        means "ask cantools" (a value of a value table may lie outside the range), so the
+        check is cantools' own, without its cost on every frame (6 of the 10 us)."""
+        signals, limits = self._encode_limits[name]
+        if values.keys() != signals:
+            return False
+        for signal, low, high in limits:
+            value = values[signal]
+            if isinstance(value, str) or not low <= value <= high:
+                return False
+        return True
 
     def last_tx_counter(self, name: str) -> int:
         return (self._tx_counter[name] - 1) % 16

@@ -14,7 +14,9 @@ from __future__ import annotations
 import argparse
 import errno
 import os
-from collections.abc import Iterable
+import queue
+import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,6 +24,7 @@ from typing import Any
 import can
 import can.cli
 from can.interfaces.udp_multicast import UdpMulticastBus
+from can.interfaces.virtual import VirtualBus, channels_lock
 
 VCAN_HELP = "create one with: modprobe vcan; ip link add dev {ch} type vcan; ip link set up {ch}"
 MULTICAST_HELP = (
@@ -132,6 +135,99 @@ def add_bus_arguments(parser: argparse.ArgumentParser, prefix: str | None = None
     )
 
 
+#: A bus with another node's turn to give waits in slices this long, the other node polled
+#: between them (a frame from a third party's thread reaches that node within one).
+IDLE_SLICE_S = 0.001
+
+
+class _Inbox(queue.SimpleQueue):
+    """A receive queue that takes only what its bus's filters let through (on every put, a
+    plain python-can virtual bus's too), so its bus never wakes for a frame it ignores."""
+
+    def __init__(self, accepts: Callable[[can.Message], bool]) -> None:
+        self.accepts = accepts
+
+    def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
+        if self.accepts(item):
+            super().put(item)
+
+
+class SharedVirtualBus(VirtualBus):
+    """python-can's ``virtual`` bus, on python-can's own channels (a plain python-can virtual
+    bus hears it and is heard), for abs-hil's in-process runs:
+
+    - a sent frame is copied once per receiver that takes it (python-can deep-copies it for
+      every receiver, and filters it only when it is read);
+    - the receive queue is unbounded and lock-free (``queue.SimpleQueue``);
+    - ``idle``, if set, is called whenever a receive would wait: a second node in the same
+      thread (lockstep, where one node always waits for the other) gets its turn there
+      instead of in a thread of its own.
+    """
+
+    def __init__(self, channel: Any = "channel-0", **kwargs: Any) -> None:
+        if kwargs.get("rx_queue_size"):
+            raise ValueError("rx_queue_size: abs-hil's virtual bus queue is unbounded")
+        super().__init__(channel, **kwargs)
+        self.idle: Callable[[], None] | None = None
+        inbox = _Inbox(self._matches_filters)
+        with channels_lock:
+            self.channel[self.channel.index(self.queue)] = inbox
+            while not self.queue.empty():  # a frame sent while the bus was opening
+                inbox.put(self.queue.get_nowait())
+            self.queue = inbox  # type: ignore[assignment]
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self._check_if_open()
+        try:
+            return self.queue.get_nowait(), True
+        except queue.Empty:
+            if self.idle is None:
+                try:
+                    return self.queue.get(timeout=timeout), True
+                except queue.Empty:
+                    return None, True
+        self.idle()  # the other node may answer now
+        wait = IDLE_SLICE_S if timeout is None else min(timeout, IDLE_SLICE_S)
+        try:
+            return self.queue.get(timeout=wait), True
+        except queue.Empty:
+            return None, True  # python-can's recv calls again until its timeout
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
+        all_sent = True
+        for inbox in self.channel:
+            if inbox is self.queue and not self.receive_own_messages:
+                continue
+            ours = isinstance(inbox, _Inbox)
+            if ours and not inbox.accepts(msg):
+                continue  # filtered out before any copy is made
+            frame = can.Message(  # each its own: a receiver may change it, the sender reuse it
+                timestamp=timestamp,
+                arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id,
+                is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame,
+                channel=self.channel_id,
+                dlc=msg.dlc,
+                data=bytearray(msg.data),
+                is_fd=msg.is_fd,
+                is_rx=inbox is not self.queue,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator,
+            )
+            if ours:
+                queue.SimpleQueue.put(inbox, frame)
+                continue
+            try:
+                inbox.put(frame, block=True, timeout=timeout)
+            except queue.Full:  # a plain python-can virtual bus's bounded queue
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
+
+
 def open_bus(spec: BusSpec, filters: Iterable[int] | None = None) -> can.BusABC:
     """Open the bus; receive filters for the given IDs where the interface has them."""
     kwargs: dict[str, Any] = dict(spec.options)
@@ -152,6 +248,8 @@ def open_bus(spec: BusSpec, filters: Iterable[int] | None = None) -> can.BusABC:
         if not config.get("interface"):
             raise BusError(NO_BUS)
     try:
+        if spec.interface == "virtual":
+            return SharedVirtualBus(spec.channel, **kwargs)
         return can.Bus(interface=spec.interface, channel=spec.channel, **kwargs)
     except BusError:
         raise

@@ -31,6 +31,9 @@ from abs_hil.nodes.stats import Histogram
 #: In lockstep a cycle has no fixed wall-clock length: the watchdog counts cycles of this length.
 LOCKSTEP_WATCHDOG_PERIOD_S = 0.05
 
+#: The longest single wait for a frame: ``stop`` is looked at least this often.
+BUS_WAIT_S = 0.05
+
 #: How many of its own recent command payloads the controller remembers.
 OWN_PAYLOADS = 512
 #: IDs the controller listens to (its own command IDs too: to catch a third node using them).
@@ -58,6 +61,12 @@ class ServiceConfig:
     @property
     def spin_s(self) -> float:
         return self.spin_us * 1e-6
+
+
+def controller_listens(cfg: ServiceConfig) -> tuple[str, ...]:
+    """The messages the service takes (its bus's receive filters): ``LISTEN``, less the
+    bench's truth frames unless it runs on truth inputs. An ECU never wakes for them."""
+    return tuple(name for name in LISTEN if cfg.controller.truth_inputs or name not in c.TRUTH_MESSAGES)
 
 
 class ControllerService:
@@ -98,52 +107,70 @@ class ControllerService:
         self._own_command_ids = {self.codec.frame_id(n) for n in c.COMMAND_MESSAGES}
         self.plant_mode = "realtime"  # as the plant announces it in PlantStatus
         self._estimate_counter: int | None = None  # the sensor cycle the last estimate is of
+        self._next_status = time.monotonic()  # when ControllerStatus is next due (monotonic s)
 
     # --- the loop -------------------------------------------------------------------
     def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
         """Serve until ``stop`` is set; the cyclic GC runs only between runs. ``ready`` is
         called once the service can answer at once (after the start-up collection)."""
-        self.codec.warm_up()
-        self.controller.warm_up()
+        self.warm_up()
         with no_gc_pauses():
             if ready is not None:
                 ready()
             self._serve(stop)
         self.receive_drops = receive_drops(self.bus)
 
+    def warm_up(self) -> None:
+        """Pay the codec's and the law's one-off costs now, not on the first cycle."""
+        self.codec.warm_up()
+        self.controller.warm_up()
+
+    def poll(self) -> None:
+        """Serve without waiting: every frame queued now, and the status and the watchdog as
+        they fall due. A lockstep plant in the same thread calls it whenever it would wait
+        (the bus's ``idle``), in place of ``serve`` in a thread of its own."""
+        while self._serve_once(0.0):
+            pass
+
     def _serve(self, stop: threading.Event) -> None:
-        period = self.cfg.status_period_s
-        next_status = time.monotonic()
+        self._next_status = time.monotonic()  # the first status at once
         while not stop.is_set():
-            now = time.monotonic()
-            watchdog = self.watchdog_s
-            # equivalent mutant: > for >= (a status a clock tick later)
-            if now >= next_status:  # pragma: no mutate
-                self._send_status()
-                next_status = max(next_status + period, now)
-            wait = next_status - now
-            watching = self.in_run and not self._timed_out  # active, or started and awaiting a cycle
-            if watching:
-                wait = min(wait, self._last_sensor + watchdog - now, self._until_polling(now))
-            timeout = max(0.0, min(wait, 0.05))
-            frame = self.bus.recv(timeout=timeout)
-            # a descheduled process returns from its wait late: the host's delay, not the watchdog's
-            self._woke_late = max(0.0, time.monotonic() - now - timeout)
-            if frame is not None:
-                self.handle(frame)
-            # equivalent mutants (< for <=, 1.0 for 0.0): yielding is a courtesy to a node sharing
-            # the CPU, and no function depends on when it happens
-            elif wait <= 0.0:  # pragma: no mutate
-                os.sched_yield()  # polling: a node sharing this CPU (the plant, say) still gets it
-            # checked after every frame, not only on silence: other traffic (a flood, our own
-            # looped-back frames) must not keep the watchdog from tripping
-            silence = self._sensor_silence(frame) if watching and self.in_run else 0.0
-            # equivalent mutant: >= for > (a trip a clock tick earlier)
-            if silence > watchdog:  # pragma: no mutate
-                if frame is None and (late := self.bus.recv(timeout=0.0)) is not None:
-                    self.handle(late)  # it came while we were descheduled after the wait: no silence
-                    continue
-                self._go_passive(silence)
+            self._serve_once(BUS_WAIT_S)
+
+    def _serve_once(self, max_wait_s: float) -> bool:
+        """Send the status if due, wait for one frame (at most ``max_wait_s``, less if the
+        status or the watchdog falls due sooner), handle it, check the watchdog; True if a
+        frame was handled."""
+        now = time.monotonic()
+        watchdog = self.watchdog_s
+        # equivalent mutant: > for >= (a status a clock tick later)
+        if now >= self._next_status:  # pragma: no mutate
+            self._send_status()
+            self._next_status = max(self._next_status + self.cfg.status_period_s, now)
+        wait = self._next_status - now
+        watching = self.in_run and not self._timed_out  # active, or started and awaiting a cycle
+        if watching:
+            wait = min(wait, self._last_sensor + watchdog - now, self._until_polling(now))
+        timeout = max(0.0, min(wait, max_wait_s))
+        frame = self.bus.recv(timeout=timeout)
+        # a descheduled process returns from its wait late: the host's delay, not the watchdog's
+        self._woke_late = max(0.0, time.monotonic() - now - timeout)
+        if frame is not None:
+            self.handle(frame)
+        # equivalent mutants (< for <=, 1.0 for 0.0): yielding is a courtesy to a node sharing
+        # the CPU, and no function depends on when it happens
+        elif wait <= 0.0:  # pragma: no mutate
+            os.sched_yield()  # polling: a node sharing this CPU (the plant, say) still gets it
+        # checked after every frame, not only on silence: other traffic (a flood, our own
+        # looped-back frames) must not keep the watchdog from tripping
+        silence = self._sensor_silence(frame) if watching and self.in_run else 0.0
+        # equivalent mutant: >= for > (a trip a clock tick earlier)
+        if silence > watchdog:  # pragma: no mutate
+            if frame is None and (late := self.bus.recv(timeout=0.0)) is not None:
+                self.handle(late)  # it came while we were descheduled after the wait: no silence
+                return True
+            self._go_passive(silence)
+        return frame is not None
 
     def _until_polling(self, now: float) -> float:
         """Seconds until the service should poll the bus rather than sleep in it (0: poll now).

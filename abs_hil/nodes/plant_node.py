@@ -334,9 +334,11 @@ class PlantNode:
         stop = stop or threading.Event()
         self.codec.warm_up()
         self._wait_for_controller(stop)
-        start, cpu_at_start = time.perf_counter(), host_cpu_ticks()
         n_max = int(self.scenario.max_time_s * self.cfg.rate_hz)
         with no_gc_pauses():
+            # the stop's wall time runs from its start to its stop (the collections before and
+            # after are the node's, not the stop's)
+            start, cpu_at_start = time.perf_counter(), host_cpu_ticks()
             # after the collection that opens the block: the controller's watchdog runs from start
             self._run_control("start")
             self._driver(time.monotonic())
@@ -345,8 +347,9 @@ class PlantNode:
             # stop past the controller's watchdog
             self._status(time.monotonic(), final=True)
             self._run_control("stop")
+            wall_s = time.perf_counter() - start
         self.host_steal_pct = host_steal_pct(cpu_at_start, host_cpu_ticks())
-        return self.result(time.perf_counter() - start)
+        return self.result(wall_s)
 
     def _loop(self, stop: threading.Event, n_max: int) -> None:
         self._last_valid = time.monotonic()

@@ -132,25 +132,43 @@ def _lockstep_plant(bus: can.BusABC, codec: c.Codec, cfg: EchoConfig, stop: thre
     }
 
 
+class EchoController:
+    """Answers every InertialSensor with one command frame carrying its alive byte."""
+
+    def __init__(self, bus: can.BusABC, codec: c.Codec) -> None:
+        self.bus = bus
+        frames, self._command = cycle_frames(codec)
+        self._last_id = frames[-1].arbitration_id
+        self.latency = Histogram()
+        self.answered = 0
+        self.last_seen: float | None = None
+
+    def take(self, msg: can.Message) -> None:
+        if msg.arbitration_id != self._last_id:
+            return
+        self.last_seen = time.monotonic()
+        self._command.data[7] = msg.data[7]
+        self.bus.send(self._command)
+        self.latency.add(time.time() - msg.timestamp)
+        self.answered += 1
+
+    def poll(self) -> None:
+        """Answer what is queued now, without waiting (the plant's turn-giving in lockstep)."""
+        while (msg := self.bus.recv(timeout=0.0)) is not None:
+            self.take(msg)
+
+    def summary(self) -> dict:
+        return {"answered": self.answered, "latency": self.latency.summary_us()}
+
+
 def run_echo_controller(bus: can.BusABC, codec: c.Codec, stop: threading.Event, idle_s: float = IDLE_S) -> dict:
-    """Answer every InertialSensor with one command frame carrying its alive byte, until
-    ``stop`` or ``idle_s`` without a sensor frame (after the first)."""
-    frames, command = cycle_frames(codec)
-    last_id = frames[-1].arbitration_id
-    latency = Histogram()
-    answered = 0
-    last_seen: float | None = None
+    """Answer every InertialSensor until ``stop`` or ``idle_s`` without a sensor frame (after
+    the first)."""
+    echo = EchoController(bus, codec)
     while not stop.is_set():
         msg = bus.recv(timeout=0.05)
-        if msg is None:
-            if last_seen is not None and time.monotonic() - last_seen > idle_s:
-                break
-            continue
-        if msg.arbitration_id != last_id:
-            continue
-        last_seen = time.monotonic()
-        command.data[7] = msg.data[7]
-        bus.send(command)
-        latency.add(time.time() - msg.timestamp)
-        answered += 1
-    return {"answered": answered, "latency": latency.summary_us()}
+        if msg is not None:
+            echo.take(msg)
+        elif echo.last_seen is not None and time.monotonic() - echo.last_seen > idle_s:
+            break
+    return echo.summary()

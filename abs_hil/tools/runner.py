@@ -1,7 +1,8 @@
 """``abs-hil run``: plant and controller on one bus, one stop, one KPI summary.
 
 On python-can's in-process ``virtual`` interface (the embedded default, no CAN needed) the
-two nodes run as threads of this process; on any other bus as two OS processes
+two nodes run in this process (lockstep: taking turns in one thread; realtime: two
+threads); on any other bus as two OS processes
 (``abs-hil controller`` and ``abs-hil plant``), exactly as a user would start them.
 """
 
@@ -21,8 +22,7 @@ from dataclasses import dataclass, field
 from abs_hil.contract.codec import Codec
 from abs_hil.controllers import gains_for
 from abs_hil.nodes.bus import BusSpec, open_bus
-from abs_hil.nodes.controller_node import LISTEN as CONTROLLER_LISTEN
-from abs_hil.nodes.controller_node import ControllerService, ServiceConfig
+from abs_hil.nodes.controller_node import ControllerService, ServiceConfig, controller_listens
 from abs_hil.nodes.logs import RecordStats, open_writer, record
 from abs_hil.nodes.loop import RunResult
 from abs_hil.nodes.options import node_args
@@ -94,7 +94,7 @@ def _label(summary: dict, service_cfg: ServiceConfig) -> dict:
     return summary
 
 
-def run_in_threads(
+def run_in_process(
     scenario: Scenario,
     service_cfg: ServiceConfig,
     plant_cfg: PlantNodeConfig,
@@ -102,15 +102,54 @@ def run_in_threads(
     channel: str | None = None,
     log_path: str | None = None,
 ) -> RunOutcome:
-    """Both nodes as threads on a private python-can ``virtual`` channel."""
+    """Both nodes in this process on a private python-can ``virtual`` channel (or the one
+    given, which other nodes may share). In lockstep one node always waits for the other, so
+    they take turns in one thread: the controller is served whenever the plant would wait
+    for its command (no interpreter lock handed between threads twice a cycle). In realtime
+    the controller serves in a thread of its own, as it would in its own process."""
     spec = BusSpec("virtual", channel or f"abs-hil-{uuid.uuid4().hex[:8]}-run")
     recording = Recording(spec, log_path, plant_cfg.dbc)
     codec_c, codec_p = Codec(service_cfg.dbc), Codec(plant_cfg.dbc)
-    bus_c = open_bus(spec, [codec_c.frame_id(n) for n in CONTROLLER_LISTEN])
+    bus_c = open_bus(spec, [codec_c.frame_id(n) for n in controller_listens(service_cfg)])
     bus_p = open_bus(spec, [codec_p.frame_id(n) for n in PLANT_LISTEN])
     service = ControllerService(bus_c, service_cfg, codec_c)
-    stop_controller = threading.Event()
     failures: list[str] = []
+    try:
+        if plant_cfg.mode == "lockstep":
+            result = _lockstep_in_one_thread(service, PlantNode(bus_p, scenario, plant_cfg, codec_p), stop, failures)
+        else:
+            result = _realtime_in_two_threads(service, PlantNode(bus_p, scenario, plant_cfg, codec_p), stop, failures)
+    finally:
+        bus_c.shutdown()
+        bus_p.shutdown()
+    summary = _label(result.summary(), service_cfg)
+    summary["controller_node"] = service.summary()
+    summary["log"] = recording.finish()
+    return RunOutcome(summary, failures, result)
+
+
+def _lockstep_in_one_thread(
+    service: ControllerService, plant: PlantNode, stop: threading.Event, failures: list[str]
+) -> RunResult:
+    def serve() -> None:
+        try:
+            service.poll()
+        except Exception as exc:  # a node failure must not take the run down silently
+            failures.append(f"controller failed: {type(exc).__name__}: {exc}")
+            plant.bus.idle = None  # the controller is gone: the plant meets silence, as on a bus
+
+    service.warm_up()
+    plant.bus.idle = serve
+    result = plant.run(stop)
+    plant.bus.idle = None
+    serve()  # the stop, which the plant sent last
+    return result
+
+
+def _realtime_in_two_threads(
+    service: ControllerService, plant: PlantNode, stop: threading.Event, failures: list[str]
+) -> RunResult:
+    stop_controller = threading.Event()
 
     def serve() -> None:
         try:
@@ -121,16 +160,10 @@ def run_in_threads(
     thread = threading.Thread(target=serve, name="abs-hil-controller", daemon=True)
     thread.start()
     try:
-        result = PlantNode(bus_p, scenario, plant_cfg, codec_p).run(stop)
+        return plant.run(stop)
     finally:
         stop_controller.set()
         thread.join(timeout=5.0)
-        bus_c.shutdown()
-        bus_p.shutdown()
-    summary = _label(result.summary(), service_cfg)
-    summary["controller_node"] = service.summary()
-    summary["log"] = recording.finish()
-    return RunOutcome(summary, failures, result)
 
 
 def _child_command(subcommand: str, args: list[str]) -> list[str]:
