@@ -3,6 +3,7 @@ when it falls back to base braking and what it reports (the running node: test_b
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 import uuid
@@ -362,3 +363,27 @@ def test_lockstep_stops_waiting_when_told_to() -> None:
         started = time.monotonic()
         p.node._await_command(p.publish(), stop)
         assert time.monotonic() - started < 20.0
+
+
+def test_lockstep_with_spin_polls_for_its_command_for_spin_then_sleeps(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The command is due as soon as the controller has stepped: the plant polls (waits of 0,
+    yielding the CPU between them) for --spin after publishing, then sleeps in the bus until
+    its timeout, on a clock that moves 2^-17 s (7.6 us) per receive."""
+    clock, step = HandClock(1024.0), 2.0**-17
+    monkeypatch.setattr(plant_node, "time", clock)
+    yields = []
+    monkeypatch.setattr(plant_node.os, "sched_yield", lambda: yields.append(clock.now))
+    asked: list[float | None] = []
+    with Plant(mode="lockstep", lockstep_timeout_s=0.01, spin_us=300.0) as p:
+
+        def recording(timeout: float | None = None) -> can.Message | None:
+            asked.append(timeout)
+            clock.now += step + (timeout or 0.0)
+            return None
+
+        p.bus.recv = recording  # type: ignore[method-assign]
+        p.node._await_command(p.publish(), threading.Event())
+    polls = math.ceil(300e-6 / step)  # 40: the receives that start within the 300 us
+    assert asked[:polls] == [0.0] * polls and len(yields) == polls
+    assert asked[polls] == pytest.approx(0.01 - polls * step)  # then asleep, to the timeout
+    assert clock.now >= 1024.01

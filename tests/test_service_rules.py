@@ -677,12 +677,19 @@ def test_a_late_wake_up_is_the_hosts_part_of_the_detection(monkeypatch: pytest.M
     assert s.detection_own.max_s == pytest.approx(0.02, abs=1e-4)
 
 
-def test_with_spin_it_never_polls_for_a_lockstep_plant(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A lockstep plant's next cycle comes when the command has: there is no time to poll from."""
+def test_with_spin_it_polls_for_spin_after_each_lockstep_cycle_then_sleeps(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A lockstep plant's next cycle comes as soon as it has the command and has stepped: the
+    service polls (waits of 0) for --spin after each cycle, and sleeps from then on."""
     w = Watched(monkeypatch, end_s=0.05, spin_us=300.0)
     w.start()
     status = {"PlantState": c.PLANT_STATES["braking"], "PlantMode": c.PLANT_MODES["lockstep"], "SimTime": 0.0}
     w.bus.at(0.0005, [w.plant.encode("PlantStatus", {**status, "StepCounter": 0})])
-    w.cycles(range(3), after_s=0.001, every_s=0.002)
+    last = w.cycles(range(3), after_s=0.001, every_s=0.002)
     s = w.serve()
-    assert s.cycles == 3 and s.plant_mode == "lockstep" and all(wait for _, wait in w.bus.waits)
+    assert s.cycles == 3 and s.plant_mode == "lockstep"
+    for cycle in (last - 0.004, last - 0.002, last):
+        after = [(t, wait) for t, wait in w.bus.waits if cycle + 1e-5 < t < cycle + 0.0019]
+        polls = [t for t, wait in after if wait == 0.0]
+        assert len(polls) > 100 and polls == [t for t, _ in after[: len(polls)]]  # from the cycle on
+        assert max(polls) == pytest.approx(cycle + 0.0003, abs=2e-5)
+        assert after[len(polls)][1] > 0.001  # then it sleeps

@@ -252,9 +252,9 @@ def add_spin_argument(parser: argparse.ArgumentParser) -> None:
         type=spin_us,
         default=default_spin_us(),
         metavar="US",
-        help="realtime: poll the bus instead of sleeping for this many microseconds where the other "
-        "node's frame is due (waking from a sleep costs 0.1-0.5 ms; default 300, 0 on a one-CPU machine: "
-        "always sleep)",
+        help="poll the bus instead of sleeping for this many microseconds where the other node's frame "
+        "is due (realtime: around the next cycle; lockstep: after each cycle; waking from a sleep costs "
+        "0.1-0.5 ms; default 300, 0 on a one-CPU machine: always sleep)",
     )
 
 

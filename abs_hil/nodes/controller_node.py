@@ -175,12 +175,16 @@ class ControllerService:
     def _until_polling(self, now: float) -> float:
         """Seconds until the service should poll the bus rather than sleep in it (0: poll now).
 
-        It polls from ``spin_s`` before the next sensor cycle of a realtime plant is due (a
-        period after the last one's arrival on the bus) until a period after that: waking
-        from a sleep costs tens to hundreds of microseconds (measured: p50 88 us, p99 520 us
-        against 12 us and 17 us polling), more than a whole cycle's work."""
-        if self.cfg.spin_s <= 0.0 or self.plant_mode != "realtime":
+        For a realtime plant it polls from ``spin_s`` before the next sensor cycle is due (a
+        period after the last one's arrival on the bus) until a period after that. A lockstep
+        plant's next cycle comes as soon as it has our command and has stepped, so it polls
+        for ``spin_s`` after each cycle. Waking from a sleep costs tens to hundreds of
+        microseconds (measured: p50 88 us, p99 520 us against 12 us and 17 us polling), more
+        than a whole cycle's work."""
+        if self.cfg.spin_s <= 0.0:
             return math.inf
+        if self.plant_mode == "lockstep":
+            return 0.0 if now <= self._last_sensor + self.cfg.spin_s else math.inf
         period = self.control_period_s
         start = self._last_arrival + period - self.cfg.spin_s
         return max(0.0, start - now) if now <= start + self.cfg.spin_s + period else math.inf

@@ -374,14 +374,22 @@ class PlantNode:
             self.step += 1
 
     def _await_command(self, counter: int, stop: threading.Event) -> None:
-        """Lockstep: wait for the command answering this cycle (not while in base braking)."""
-        deadline = time.monotonic() + (self.period if self.base_braking else self._timeout())
+        """Lockstep: wait for the command answering this cycle (not while in base braking),
+        polling for ``spin_s`` first: it is due as soon as the controller has stepped."""
+        now = time.monotonic()
+        deadline = now + (self.period if self.base_braking else self._timeout())
+        poll_until = min(now + self.cfg.spin_s, deadline)
         while not stop.is_set():
-            remaining = deadline - time.monotonic()
-            frame = self.bus.recv(timeout=max(0.0, min(remaining, 0.05)))
+            now = time.monotonic()
+            remaining = deadline - now
+            polling = now < poll_until
+            frame = self.bus.recv(timeout=0.0 if polling else max(0.0, min(remaining, 0.05)))
             if frame is not None:
                 if self._handle(frame, counter):
                     return
+                continue
+            if polling:
+                os.sched_yield()  # a node sharing this CPU (the controller, say) still gets it
                 continue
             # equivalent mutant: < for <= (at exactly the deadline the next pass polls once and returns)
             if remaining <= 0.0:  # pragma: no mutate

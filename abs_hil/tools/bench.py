@@ -567,7 +567,7 @@ def lockstep_speed(cfg: BenchConfig, transport: str) -> dict:
         echoes.append(echo["plant"]["x_real_time"])
     best, ceiling = round(max(runs), 2), round(max(echoes), 2)  # the ratios are of the printed figures
     return {
-        "transport": transport + (" (namespace, two processes)" if transport == "udp_multicast" else " (threads)"),
+        "transport": transport + (" (namespace, two processes)" if transport == "udp_multicast" else " (one process)"),
         "x_real_time": best,
         "ratio_to_target": round(best / LOCKSTEP_TARGET_X[transport], 2),
         "echo_x_real_time": ceiling,
