@@ -3,10 +3,10 @@ lockstep equivalence with the offline loop, rejections, watchdog, run after run.
 
 from __future__ import annotations
 
+import random
 import threading
 import time
 import uuid
-from dataclasses import replace
 
 import can
 import pytest
@@ -15,7 +15,7 @@ from abs_hil.contract import codec as c
 from abs_hil.contract.messages import Truth
 from abs_hil.controllers.base import BrakeCommand, Measurement
 from abs_hil.nodes.bus import BusSpec, open_bus
-from abs_hil.nodes.controller_node import LISTEN, ControllerService, ServiceConfig, controller_listens
+from abs_hil.nodes.controller_node import LISTEN, ControllerService, ServiceConfig
 from abs_hil.nodes.loop import RunConfig, controller_config, default_gains, simulate
 from abs_hil.nodes.plant_node import PlantNode, PlantNodeConfig
 from abs_hil.tools.runner import run_in_process
@@ -538,14 +538,30 @@ def test_lockstep_in_one_process_serves_the_controller_in_the_plant_s_thread(mon
     assert realtime.ok and set(threads) == {"abs-hil-controller"}
 
 
-def test_the_controller_takes_the_bench_s_truth_only_on_truth_inputs() -> None:
-    """Its receive filters leave the truth frames out (an ECU never wakes for them), unless it
-    runs on truth inputs, which need them."""
-    estimated = service_cfg("high_mu")
-    truth = ServiceConfig(controller=replace(estimated.controller, truth_inputs=True))
-    assert not set(c.TRUTH_MESSAGES) & set(controller_listens(estimated))
-    assert set(controller_listens(truth)) == set(LISTEN)
-    outcome = run_in_process(scenario("high_mu"), truth, PlantNodeConfig(), threading.Event())
-    node = outcome.summary["controller_node"]
-    assert outcome.ok and node["inputs"] == "truth inputs" and node["incomplete_cycles"] == 0
-    assert node["cycles"] == outcome.summary["plant"]["steps"] + 1  # every cycle had its truth
+def test_the_virtual_bus_filters_as_python_can_does() -> None:
+    """Whether a frame is queued follows python-can's filter rule, for the nodes' exact
+    standard-ID filters (one set lookup) and any other filters alike."""
+    rng = random.Random(15)
+    ids = [0x080, 0x100, 0x101, 0x7FF, 0x000]
+    filter_sets = [
+        None,
+        [],
+        [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids[:3]],
+        [{"can_id": 0x100, "can_mask": 0x700, "extended": False}],
+        [{"can_id": 0x100, "can_mask": 0x7FF}],
+        [
+            {"can_id": 0x100, "can_mask": 0x7FF, "extended": True},
+            {"can_id": 0x7FF, "can_mask": 0x7FF, "extended": False},
+        ],
+    ]
+    for filters in filter_sets:
+        bus = open_bus(BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}"))
+        try:
+            bus.set_filters(filters)
+            for _ in range(300):
+                extended = rng.random() < 0.3
+                frame_id = rng.choice(ids) | (rng.randrange(1 << 18) << 11 if extended else 0)
+                msg = can.Message(arbitration_id=frame_id, is_extended_id=extended, data=b"")
+                assert bus._takes(msg) == bus._matches_filters(msg), (filters, msg)
+        finally:
+            bus.shutdown()

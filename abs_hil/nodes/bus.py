@@ -169,12 +169,32 @@ class SharedVirtualBus(VirtualBus):
             raise ValueError("rx_queue_size: abs-hil's virtual bus queue is unbounded")
         super().__init__(channel, **kwargs)
         self.idle: Callable[[], None] | None = None
-        inbox = _Inbox(self._matches_filters)
+        inbox = _Inbox(self._takes)
         with channels_lock:
             self.channel[self.channel.index(self.queue)] = inbox
             while not self.queue.empty():  # a frame sent while the bus was opening
                 inbox.put(self.queue.get_nowait())
             self.queue = inbox  # type: ignore[assignment]
+
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        # filters that each name one standard ID (the nodes' own) become one set lookup
+        exact = filters is not None and all(f.get("extended") is False and f["can_mask"] == 0x7FF for f in filters)
+        self._standard_ids = frozenset(f["can_id"] & 0x7FF for f in filters) if exact else None
+
+    def _takes(self, msg: can.Message) -> bool:
+        """Whether the filters let the frame through (python-can's rule)."""
+        if self._standard_ids is None:
+            return self._matches_filters(msg)
+        return not msg.is_extended_id and msg.arbitration_id & 0x7FF in self._standard_ids
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """python-can's receive, without its per-call bookkeeping for a frame that is queued
+        already (it was filtered as it was queued)."""
+        self._check_if_open()
+        try:
+            return self.queue.get_nowait()
+        except queue.Empty:
+            return super().recv(timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._check_if_open()

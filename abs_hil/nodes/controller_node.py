@@ -63,12 +63,6 @@ class ServiceConfig:
         return self.spin_us * 1e-6
 
 
-def controller_listens(cfg: ServiceConfig) -> tuple[str, ...]:
-    """The messages the service takes (its bus's receive filters): ``LISTEN``, less the
-    bench's truth frames unless it runs on truth inputs. An ECU never wakes for them."""
-    return tuple(name for name in LISTEN if cfg.controller.truth_inputs or name not in c.TRUTH_MESSAGES)
-
-
 class ControllerService:
     """One controller node on one bus; ``serve`` until ``stop`` is set."""
 
