@@ -321,7 +321,7 @@ class Codec:
         """True if cantools' strict encode would take these values: exactly the message's
         signals, all numbers within their ranges as cantools tolerates them. False only
         means "ask cantools" (a value of a value table may lie outside the range), so the
-        check is cantools' own, without its cost on every frame (6 of the 10 us)."""
+        check is cantools' own, without its cost on every frame (most of a strict encode's)."""
         signals, limits = self._encode_limits[name]
         if values.keys() != signals:
             return False
