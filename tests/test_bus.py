@@ -559,7 +559,7 @@ def test_the_virtual_bus_filters_as_python_can_does() -> None:
         try:
             bus.set_filters(filters)
             for _ in range(300):
-                extended = rng.random() < 0.3
+                extended = rng.choice([False, False, True, None])  # None: neither flag, as python-can compares it
                 frame_id = rng.choice(ids) | (rng.randrange(1 << 18) << 11 if extended else 0)
                 msg = can.Message(arbitration_id=frame_id, is_extended_id=extended, data=b"")
                 assert bus._takes(msg) == bus._matches_filters(msg), (filters, msg)

@@ -693,3 +693,18 @@ def test_with_spin_it_polls_for_spin_after_each_lockstep_cycle_then_sleeps(monke
         assert len(polls) > 100 and polls == [t for t, _ in after[: len(polls)]]  # from the cycle on
         assert max(polls) == pytest.approx(cycle + 0.0003, abs=2e-5)
         assert after[len(polls)][1] > 0.001  # then it sleeps
+
+
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_without_spin_it_never_polls(monkeypatch: pytest.MonkeyPatch, mode: str) -> None:
+    """--spin 0: every wait sleeps in the bus, for a realtime plant and a lockstep one alike,
+    but the watchdog's look, at its trip, for a frame that came meanwhile."""
+    w = Watched(monkeypatch, end_s=0.05, spin_us=0.0)
+    w.start()
+    status = {"PlantState": c.PLANT_STATES["braking"], "PlantMode": c.PLANT_MODES[mode], "SimTime": 0.0}
+    w.bus.at(0.0005, [w.plant.encode("PlantStatus", {**status, "StepCounter": 0})])
+    w.cycles(range(5), after_s=0.001, every_s=0.001)
+    s = w.serve()
+    assert s.cycles == 5 and s.plant_mode == mode and s.passive_episodes == (mode == "realtime")
+    polls = [t for t, wait in w.bus.waits if wait == 0.0]
+    assert len(w.bus.waits) > 10 and len(polls) == s.passive_episodes

@@ -185,7 +185,8 @@ class SharedVirtualBus(VirtualBus):
         """Whether the filters let the frame through (python-can's rule)."""
         if self._standard_ids is None:
             return self._matches_filters(msg)
-        return not msg.is_extended_id and msg.arbitration_id & 0x7FF in self._standard_ids
+        # python-can compares the flag itself with the filter's False: an ID flag of None fails it
+        return msg.is_extended_id == False and msg.arbitration_id & 0x7FF in self._standard_ids  # noqa: E712
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """python-can's receive, without its per-call bookkeeping for a frame that is queued

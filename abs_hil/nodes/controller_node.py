@@ -177,7 +177,7 @@ class ControllerService:
         than a whole cycle's work."""
         if self.cfg.spin_s <= 0.0:
             return math.inf
-        if self.plant_mode == "lockstep":
+        if self.plant_mode != "realtime":  # lockstep
             return 0.0 if now <= self._last_sensor + self.cfg.spin_s else math.inf
         period = self.control_period_s
         start = self._last_arrival + period - self.cfg.spin_s
