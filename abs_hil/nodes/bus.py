@@ -199,20 +199,17 @@ class SharedVirtualBus(VirtualBus):
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._check_if_open()
+        if self.idle is not None:
+            try:
+                return self.queue.get_nowait(), True
+            except queue.Empty:
+                self.idle()  # the other node may answer now
+            # a slice at a time: python-can's recv calls again until its timeout
+            timeout = IDLE_SLICE_S if timeout is None else min(timeout, IDLE_SLICE_S)
         try:
-            return self.queue.get_nowait(), True
+            return self.queue.get(timeout=timeout), True
         except queue.Empty:
-            if self.idle is None:
-                try:
-                    return self.queue.get(timeout=timeout), True
-                except queue.Empty:
-                    return None, True
-        self.idle()  # the other node may answer now
-        wait = IDLE_SLICE_S if timeout is None else min(timeout, IDLE_SLICE_S)
-        try:
-            return self.queue.get(timeout=wait), True
-        except queue.Empty:
-            return None, True  # python-can's recv calls again until its timeout
+            return None, True
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
