@@ -15,6 +15,7 @@ from netns import ABS_HIL, ROOT, VCAN, in_vcan_vm
 
 pytestmark = VCAN
 PYTHON = sys.executable
+CANDUMP_RCVBUF = 16 * 2**20  # bytes of socket receive buffer for every candump
 
 SHORT = """\
 name: short
@@ -35,7 +36,9 @@ def vcan_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     script = textwrap.dedent(f"""\
         set -u
         cd {out}
-        candump -L vcan0 > candump.log & CD=$!
+        # With its default 208 KiB socket buffer, a candump paused 300 ms lost 150 of a run's
+        # 8262 frames; 16 MB holds a whole run while the busy guest pauses it.
+        candump -r {CANDUMP_RCVBUF} -L vcan0 > candump.log & CD=$!
         sleep 0.3
         {ABS_HIL} run --iface vcan0 --scenario short.yaml --algo smc-ndob --format json > run.json 2> run.err
         echo $? > run.rc
@@ -44,17 +47,17 @@ def vcan_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
         echo $? > decode.rc
         {ABS_HIL} controller --iface vcan7 > novcan.out 2> novcan.err
         echo $? > novcan.rc
-        mkdir -p cl; (cd cl && exec candump -l vcan0) & CL=$!
+        mkdir -p cl; (cd cl && exec candump -r {CANDUMP_RCVBUF} -l vcan0) & CL=$!
         sleep 0.3
         {ABS_HIL} run --iface vcan0 --scenario short.yaml --algo smc --log abs.log --format json > run2.json 2> run2.err
         sleep 0.3; kill $CL; wait $CL 2>/dev/null; cd {out}
         mv cl/candump-*.log candump_l.log
         {ABS_HIL} kpi candump_l.log --scenario short.yaml --format json > kpi_candump.json 2> kpi_candump.err
         {ABS_HIL} decode candump_l.log -o candump_l.csv 2> decode_l.err; echo $? > decode_l.rc
-        candump -L vcan0 > replayed.log & CR=$!
+        candump -r {CANDUMP_RCVBUF} -T 5000 -L vcan0 > replayed.log & CR=$!
         sleep 0.3
         canplayer -I abs.log; echo $? > canplayer.rc
-        sleep 0.3; kill $CR
+        wait $CR  # candump ends after 5 s without a frame: all it queued is written
         {PYTHON} -m cantools decode {ROOT}/dbc/abs_hil.dbc < abs.log > abs_decoded.txt 2> abs_decode.err
     """)
     p = in_vcan_vm(script)
