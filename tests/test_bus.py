@@ -7,6 +7,7 @@ import random
 import threading
 import time
 import uuid
+from dataclasses import replace
 
 import can
 import pytest
@@ -15,7 +16,7 @@ from abs_hil.contract import codec as c
 from abs_hil.contract.messages import Truth
 from abs_hil.controllers.base import BrakeCommand, Measurement
 from abs_hil.nodes.bus import BusSpec, open_bus
-from abs_hil.nodes.controller_node import LISTEN, ControllerService, ServiceConfig
+from abs_hil.nodes.controller_node import LISTEN, ControllerService, ServiceConfig, controller_listens
 from abs_hil.nodes.loop import RunConfig, controller_config, default_gains, simulate
 from abs_hil.nodes.plant_node import PlantNode, PlantNodeConfig
 from abs_hil.tools.runner import run_in_process
@@ -536,6 +537,25 @@ def test_lockstep_in_one_process_serves_the_controller_in_the_plant_s_thread(mon
     cfg = PlantNodeConfig(mode="realtime", rate_hz=200.0, command_timeout_s=1.0, command_deadline=None)
     realtime = run_in_process(scenario("low_mu"), service_cfg("low_mu"), cfg, threading.Event())
     assert realtime.ok and set(threads) == {"abs-hil-controller"}
+
+
+def test_the_controller_takes_the_bench_s_truth_only_on_truth_inputs() -> None:
+    """Its receive filters leave the truth frames out (an ECU never wakes for them), unless it
+    runs on truth inputs, which need them; its summary says what its filters take."""
+    estimated = service_cfg("high_mu")
+    truth = ServiceConfig(controller=replace(estimated.controller, truth_inputs=True))
+    assert not set(c.TRUTH_MESSAGES) & set(controller_listens(estimated))
+    assert set(controller_listens(truth)) == set(LISTEN)
+    outcome = run_in_process(scenario("high_mu"), truth, PlantNodeConfig(), threading.Event())
+    node = outcome.summary["controller_node"]
+    assert outcome.ok and node["inputs"] == "truth inputs" and node["incomplete_cycles"] == 0
+    assert node["cycles"] == outcome.summary["plant"]["steps"] + 1  # every cycle had its truth
+    assert set(node["receives"]) == set(LISTEN)
+    outcome = run_in_process(scenario("high_mu"), estimated, PlantNodeConfig(), threading.Event())
+    node, codec = outcome.summary["controller_node"], c.Codec()
+    assert outcome.ok and node["receives"] == {name: codec.frame_id(name) for name in controller_listens(estimated)}
+    with open_bus(BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}")) as bus:  # no filters: it takes every message
+        assert ControllerService(bus, estimated, codec).receives() == {m.name: m.frame_id for m in codec.db.messages}
 
 
 def test_the_virtual_bus_filters_as_python_can_does() -> None:

@@ -141,8 +141,11 @@ def test_duplicates_and_corrupt_frames_are_rejected_and_counted(matrix) -> None:
     dup = matrix[1]["duplicate_5pct"]
     assert 0 < dup["rejections"]["controller"]["repeated_counter"] <= dup["nodes"]["gateway"]["a_to_b"]["duplicated"]
     bad = matrix[1]["corrupt_2pct"]
-    gateway = bad["nodes"]["gateway"]
-    assert bad["rejections"]["controller"]["bad_crc"] == gateway["a_to_b"]["corrupted"] > 20
+    gateway, taken = bad["nodes"]["gateway"], set(bad["nodes"]["controller"]["receives"].values())
+    towards_it = sum(n for key, n in gateway["corrupted_ids"]["a_to_b"].items() if int(key, 16) in taken)
+    assert bad["rejections"]["controller"]["bad_crc"] == towards_it > 20
+    # the bench's truth frames were corrupted too, and never reached the controller
+    assert gateway["a_to_b"]["corrupted"] > towards_it
     assert 0 < bad["rejections"]["plant"]["bad_crc"] <= gateway["b_to_a"]["corrupted"]
 
 
@@ -162,9 +165,10 @@ def test_every_frame_of_a_third_node_is_rejected_none_applied(matrix, name: str,
     if name == "stale_replay" and (why := row["not_judged"]):
         pytest.skip(f"stale_replay not judged: {why}")
     sent = row["nodes"]["third_node"]["sent"]
-    commands = sent.get("BrakeTorqueCommand", 0)
-    sensors = sum(n for msg, n in sent.items() if msg != "BrakeTorqueCommand")
     plant, ctrl = row["nodes"]["plant"], row["nodes"]["controller"]
+    commands = sent.get("BrakeTorqueCommand", 0)
+    # the sensor frames the controller takes: its filters leave out the bench's truth
+    sensors = sum(n for msg, n in sent.items() if msg != "BrakeTorqueCommand" and msg in ctrl["receives"])
     # every one rejected for its cause, but those the kernel dropped (counted) for a node behind
     assert commands - (plant["receive_drops"] or 0) <= row["rejections"]["plant"].get(cause, 0) <= commands
     assert sensors - (ctrl["receive_drops"] or 0) <= row["rejections"]["controller"].get(cause, 0) <= sensors

@@ -6,6 +6,7 @@ import json
 import sys
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import can
@@ -15,6 +16,7 @@ from netns import ABS_HIL, in_netns, needs_netns
 from abs_hil.contract import codec as c
 from abs_hil.contract.codec import Codec
 from abs_hil.contract.messages import Truth
+from abs_hil.nodes.controller_node import LISTEN
 from abs_hil.tools.inject import FaultModel, FaultSpec
 from abs_hil.tools.intruder import WIRE_BURST_S, Intruder
 
@@ -59,6 +61,16 @@ def test_corrupt_flips_exactly_one_bit() -> None:
     assert flipped == model.counts["corrupted"] > 800
 
 
+def test_corrupted_frames_are_counted_by_id() -> None:
+    model = FaultModel(FaultSpec(corrupt=0.3, seed=5))
+    flipped: Counter[int] = Counter()
+    for i in range(3000):
+        frame = can.Message(arbitration_id=0x100 + i % 3, data=bytes(8), is_extended_id=False)
+        for _, out in model.plan(frame, i * 0.001):
+            flipped[out.arbitration_id] += any(out.data)
+    assert model.corrupted_ids == flipped and min(flipped.values()) > 200 and set(flipped) == {0x100, 0x101, 0x102}
+
+
 def test_duplicate_delay_jitter_and_reorder() -> None:
     model, plans = run_model(FaultSpec(duplicate=1.0, delay_s=0.003, jitter_s=0.002))
     assert all(len(p) == 2 and 0.003 <= p[0][0] <= 0.005 for p in plans)
@@ -99,7 +111,11 @@ def test_gateway_between_plant_and_controller_corrupt_frames_are_all_rejected(tm
     inj = json.loads((tmp_path / "i.json").read_text())
     plant = json.loads((tmp_path / "p.json").read_text())["plant"]
     assert inj["a_to_b"]["corrupted"] > 10 and inj["b_to_a"]["corrupted"] > 2
-    assert ctrl["rejections"]["bad_crc"] == inj["a_to_b"]["corrupted"]
+    taken = {f"0x{frame_id:03X}" for frame_id in ctrl["receives"].values()}
+    towards_it = sum(n for key, n in inj["corrupted_ids"]["a_to_b"].items() if key in taken)
+    assert ctrl["rejections"]["bad_crc"] == towards_it
+    assert sum(inj["corrupted_ids"]["a_to_b"].values()) == inj["a_to_b"]["corrupted"]
+    assert set(ctrl["receives"]) == set(LISTEN) - set(c.TRUTH_MESSAGES)  # an ECU never wakes for the truth
     assert plant["rejections"]["bad_crc"] <= inj["b_to_a"]["corrupted"]
     assert plant["rejections"]["bad_crc"] >= inj["b_to_a"]["corrupted"] - 3  # sent after the plant stopped
     assert inj["a_to_b"]["sent"] == inj["a_to_b"]["received"]

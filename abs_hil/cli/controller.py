@@ -25,7 +25,7 @@ from abs_hil.cli.nodes import (
 )
 from abs_hil.controllers import gains_label
 from abs_hil.nodes.bus import add_bus_arguments
-from abs_hil.nodes.controller_node import LISTEN, ControllerService
+from abs_hil.nodes.controller_node import ControllerService, controller_listens
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     spec = bus_spec(args)
     codec = load_codec(args.dbc)
     apply_realtime(args, "controller")
-    bus = open_node_bus(spec, codec, LISTEN)
+    bus = open_node_bus(spec, codec, controller_listens(cfg))
     try:
         service = ControllerService(bus, cfg, codec)
         with stop_on_signals() as stop:

@@ -9,7 +9,7 @@ from abs_hil.cli.common import CliError, add_format_argument, positive_float, pr
 from abs_hil.cli.nodes import add_dbc_argument, add_spin_argument, bus_spec, load_codec, stop_on_signals
 from abs_hil.contract.codec import Codec
 from abs_hil.nodes.bus import BusError, BusSpec, add_bus_arguments, open_bus
-from abs_hil.nodes.controller_node import LISTEN
+from abs_hil.nodes.controller_node import ServiceConfig, controller_listens
 from abs_hil.tools.echo import EchoConfig, EchoController, run_echo_controller, run_echo_plant
 
 
@@ -102,4 +102,4 @@ def _both(spec: BusSpec, codec: Codec, cfg: EchoConfig, stop: threading.Event) -
 
 def controller_ids(codec: Codec) -> list[int]:
     """The echo controller's receive filters: the controller node's (the same frames reach it)."""
-    return [codec.frame_id(name) for name in LISTEN]
+    return [codec.frame_id(name) for name in controller_listens(ServiceConfig())]

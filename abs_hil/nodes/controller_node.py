@@ -63,6 +63,12 @@ class ServiceConfig:
         return self.spin_us * 1e-6
 
 
+def controller_listens(cfg: ServiceConfig) -> tuple[str, ...]:
+    """The messages the service takes (its bus's receive filters): ``LISTEN``, less the
+    bench's truth frames unless it runs on truth inputs. An ECU never wakes for them."""
+    return tuple(name for name in LISTEN if cfg.controller.truth_inputs or name not in c.TRUTH_MESSAGES)
+
+
 class ControllerService:
     """One controller node on one bus; ``serve`` until ``stop`` is set."""
 
@@ -367,5 +373,20 @@ class ControllerService:
             "send_errors": self.send_errors,
             "frames_sent": self.frames_sent,
             "receive_drops": self.receive_drops,
+            "receives": self.receives(),
             "latency": self.latency.summary_us(),
+        }
+
+    def receives(self) -> dict[str, int]:
+        """The contract's messages its bus's receive filters let through, with their IDs
+        (python-can's rule; all of them without filters)."""
+        filters = self.bus.filters or [{"can_id": 0, "can_mask": 0}]
+        return {
+            m.name: m.frame_id
+            for m in self.codec.db.messages
+            if any(
+                m.frame_id & f["can_mask"] == f["can_id"] & f["can_mask"]
+                and f.get("extended", m.is_extended_frame) == m.is_extended_frame
+                for f in filters
+            )
         }

@@ -53,6 +53,7 @@ class FaultModel:
         self.spec = spec
         self.rng = random.Random(spec.seed)
         self.counts: Counter[str] = Counter()
+        self.corrupted_ids: Counter[int] = Counter()  # which frames had a bit flipped
         self._held: can.Message | None = None
         self._last_due = 0.0
 
@@ -73,6 +74,7 @@ class FaultModel:
             data[bit // 8] ^= 1 << (bit % 8)
             frame = _copy(frame, bytes(data))
             self.counts["corrupted"] += 1
+            self.corrupted_ids[frame.arbitration_id] += 1
         out = [frame]
         if s.duplicate and rng.random() < s.duplicate:
             out.append(_copy(frame, bytes(frame.data)))
@@ -181,6 +183,10 @@ class Gateway:
         return {
             "a_to_b": {**dict(self.models["a"].counts), "sent": self.forwarded["b"]},
             "b_to_a": {**dict(self.models["b"].counts), "sent": self.forwarded["a"]},
+            "corrupted_ids": {
+                direction: {f"0x{frame_id:03X}": n for frame_id, n in sorted(self.models[side].corrupted_ids.items())}
+                for direction, side in (("a_to_b", "a"), ("b_to_a", "b"))
+            },
             "send_errors": self.send_errors,
             "schedule_lateness": self.lateness.summary_us(),
         }

@@ -154,12 +154,18 @@ def clean_run(ev: CaseEvidence) -> list[str]:
 
 
 def corruption_rejected(ev: CaseEvidence) -> list[str]:
-    """Every frame the gateway corrupted towards a node is rejected by its CRC, and no more."""
+    """Every frame the gateway corrupted towards a node, of those the node takes, is rejected
+    by its CRC, and no more (the controller says which it takes; its filters leave out the
+    bench's truth frames)."""
     out, gw = [], ev.gateway
     c_crc = ev.controller.rejections.get("bad_crc", 0)
     p_crc = ev.plant.rejections.get("bad_crc", 0) if ev.plant else 0
-    if gw is None or c_crc != gw.a_to_b.get("corrupted", -1):
-        out.append("the controller's bad-CRC count differs from the frames corrupted towards it")
+    taken = set(ev.controller.receives.values())
+    if gw is None or c_crc != gw.corrupted_of("a_to_b", taken):
+        out.append(
+            f"the controller's bad-CRC count ({c_crc}) differs from the frames corrupted towards it of those it takes "
+            f"({gw.corrupted_of('a_to_b', taken) if gw else 'no gateway summary'})"
+        )
     if gw is not None and p_crc > gw.b_to_a.get("corrupted", 0):
         out.append("the plant counted more bad CRCs than were corrupted towards it")
     return out
@@ -199,7 +205,9 @@ def third_node_rejected(ev: CaseEvidence) -> list[str]:
         return ["the third node printed no summary"] if third is None else []
     out = []
     c_rej, p_rej = ctrl.rejections, plant.rejections
-    sensor_sent, command_sent = third.sent_of(SENSOR_MESSAGES), third.sent_of(COMMAND_MESSAGES)
+    # the third node's sensor frames the controller takes (its filters leave out the bench's truth)
+    sensor_sent = third.sent_of(set(SENSOR_MESSAGES) & ctrl.receives.keys())
+    command_sent = third.sent_of(COMMAND_MESSAGES)
     c_drops, p_drops = ctrl.receive_drops or 0, plant.receive_drops or 0  # None: the interface does not tell
     replay_judged = third.kind == "replay" and not replay_premise_broken(ev)
     cause = CAUSE_OF_KIND.get(third.kind)

@@ -99,6 +99,7 @@ class ControllerReport:
     receive_drops: int | None = None  # the kernel's, its receive buffer full (None: not told)
     wheel_sensor_lost_at_s: tuple[float | None, ...] = (None,) * 4  # its sensor monitoring's verdicts
     inertial_fault_at_s: float | None = None
+    receives: dict[str, int] = field(default_factory=dict)  # the messages its receive filters take, by ID
 
     @classmethod
     def from_summary(cls, d: dict | None) -> ControllerReport:
@@ -123,6 +124,7 @@ class ControllerReport:
                 (d.get("sensor_monitoring") or {}).get("wheel_sensor_lost_at_s") or (None,) * 4
             ),
             inertial_fault_at_s=(d.get("sensor_monitoring") or {}).get("inertial_fault_at_s"),
+            receives=dict(d.get("receives") or {}),
         )
 
 
@@ -150,10 +152,15 @@ class GatewayReport:
 
     a_to_b: dict[str, int] = field(default_factory=dict)
     b_to_a: dict[str, int] = field(default_factory=dict)
+    corrupted_ids: dict[str, dict[str, int]] = field(default_factory=dict)  # per direction, per hex ID
 
     @classmethod
     def from_summary(cls, d: dict) -> GatewayReport:
-        return cls(dict(d.get("a_to_b") or {}), dict(d.get("b_to_a") or {}))
+        return cls(dict(d.get("a_to_b") or {}), dict(d.get("b_to_a") or {}), dict(d.get("corrupted_ids") or {}))
+
+    def corrupted_of(self, direction: str, frame_ids: set[int]) -> int:
+        """Frames it corrupted in one direction (``a_to_b``, ``b_to_a``) with these IDs."""
+        return sum(n for key, n in self.corrupted_ids.get(direction, {}).items() if int(key, 16) in frame_ids)
 
 
 @dataclass(frozen=True)
