@@ -32,10 +32,12 @@ from abs_hil.tools.faults import (
 )
 from abs_hil.tools.faults.checks import (
     FRESH_SHARE,
+    INERTIAL_JUDGED_ABS_S,
     always,
     clean_bd,
     clean_run,
     no_long_lock,
+    sensor_faults_found,
     third_node_rejected,
 )
 from abs_hil.tools.faults.summaries import Latency
@@ -212,6 +214,50 @@ def test_a_replay_that_a_stalled_third_node_sent_too_late_is_not_judged() -> Non
 
     assert replay_premise_broken(row(34.9)) is None  # under 7 cycles: its counter reads as stale
     assert "35.1 ms old" in replay_premise_broken(row(35.1))
+
+
+def test_a_replay_after_the_plant_fell_silent_longer_than_its_delay_is_not_judged() -> None:
+    """A plant silent on the bus longer than the replay delay sent nothing newer before the
+    replay of its last frame, which then repeats the counter the node took last."""
+
+    def row(silence_ms: float) -> CaseEvidence:
+        return CaseEvidence(
+            rate_hz=200.0,
+            timeout_cycles=3,
+            plant=PlantReport(rate_hz=200.0, lateness_max_us=3000.0),
+            third_node=ThirdNodeReport("replay", replay_age_max_ms=25.0),
+            third_node_rate_hz=0.0,
+            sensor_silence_max_ms=silence_ms,
+        )
+
+    assert replay_premise_broken(row(20.0)) is None
+    assert "silent 21.53 ms" in replay_premise_broken(row(21.53))
+
+
+def test_an_inertial_fault_is_judged_where_abs_had_the_brakes_long_enough_after_it() -> None:
+    """The monitoring reads the wheels' forces, which base braking's locked wheels hide: with
+    less than INERTIAL_JUDGED_ABS_S of ABS after the fault, not finding it is the host's
+    timing miss; with enough, a violation."""
+    case = {case.name: case for case in CASES}["inertial_bias_step"]
+
+    def row(steps: int, base_braking: int, found_at: float | None) -> CaseEvidence:
+        return CaseEvidence(
+            rate_hz=200.0,
+            timeout_cycles=3,
+            plant=PlantReport(rate_hz=200.0, steps=steps, base_braking_cycles=base_braking),
+            controller=ControllerReport(inertial_fault_at_s=found_at),
+            sensor_faults=case.sensor_faults,
+            warning_lamp_frames=5,
+        )
+
+    enough = 200 + int(INERTIAL_JUDGED_ABS_S * 200)  # the fault at 1 s, then exactly enough ABS
+    missed = ["the controller did not find the inertial sensor's fault"]
+    assert sensor_faults_found(row(enough + 100, 100, None)) == missed
+    assert timing_misses(row(enough + 100, 100, None)) == []
+    assert sensor_faults_found(row(791, 665, None)) == []  # the CI run's host: 84 % of the stop in base braking
+    assert "not judged: 0.00 s of ABS" in timing_misses(row(791, 665, None))[-1]
+    assert sensor_faults_found(row(enough + 100, 101, 1.6)) == timing_misses(row(enough + 100, 101, 1.6)) == []
+    assert "0.99 s of ABS" in timing_misses(row(enough + 100, 102, None))[-1]
 
 
 def test_timing_misses_are_the_figures_against_the_cycle() -> None:

@@ -23,6 +23,11 @@ def is_flood(ev: CaseEvidence) -> bool:
 
 #: With one wheel sensor lost no wheel may stay locked longer than this [s].
 MAX_LOCK_S = 0.150
+#: The inertial sensor's monitoring needs this much ABS after the fault began to be judged [s]:
+#: its residual filter (0.3 s) takes 0.42 s to pass the 1.5 m/s^2 threshold on the case's
+#: 2 m/s^2 step, and then it confirms for 0.2 s; base braking locks the wheels, whose forces
+#: it then cannot read.
+INERTIAL_JUDGED_ABS_S = 1.0
 #: A stop is judged as a clean one only if its plant had a fresh command in this share of its
 #: cycles or more: a host that made more of them late slowed the loop, not the code.
 FRESH_SHARE = 0.99
@@ -178,6 +183,10 @@ def replay_premise_broken(ev: CaseEvidence) -> str | None:
     replay from a late genuine frame (only a freshness value, as SecOC's, could)."""
     if (stalled_ms := stall_ms(ev)) > REPLAY_DELAY_MS:
         return f"a node stalled {stalled_ms:.1f} ms, longer than the {REPLAY_DELAY_MS:g} ms replay delay"
+    # a plant silent longer than the delay sent nothing newer before a replay of its last
+    # frame: that replay repeats the counter the node last took (rejected as repeated)
+    if ev.sensor_silence_max_ms > REPLAY_DELAY_MS:
+        return f"the bus saw the plant silent {ev.sensor_silence_max_ms:g} ms, longer than the replay delay"
     # the third node itself may stall: a replay STALE_DELTA or more counter values old reads as
     # ahead of the genuine stream (skipped, or even accepted), not as stale; one older than
     # STALE_DELTA - 1 cycles in time may be
@@ -293,7 +302,8 @@ def timing_misses(ev: CaseEvidence) -> list[str]:
     plant detected within the watchdog (raw, host included); a stop with nothing between the
     nodes keeps its pace (:func:`loop_kept_pace`), and within 2 % of the bound where it did
     not; no stop worse than base braking where a node was held up or ABS and base braking
-    swapped; under a third node, the controller answers within a cycle (latency p99), and
+    swapped; an inertial fault found where the host left its monitoring too little ABS
+    (:func:`inertial_unjudged`); under a third node, the controller answers within a cycle (latency p99), and
     under a flood the stop is as good as a clean one (BD/BD_min <= 1.02). They are figures measured per run, not
     functions of the code alone: on a shared two-core host whose hypervisor takes a fifth of
     its CPU or more (``host_steal_pct``), or with another job on its cores, a node misses
@@ -319,6 +329,8 @@ def timing_misses(ev: CaseEvidence) -> list[str]:
             f"BD/BD_min {ev.bd_ratio} is worse than base braking ({ev.bd_ratio_base_braking}) with a node held up "
             f"{stall_ms(ev):.1f} ms and {ev.plant.fallback_episodes} fallbacks to base braking"
         )
+    if ev.controller.inertial_fault_at_s is None and (why := inertial_unjudged(ev)):
+        out.append(why)
     if ev.third_node_rate_hz is None:
         return out
     p99_ms = (ev.controller.latency.p99_us or 0.0) / 1000.0
@@ -329,9 +341,32 @@ def timing_misses(ev: CaseEvidence) -> list[str]:
     return out
 
 
+def abs_s_after(ev: CaseEvidence, t_s: float) -> float:
+    """At least how long ABS had the brakes after ``t_s`` into the stop [s]: the plant's cycles
+    after it less all its cycles of base braking."""
+    if ev.plant is None:
+        return 0.0
+    return (ev.plant.steps - ev.plant.base_braking_cycles) / ev.rate_hz - t_s
+
+
+def inertial_unjudged(ev: CaseEvidence) -> str | None:
+    """Why the inertial sensor's fault cannot be judged, if it cannot: the monitoring reads the
+    wheels' forces, and a host that made the plant fall back to base braking (locked wheels)
+    left it less than ``INERTIAL_JUDGED_ABS_S`` of ABS after the fault."""
+    faulted = [f.t_s for f in ev.sensor_faults if f.sensor == INERTIAL]
+    if not faulted or (abs_s := abs_s_after(ev, faulted[0])) >= INERTIAL_JUDGED_ABS_S:
+        return None
+    base_braking = ev.plant.base_braking_cycles if ev.plant else 0
+    return (
+        f"the inertial fault not judged: {max(abs_s, 0.0):.2f} s of ABS after it ({INERTIAL_JUDGED_ABS_S:g} s asked), "
+        f"the plant in base braking {base_braking} cycles"
+    )
+
+
 def sensor_faults_found(ev: CaseEvidence) -> list[str]:
-    """Every sensor the case faulted is found faulty by the controller after the fault began,
-    no other is, and the bus log shows the warning lamp."""
+    """Every sensor the case faulted is found faulty by the controller after the fault began
+    (the inertial sensor where the host left its monitoring the ABS it needs:
+    :func:`inertial_unjudged`), no other is, and the bus log shows the warning lamp."""
     out = []
     faulted = {f.sensor: f.t_s for f in ev.sensor_faults}
     for sensor, at in (
@@ -339,7 +374,8 @@ def sensor_faults_found(ev: CaseEvidence) -> list[str]:
         (INERTIAL, ev.controller.inertial_fault_at_s),
     ):
         if sensor in faulted and (at is None or at < faulted[sensor]):
-            out.append(f"the controller did not find the {sensor} sensor's fault")
+            if sensor != INERTIAL or not inertial_unjudged(ev):
+                out.append(f"the controller did not find the {sensor} sensor's fault")
         elif sensor not in faulted and at is not None:
             out.append(f"the controller found the sound {sensor} sensor faulty at {at} s")
     if not ev.warning_lamp_frames:
