@@ -20,7 +20,7 @@ def pytest_sessionstart(session: pytest.Session) -> None:
 
 
 class HandClock:
-    """Stands in for a node module's ``time``: its monotonic and wall clocks both read ``now``,
+    """Stands in for a node module's ``time``: its monotonic, wall and performance clocks read ``now``,
     which only a test (or a scripted bus) moves, so timing rules are stated exactly."""
 
     def __init__(self, now: float) -> None:
@@ -30,6 +30,9 @@ class HandClock:
         return self.now
 
     def time(self) -> float:
+        return self.now
+
+    def perf_counter(self) -> float:
         return self.now
 
 

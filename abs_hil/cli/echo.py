@@ -36,7 +36,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "--mode",
         choices=("realtime", "lockstep"),
         default="realtime",
-        help="plant: publish on the clock (default), or each cycle as soon as the last one is answered",
+        help="plant: publish on the clock (default), or each cycle as soon as the last one is answered; "
+        "controller: with lockstep, poll for --spin after each answer (the controller node's way with a "
+        "lockstep plant)",
     )
     add_spin_argument(parser)
     add_format_argument(parser)
@@ -59,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
                     if args.role == "plant":
                         result = {"plant": run_echo_plant(bus, codec, cfg, stop)}
                     else:
-                        result = {"controller": run_echo_controller(bus, codec, stop)}
+                        poll_after_s = cfg.spin_s if lockstep else 0.0
+                        result = {"controller": run_echo_controller(bus, codec, stop, poll_after_s=poll_after_s)}
     except BusError as exc:
         raise CliError(str(exc)) from None
     result = {"transport": spec.describe(), "rate_hz": args.rate, **result}

@@ -546,7 +546,7 @@ def _lockstep_echo_script(transport: str, seconds: float) -> str:
     if transport == "virtual":
         return f"{py} both {bus} --mode lockstep --seconds {seconds:g} --format json | tr -d '\\n'; echo"
     return (
-        f"{py} controller {bus} --format json > /dev/null & sleep 1; "
+        f"{py} controller {bus} --mode lockstep --format json > /dev/null & sleep 1; "
         f"{py} plant {bus} --mode lockstep --seconds {seconds:g} --format json | tr -d '\\n'; echo; wait"
     )
 

@@ -103,7 +103,8 @@ def run_echo_plant(bus: can.BusABC, codec: c.Codec, cfg: EchoConfig, stop: threa
 
 
 def _lockstep_plant(bus: can.BusABC, codec: c.Codec, cfg: EchoConfig, stop: threading.Event) -> dict:
-    """The transport's lockstep ceiling: cycles exchanged as fast as the answers come."""
+    """The transport's lockstep ceiling: cycles exchanged as fast as the answers come,
+    waiting for each as the plant node does (polling for ``spin_s``, then sleeping)."""
     frames, command = cycle_frames(codec)
     answer_id = command.arbitration_id
     cycles = missing = 0
@@ -115,11 +116,14 @@ def _lockstep_plant(bus: can.BusABC, codec: c.Codec, cfg: EchoConfig, stop: thre
         frames[-1].data[7] = counter
         for frame in frames:
             bus.send(frame)
-        give_up = time.perf_counter() + cfg.lockstep_timeout_s
-        while (remaining := give_up - time.perf_counter()) > 0.0 and not stop.is_set():
-            msg = bus.recv(timeout=remaining)
+        now = time.perf_counter()
+        give_up, poll_until = now + cfg.lockstep_timeout_s, now + cfg.spin_s
+        while (remaining := give_up - (now := time.perf_counter())) > 0.0 and not stop.is_set():
+            msg = bus.recv(timeout=0.0 if now < poll_until else remaining)
             if msg is not None and msg.arbitration_id == answer_id and msg.data[7] == counter:
                 break
+            if msg is None and now < poll_until:
+                os.sched_yield()
         else:
             missing += 1
         cycles += 1
@@ -143,14 +147,16 @@ class EchoController:
         self.answered = 0
         self.last_seen: float | None = None
 
-    def take(self, msg: can.Message) -> None:
+    def take(self, msg: can.Message) -> bool:
+        """Answer it if it ends a cycle; whether it did."""
         if msg.arbitration_id != self._last_id:
-            return
+            return False
         self.last_seen = time.monotonic()
         self._command.data[7] = msg.data[7]
         self.bus.send(self._command)
         self.latency.add(time.time() - msg.timestamp)
         self.answered += 1
+        return True
 
     def poll(self) -> None:
         """Answer what is queued now, without waiting (the plant's turn-giving in lockstep)."""
@@ -161,14 +167,22 @@ class EchoController:
         return {"answered": self.answered, "latency": self.latency.summary_us()}
 
 
-def run_echo_controller(bus: can.BusABC, codec: c.Codec, stop: threading.Event, idle_s: float = IDLE_S) -> dict:
+def run_echo_controller(
+    bus: can.BusABC, codec: c.Codec, stop: threading.Event, idle_s: float = IDLE_S, poll_after_s: float = 0.0
+) -> dict:
     """Answer every InertialSensor until ``stop`` or ``idle_s`` without a sensor frame (after
-    the first)."""
+    the first). With ``poll_after_s`` it polls for that long after each answer, as the
+    controller node does for a lockstep plant (whose next cycle follows at once)."""
     echo = EchoController(bus, codec)
+    poll_until = 0.0
     while not stop.is_set():
-        msg = bus.recv(timeout=0.05)
+        polling = time.perf_counter() < poll_until
+        msg = bus.recv(timeout=0.0 if polling else 0.05)
         if msg is not None:
-            echo.take(msg)
+            if echo.take(msg) and poll_after_s > 0.0:
+                poll_until = time.perf_counter() + poll_after_s
+        elif polling:
+            os.sched_yield()
         elif echo.last_seen is not None and time.monotonic() - echo.last_seen > idle_s:
             break
     return echo.summary()
