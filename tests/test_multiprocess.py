@@ -4,26 +4,35 @@ inside a private network namespace (no traffic leaves it)."""
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
+import threading
+import time
 
 import pytest
 from netns import ABS_HIL, GROUP, NETNS, in_netns
 
 from abs_hil.nodes.loop import RunConfig, simulate
+from abs_hil.tools.runner import NodeFailed, _await_line
 from conftest import scenario
 
 BUS = f"--interface udp_multicast --channel {GROUP}"
 pytestmark = NETNS
 
 
-def test_lockstep_between_processes_equals_the_quantised_offline_loop() -> None:
-    p = in_netns(f"{ABS_HIL} run {BUS} --scenario low_mu --algo smc-ndob --no-log --format json")
+@pytest.mark.parametrize("cache", ["warm", "cold"])
+def test_lockstep_between_processes_equals_the_quantised_offline_loop(cache: str, tmp_path) -> None:
+    """Also as a fresh checkout's first run, or the first after an edit: each node then
+    compiles its code first (about 12 s here), and the run must still wait for both."""
+    cold = f"NUMBA_CACHE_DIR={tmp_path} " if cache == "cold" else ""  # an empty cache
+    p = in_netns(f"{cold}{ABS_HIL} run {BUS} --scenario low_mu --algo smc-ndob --no-log --format json")
     assert p.returncode == 0, p.stderr
     run = json.loads(p.stdout)
     offline = simulate(scenario("low_mu"), RunConfig(controller="smc-ndob", quantise=True)).summary()
     for key in ("bd_m", "ise", "iaca_nm", "wheel_lock"):
         assert run[key] == offline[key], key
     assert run["nodes_ok"] and run["controller_node"]["runs_started"] == 1
+    assert run["plant"]["missing_commands"] == 0 and run["plant"]["rejected_total"] == 0
     assert run["controller_node"]["latency"]["count"] == run["controller_node"]["cycles"] > 0
 
 
@@ -200,3 +209,34 @@ def test_abs_hil_s_udp_bus_drops_only_its_own_looped_back_datagrams() -> None:
     r = json.loads(p.stdout)
     sent = [[0x100 + i % 5, bytes([i] * 8).hex()] for i in (*range(20), 7, 100)]
     assert r["ours"] == sent[20:] and r["theirs"] == sent and r["plain"] == sent[:20]
+
+
+def _child(script: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_the_run_starts_its_plant_once_the_controller_serves() -> None:
+    """``abs-hil run`` between processes waits for the controller's 'serving' line (its
+    start-up compiled the law for 12 s after an edit, longer than the plant waits for it),
+    keeping what it wrote for the run's error; one that exits first is reported after the
+    stop, one not ready in time is a failure, and a stop request starts no plant."""
+    slow = _child(
+        "import sys, time; print('loading', file=sys.stderr, flush=True); time.sleep(0.5); "
+        "print('x, serving (Ctrl-C to stop)', file=sys.stderr, flush=True); time.sleep(30)"
+    )
+    started = time.monotonic()
+    seen, late = _await_line(slow, "serving", threading.Event(), 20.0)
+    assert late is None and "loading\n" in seen and time.monotonic() - started >= 0.5
+    slow.kill()
+    slow.wait()
+    quits = _child("import sys; print('bad flag', file=sys.stderr); sys.exit(2)")
+    assert _await_line(quits, "serving", threading.Event(), 20.0) == ("bad flag\n", None)
+    quits.wait()
+    mute = _child("import time; time.sleep(30)")
+    assert _await_line(mute, "serving", threading.Event(), 0.3) == ("", "the controller did not serve within 0.3 s")
+    stop = threading.Event()
+    stop.set()
+    with pytest.raises(NodeFailed, match="stopped before the controller served"):
+        _await_line(mute, "serving", stop, 20.0)
+    mute.kill()
+    mute.wait()

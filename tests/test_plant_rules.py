@@ -387,3 +387,29 @@ def test_lockstep_with_spin_polls_for_its_command_for_spin_then_sleeps(monkeypat
     assert asked[:polls] == [0.0] * polls and len(yields) == polls
     assert asked[polls] == pytest.approx(0.01 - polls * step)  # then asleep, to the timeout
     assert clock.now >= 1024.01
+
+
+def test_what_queued_before_the_stop_is_discarded_with_its_counters(plant: Plant) -> None:
+    """A plant that starts long after its controller finds a backlog (over udp_multicast it
+    can fill the receive buffer, and the kernel then drops the stop's first command): it is
+    dropped unread before the stop, and its alive counters forgotten, so the next status
+    with a counter already seen is taken, not rejected as repeated."""
+    status = {
+        "Algorithm": c.ALGORITHMS["smc-ndob"],
+        "ControllerState": c.CONTROLLER_STATES["active"],
+        "OutputMode": c.OUTPUT_MODES["torque"],
+        "WarningLamp": 0,
+        "FaultFlags": 0,
+        "RunId": 1,
+        "Rejections": 0,
+        "CyclesLow": 0,
+    }
+    for counter in range(6):
+        plant.peer.send(plant.ecu.encode("ControllerStatus", status, counter=counter))
+    assert not plant.node._handle(plant.node.bus.recv(1.0), None) and plant.node.controller_seen
+    plant.peer.send(plant.torque(0))  # a command from before the stop, for counter 0
+    plant.node._discard_backlog()
+    assert plant.node.bus.recv(0.0) is None and plant.node.valid_commands == 0
+    plant.peer.send(plant.ecu.encode("ControllerStatus", status, counter=0))  # seen before the discard
+    assert not plant.node._handle(plant.node.bus.recv(1.0), None)
+    assert plant.node.codec.rejected == 0

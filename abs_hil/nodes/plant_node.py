@@ -278,6 +278,15 @@ class PlantNode:
             if frame is not None:
                 self._handle(frame, None)
 
+    def _discard_backlog(self) -> None:
+        """Drop what queued before the stop, and the counters it carried: a plant that started
+        long after its controller (compiling its physics after an edit took 12 s here) finds
+        a backlog of the controller's status frames, which can fill its receive buffer, and
+        the kernel then drops the stop's first command."""
+        while self.bus.recv(timeout=0.0) is not None:
+            pass
+        self.codec.resync()
+
     def _resume_needed(self) -> int:
         """Cycles in a row with a valid command before ABS resumes: ``resume_cycles`` after the
         stop's first fallback, doubled after each further one, up to ``resume_backoff_s``
@@ -334,6 +343,7 @@ class PlantNode:
         stop = stop or threading.Event()
         self.codec.warm_up()
         self._wait_for_controller(stop)
+        self._discard_backlog()
         n_max = int(self.scenario.max_time_s * self.cfg.rate_hz)
         with no_gc_pauses():
             # the stop's wall time runs from its start to its stop (the collections before and

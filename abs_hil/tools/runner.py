@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -204,7 +205,9 @@ def run_in_processes(
 ) -> RunOutcome:
     """Controller and plant as two OS processes on the given bus (the log recorded here);
     ``realtime`` holds extra arguments for the plant and the controller (--rt-priority, --cpu),
-    ``overrides`` the scenario's --set values, which both take."""
+    ``overrides`` the scenario's --set values, which both take. The plant starts once the
+    controller serves: its start-up (the compiled law loaded, or compiled after an edit: 12 s
+    here) may take longer than the plant waits for it (``--wait-controller``)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     recording = Recording(spec, log_path, plant_cfg.dbc)
     failures: list[str] = []
@@ -218,6 +221,9 @@ def run_in_processes(
     )
     plant: subprocess.Popen | None = None
     try:
+        early_err, late = _await_line(controller, "serving", stop, timeout_s)
+        if late is not None:  # the plant then runs on base braking, as it would alone
+            failures.append(late)
         plant = subprocess.Popen(
             _child_command("plant", [*plant_args(spec, scenario_arg, plant_cfg, overrides), *realtime[0]]),
             stdout=subprocess.PIPE,
@@ -231,6 +237,7 @@ def run_in_processes(
             failures.append(f"controller exited early with code {controller.returncode}")
         controller.send_signal(signal.SIGINT)
         ctrl_out, ctrl_err = _wait("controller", controller, threading.Event(), 10.0)
+        ctrl_err = early_err + ctrl_err
     finally:
         for proc in (plant, controller):
             if proc is not None and proc.poll() is None:
@@ -248,6 +255,25 @@ def run_in_processes(
             failures.append(f"controller failed (exit {controller.returncode}): {_last_line(ctrl_err)}")
         summary["controller_node"] = None
     return RunOutcome(summary, failures)
+
+
+def _await_line(proc: subprocess.Popen, text: str, stop: threading.Event, timeout_s: float) -> tuple[str, str | None]:
+    """Read the controller's stderr until it writes ``text``: what it wrote, and, if it was
+    not ready within ``timeout_s``, why (None: it served, or it exited, which the run reports
+    after the plant's stop). A stop request raises NodeFailed: no plant starts."""
+    seen, deadline, fd = b"", time.monotonic() + timeout_s, proc.stderr.fileno()
+    while text.encode() not in seen:
+        remaining = deadline - time.monotonic()
+        if stop.is_set():
+            raise NodeFailed("the run was stopped before the controller served")
+        if remaining <= 0.0:
+            return seen.decode(errors="replace"), f"the controller did not serve within {timeout_s:g} s"
+        if select.select([fd], [], [], min(remaining, 0.1))[0]:
+            chunk = os.read(fd, 65536)  # raw: nothing left in a text buffer that select cannot see
+            if not chunk:  # the end of its output: it exited (its code is reported after the stop)
+                return seen.decode(errors="replace"), None
+            seen += chunk
+    return seen.decode(errors="replace"), None
 
 
 def _wait(name: str, proc: subprocess.Popen, stop: threading.Event, timeout_s: float) -> tuple[str, str]:
