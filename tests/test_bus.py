@@ -15,7 +15,7 @@ import pytest
 from abs_hil.contract import codec as c
 from abs_hil.contract.messages import Truth
 from abs_hil.controllers.base import BrakeCommand, Measurement
-from abs_hil.nodes.bus import OWN_DATAGRAMS, BusSpec, _WithoutOwnDatagrams, open_bus
+from abs_hil.nodes.bus import BusSpec, open_bus
 from abs_hil.nodes.controller_node import LISTEN, ControllerService, ServiceConfig, controller_listens
 from abs_hil.nodes.loop import RunConfig, controller_config, default_gains, simulate
 from abs_hil.nodes.plant_node import PlantNode, PlantNodeConfig
@@ -585,36 +585,3 @@ def test_the_virtual_bus_filters_as_python_can_does() -> None:
                 assert bus._takes(msg) == bus._matches_filters(msg), (filters, msg)
         finally:
             bus.shutdown()
-
-
-class _Socket:
-    """python-can's multicast socket, by hand: what it sent, and what it is given to receive."""
-
-    def __init__(self) -> None:
-        self.sent: list[bytes] = []
-        self.incoming: list[bytes] = []
-
-    def send(self, data: bytes, timeout: float | None = None) -> None:
-        self.sent.append(data)
-
-    def recv(self, timeout: float | None = None) -> tuple[bytes, tuple, float] | None:
-        return (self.incoming.pop(0), ("127.0.0.1", 1), 0.0) if self.incoming else None
-
-    def fileno(self) -> int:
-        return 7
-
-
-def test_the_udp_bus_forgets_an_own_datagram_that_never_came_back() -> None:
-    """It remembers its last OWN_DATAGRAMS datagrams: an older one (lost on its way back, as
-    a full receive buffer loses it) would be taken for another sender's; each of the rest is
-    dropped once, and a second copy is another sender's."""
-    sock = _Socket()
-    wrapped = _WithoutOwnDatagrams(sock)
-    for i in range(OWN_DATAGRAMS + 3):
-        wrapped.send(i.to_bytes(4, "big"))
-    assert len(sock.sent) == OWN_DATAGRAMS + 3 and wrapped.fileno() == 7
-    later = [i.to_bytes(4, "big") for i in range(4, OWN_DATAGRAMS + 3)]
-    sock.incoming = [b"\0\0\0\2", b"\0\0\0\3", *later, b"\0\0\0\3"]
-    assert wrapped.recv(0.0)[0] == b"\0\0\0\2"  # forgotten: the oldest three
-    assert wrapped.recv(0.0)[0] == b"\0\0\0\3"  # every later one dropped, this second copy kept
-    assert wrapped.recv(0.0) is None and not wrapped._own and not wrapped._order

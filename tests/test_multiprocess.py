@@ -179,38 +179,6 @@ def test_run_leaves_no_orphan_when_a_child_dies(tmp_path) -> None:
     assert not run["nodes_ok"] and run["plant"]["abs_lost_at_s"] is not None
 
 
-OWN_FRAMES = f"""
-import json, can
-from can.interfaces.udp_multicast import UdpMulticastBus
-from abs_hil.nodes.bus import BusSpec, open_bus
-spec = BusSpec("udp_multicast", "{GROUP}")
-ours, theirs, plain = open_bus(spec), open_bus(spec), UdpMulticastBus("{GROUP}", fd=False)
-def frame(i): return can.Message(arbitration_id=0x100 + i % 5, data=bytes([i] * 8), is_extended_id=False)
-def drain(bus):
-    out = []
-    while (m := bus.recv(0.2)) is not None:
-        out.append([m.arbitration_id, m.data.hex()])
-    return out
-for i in range(20):
-    ours.send(frame(i))
-plain.send(frame(7))  # the same datagram as one of ours, from another sender
-plain.send(frame(100))
-print(json.dumps({{"ours": drain(ours), "theirs": drain(theirs), "plain": drain(plain)[:20]}}))
-"""
-
-
-def test_abs_hil_s_udp_bus_drops_only_its_own_looped_back_datagrams() -> None:
-    """Multicast loops each datagram back to its sender: abs-hil's udp_multicast bus drops its
-    own unread (as python-can's receive_own_messages=False would), and hears every other
-    sender, a frame byte for byte equal to one of its own included; a plain python-can bus
-    hears it."""
-    p = in_netns(f"{sys.executable} -c '{OWN_FRAMES}'")
-    assert p.returncode == 0, p.stderr[-2000:]
-    r = json.loads(p.stdout)
-    sent = [[0x100 + i % 5, bytes([i] * 8).hex()] for i in (*range(20), 7, 100)]
-    assert r["ours"] == sent[20:] and r["theirs"] == sent and r["plain"] == sent[:20]
-
-
 def _child(script: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

@@ -16,7 +16,6 @@ import errno
 import os
 import queue
 import time
-from collections import Counter, deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -247,58 +246,6 @@ class SharedVirtualBus(VirtualBus):
             raise can.CanOperationError("Could not send message to one or more recipients")
 
 
-#: How many of its own datagrams a udp_multicast bus waits to see come back, at most.
-OWN_DATAGRAMS = 512
-
-
-class _WithoutOwnDatagrams:
-    """A python-can multicast socket that drops, unread, the datagrams it sent itself when
-    multicast loops them back: each of ours once (another sender's are never the same bytes,
-    unless one replays ours byte for byte)."""
-
-    def __init__(self, sock: Any) -> None:
-        self._sock = sock
-        self._own: Counter[bytes] = Counter()
-        self._order: deque[bytes] = deque()
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._sock, name)
-
-    def send(self, data: bytes, timeout: float | None = None) -> None:
-        self._sock.send(data, timeout)
-        self._own[data] += 1
-        self._order.append(data)
-        if len(self._order) > OWN_DATAGRAMS:  # one that never came back (a full receive buffer)
-            self._forget(self._order.popleft())
-
-    def _forget(self, data: bytes) -> None:
-        if self._own[data] > 1:
-            self._own[data] -= 1
-        else:
-            del self._own[data]
-
-    def recv(self, timeout: float | None = None) -> Any:
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while (result := self._sock.recv(timeout)) and result[0] in self._own:
-            self._forget(result[0])
-            self._order.remove(result[0])
-            if deadline is not None:
-                timeout = max(0.0, deadline - time.monotonic())
-        return result
-
-
-class OwnUdpMulticastBus(UdpMulticastBus):
-    """python-can's ``udp_multicast`` bus without its own frames. Multicast loops every
-    datagram back to the sender's socket too (that is how the other processes on this host
-    hear it), and python-can unpacks each one into a message that the sender's filters then
-    throw away. This bus drops them unread, as a CAN controller does its own frames
-    (python-can's default, ``receive_own_messages=False``)."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._multicast = _WithoutOwnDatagrams(self._multicast)  # type: ignore[assignment]
-
-
 def open_bus(spec: BusSpec, filters: Iterable[int] | None = None) -> can.BusABC:
     """Open the bus; receive filters for the given IDs where the interface has them."""
     kwargs: dict[str, Any] = dict(spec.options)
@@ -321,8 +268,6 @@ def open_bus(spec: BusSpec, filters: Iterable[int] | None = None) -> can.BusABC:
     try:
         if spec.interface == "virtual":
             return SharedVirtualBus(spec.channel, **kwargs)
-        if spec.interface == "udp_multicast":
-            return OwnUdpMulticastBus(spec.channel, **kwargs)
         return can.Bus(interface=spec.interface, channel=spec.channel, **kwargs)
     except BusError:
         raise
