@@ -14,7 +14,7 @@ import can
 import pytest
 from netns import ROOT, in_vcan_vm, needs_netns, needs_vcan
 
-from abs_hil.contract.codec import E2E_SIGNALS, RUN_COMMANDS, SENSOR_MESSAGES, Codec
+from abs_hil.contract.codec import E2E_SIGNALS, RUN_COMMANDS, SENSOR_MESSAGES, WHEEL_SUFFIX, Codec
 from abs_hil.nodes.realtime import host_steal_pct
 from abs_hil.tools.faults import (
     CASE_NAMES,
@@ -32,7 +32,8 @@ from abs_hil.tools.faults import (
 )
 from abs_hil.tools.faults.checks import (
     FRESH_SHARE,
-    INERTIAL_JUDGED_ABS_S,
+    SENSOR_JUDGED_ABS_S,
+    abs_switched_off,
     always,
     clean_bd,
     clean_run,
@@ -234,30 +235,45 @@ def test_a_replay_after_the_plant_fell_silent_longer_than_its_delay_is_not_judge
     assert "silent 21.53 ms" in replay_premise_broken(row(21.53))
 
 
-def test_an_inertial_fault_is_judged_where_abs_had_the_brakes_long_enough_after_it() -> None:
-    """The monitoring reads the wheels' forces, which base braking's locked wheels hide: with
-    less than INERTIAL_JUDGED_ABS_S of ABS after the fault, not finding it is the host's
-    timing miss; with enough, a violation."""
-    case = {case.name: case for case in CASES}["inertial_bias_step"]
+@pytest.mark.parametrize(
+    ("name", "sensor"),
+    [("inertial_bias_step", "inertial"), ("wheel_sensor_stuck", "RR"), ("two_wheel_sensors_lost", "FL")],
+)
+def test_a_sensor_fault_is_judged_where_abs_had_the_brakes_long_enough_after_it(name: str, sensor: str) -> None:
+    """The monitoring needs ABS: base braking's locked wheels hide their forces from the
+    inertial check, and a frozen or zero wheel reading cannot be told from a stop while no
+    other wheel turns. With less than SENSOR_JUDGED_ABS_S of ABS after the fault, not finding
+    it (and what follows from finding it: the lamp, ABS off) is the host's timing miss; with
+    enough, a violation. A sound sensor found faulty is a violation either way."""
+    case = {case.name: case for case in CASES}[name]
 
-    def row(steps: int, base_braking: int, found_at: float | None) -> CaseEvidence:
+    def row(steps: int, base_braking: int, found_at: float | None, sound: float | None = None) -> CaseEvidence:
+        faulted = {f.sensor for f in case.sensor_faults}  # FR is sound in all three cases
+        wheels = {w: found_at if w in faulted else (sound if w == "FR" else None) for w in WHEEL_SUFFIX}
         return CaseEvidence(
             rate_hz=200.0,
             timeout_cycles=3,
             plant=PlantReport(rate_hz=200.0, steps=steps, base_braking_cycles=base_braking),
-            controller=ControllerReport(inertial_fault_at_s=found_at),
+            controller=ControllerReport(
+                wheel_sensor_lost_at_s=tuple(wheels[w] for w in WHEEL_SUFFIX),
+                inertial_fault_at_s=found_at if sensor == "inertial" else None,
+            ),
             sensor_faults=case.sensor_faults,
-            warning_lamp_frames=5,
+            warning_lamp_frames=0 if found_at is None else 5,
+            abs_off_frames=0 if found_at is None else 5,
         )
 
-    enough = 200 + int(INERTIAL_JUDGED_ABS_S * 200)  # the fault at 1 s, then exactly enough ABS
-    missed = ["the controller did not find the inertial sensor's fault"]
-    assert sensor_faults_found(row(enough + 100, 100, None)) == missed
+    check = abs_switched_off if name == "two_wheel_sensors_lost" else sensor_faults_found
+    enough = 200 + int(SENSOR_JUDGED_ABS_S * 200)  # the fault at 1 s, then exactly enough ABS
+    missed = check(row(enough + 100, 100, None))
+    assert f"the controller did not find the {sensor} sensor's fault" in missed
+    assert "the warning lamp never lit" in missed
     assert timing_misses(row(enough + 100, 100, None)) == []
-    assert sensor_faults_found(row(791, 665, None)) == []  # the CI run's host: 84 % of the stop in base braking
-    assert "not judged: 0.00 s of ABS" in timing_misses(row(791, 665, None))[-1]
-    assert sensor_faults_found(row(enough + 100, 101, 1.6)) == timing_misses(row(enough + 100, 101, 1.6)) == []
+    assert check(row(791, 693, None)) == []  # a CI run's host: 88 % of the stop in base braking
+    assert "not judged: 0.00 s of ABS" in timing_misses(row(791, 693, None))[-1]
+    assert check(row(enough + 100, 101, 1.6)) == timing_misses(row(enough + 100, 101, 1.6)) == []
     assert "0.99 s of ABS" in timing_misses(row(enough + 100, 102, None))[-1]
+    assert check(row(791, 693, None, sound=1.2)) == ["the controller found the sound FR sensor faulty at 1.2 s"]
 
 
 def test_timing_misses_are_the_figures_against_the_cycle() -> None:

@@ -23,11 +23,13 @@ def is_flood(ev: CaseEvidence) -> bool:
 
 #: With one wheel sensor lost no wheel may stay locked longer than this [s].
 MAX_LOCK_S = 0.150
-#: The inertial sensor's monitoring needs this much ABS after the fault began to be judged [s]:
-#: its residual filter (0.3 s) takes 0.42 s to pass the 1.5 m/s^2 threshold on the case's
-#: 2 m/s^2 step, and then it confirms for 0.2 s; base braking locks the wheels, whose forces
-#: it then cannot read.
-INERTIAL_JUDGED_ABS_S = 1.0
+#: The sensor monitoring needs this much ABS after a fault began for its verdict to be judged
+#: [s]. Base braking locks the wheels: the inertial check cannot read their forces, and a
+#: wheel sensor's frozen or zero reading cannot be told from a stop while no other wheel
+#: turns. The slowest finding needs 0.62 s of ABS: the inertial residual's filter (0.3 s)
+#: takes 0.42 s to pass its 1.5 m/s^2 threshold on the case's 2 m/s^2 step, then it
+#: confirms for 0.2 s.
+SENSOR_JUDGED_ABS_S = 1.0
 #: A stop is judged as a clean one only if its plant had a fresh command in this share of its
 #: cycles or more: a host that made more of them late slowed the loop, not the code.
 FRESH_SHARE = 0.99
@@ -302,8 +304,8 @@ def timing_misses(ev: CaseEvidence) -> list[str]:
     plant detected within the watchdog (raw, host included); a stop with nothing between the
     nodes keeps its pace (:func:`loop_kept_pace`), and within 2 % of the bound where it did
     not; no stop worse than base braking where a node was held up or ABS and base braking
-    swapped; an inertial fault found where the host left its monitoring too little ABS
-    (:func:`inertial_unjudged`); under a third node, the controller answers within a cycle (latency p99), and
+    swapped; a sensor fault found where the host left the monitoring too little ABS
+    (:func:`sensor_faults_unjudged`); under a third node, the controller answers within a cycle (latency p99), and
     under a flood the stop is as good as a clean one (BD/BD_min <= 1.02). They are figures measured per run, not
     functions of the code alone: on a shared two-core host whose hypervisor takes a fifth of
     its CPU or more (``host_steal_pct``), or with another job on its cores, a node misses
@@ -329,7 +331,7 @@ def timing_misses(ev: CaseEvidence) -> list[str]:
             f"BD/BD_min {ev.bd_ratio} is worse than base braking ({ev.bd_ratio_base_braking}) with a node held up "
             f"{stall_ms(ev):.1f} ms and {ev.plant.fallback_episodes} fallbacks to base braking"
         )
-    if ev.controller.inertial_fault_at_s is None and (why := inertial_unjudged(ev)):
+    if _unfound(ev) and (why := sensor_faults_unjudged(ev)):
         out.append(why)
     if ev.third_node_rate_hz is None:
         return out
@@ -349,35 +351,46 @@ def abs_s_after(ev: CaseEvidence, t_s: float) -> float:
     return (ev.plant.steps - ev.plant.base_braking_cycles) / ev.rate_hz - t_s
 
 
-def inertial_unjudged(ev: CaseEvidence) -> str | None:
-    """Why the inertial sensor's fault cannot be judged, if it cannot: the monitoring reads the
-    wheels' forces, and a host that made the plant fall back to base braking (locked wheels)
-    left it less than ``INERTIAL_JUDGED_ABS_S`` of ABS after the fault."""
-    faulted = [f.t_s for f in ev.sensor_faults if f.sensor == INERTIAL]
-    if not faulted or (abs_s := abs_s_after(ev, faulted[0])) >= INERTIAL_JUDGED_ABS_S:
+def sensor_faults_unjudged(ev: CaseEvidence) -> str | None:
+    """Why the monitoring's finding of the case's sensor faults cannot be judged, if it
+    cannot: a host that made the plant fall back to base braking (locked wheels) left it
+    less than ``SENSOR_JUDGED_ABS_S`` of ABS after the last fault began."""
+    if not ev.sensor_faults:
+        return None
+    if (abs_s := abs_s_after(ev, max(f.t_s for f in ev.sensor_faults))) >= SENSOR_JUDGED_ABS_S:
         return None
     base_braking = ev.plant.base_braking_cycles if ev.plant else 0
     return (
-        f"the inertial fault not judged: {max(abs_s, 0.0):.2f} s of ABS after it ({INERTIAL_JUDGED_ABS_S:g} s asked), "
-        f"the plant in base braking {base_braking} cycles"
+        f"the sensor faults not judged: {max(abs_s, 0.0):.2f} s of ABS after them ({SENSOR_JUDGED_ABS_S:g} s "
+        f"asked), the plant in base braking {base_braking} cycles"
     )
 
 
+def _found_at(ev: CaseEvidence) -> dict[str, float | None]:
+    """When the controller's monitoring found each sensor faulty [s into the stop] (None: never)."""
+    found = dict(zip(WHEEL_SUFFIX, ev.controller.wheel_sensor_lost_at_s, strict=True))
+    return {**found, INERTIAL: ev.controller.inertial_fault_at_s}
+
+
+def _unfound(ev: CaseEvidence) -> list[str]:
+    """The faulted sensors the controller did not find faulty after their fault began."""
+    found = _found_at(ev)
+    return [f.sensor for f in ev.sensor_faults if (at := found[f.sensor]) is None or at < f.t_s]
+
+
 def sensor_faults_found(ev: CaseEvidence) -> list[str]:
-    """Every sensor the case faulted is found faulty by the controller after the fault began
-    (the inertial sensor where the host left its monitoring the ABS it needs:
-    :func:`inertial_unjudged`), no other is, and the bus log shows the warning lamp."""
-    out = []
-    faulted = {f.sensor: f.t_s for f in ev.sensor_faults}
-    for sensor, at in (
-        *zip(WHEEL_SUFFIX, ev.controller.wheel_sensor_lost_at_s, strict=True),
-        (INERTIAL, ev.controller.inertial_fault_at_s),
-    ):
-        if sensor in faulted and (at is None or at < faulted[sensor]):
-            if sensor != INERTIAL or not inertial_unjudged(ev):
-                out.append(f"the controller did not find the {sensor} sensor's fault")
-        elif sensor not in faulted and at is not None:
-            out.append(f"the controller found the sound {sensor} sensor faulty at {at} s")
+    """No sound sensor is found faulty; and, where the host left the monitoring the ABS it
+    needs (:func:`sensor_faults_unjudged`), every sensor the case faulted is found faulty
+    after its fault began and the bus log shows the warning lamp."""
+    faulted = {f.sensor for f in ev.sensor_faults}
+    out = [
+        f"the controller found the sound {sensor} sensor faulty at {at} s"
+        for sensor, at in _found_at(ev).items()
+        if sensor not in faulted and at is not None
+    ]
+    if sensor_faults_unjudged(ev):
+        return out
+    out += [f"the controller did not find the {sensor} sensor's fault" for sensor in _unfound(ev)]
     if not ev.warning_lamp_frames:
         out.append("the warning lamp never lit")
     return out
@@ -408,6 +421,6 @@ def no_long_lock(ev: CaseEvidence) -> list[str]:
 def abs_switched_off(ev: CaseEvidence) -> list[str]:
     """More than one wheel sensor lost: ABS off (the estimate frames say so), lamp on."""
     out = sensor_faults_found(ev)
-    if not ev.abs_off_frames:
+    if not ev.abs_off_frames and not sensor_faults_unjudged(ev):
         out.append("ABS did not switch off with two wheel sensors lost")
     return out
