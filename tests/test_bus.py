@@ -230,16 +230,21 @@ def test_the_end_of_a_run_is_idle_not_a_fault() -> None:
 
 
 def test_the_plant_never_applies_a_rejected_command() -> None:
-    """A third node floods spoofed commands with bad E2E; the stop is the same as without."""
+    """A third node floods spoofed commands with bad E2E; the stop is the same as without.
+    How many reach the plant in its stop depends on the host's speed (those queued before
+    it are dropped unread), so the count is bounded by what was sent, not fixed."""
     spec = BusSpec("virtual", f"t-{uuid.uuid4().hex[:8]}")
     stop_spoof = threading.Event()
+    sent = 0
 
     def spoof() -> None:
+        nonlocal sent
         bus, codec = open_bus(spec), c.Codec()
         while not stop_spoof.is_set():
             f = c.torque_command_frame(codec, 0, BrakeCommand((4000.0,) * 4))
             f.data = bytes([f.data[0] ^ 0x55, *f.data[1:]])
             bus.send(f)
+            sent += 1
             time.sleep(0.0005)
         bus.shutdown()
 
@@ -253,7 +258,7 @@ def test_the_plant_never_applies_a_rejected_command() -> None:
         stop_spoof.set()
         thread.join(2)
     plant = outcome.summary["plant"]
-    assert plant["rejections"][c.CRC] > 100
+    assert 0 < plant["rejections"][c.CRC] <= sent and plant["rejected_total"] == plant["rejections"][c.CRC]
     clean = simulate(scenario("low_mu"), RunConfig(quantise=True)).summary()
     assert outcome.summary["bd_m"] == clean["bd_m"] and outcome.summary["iaca_nm"] == clean["iaca_nm"]
 
