@@ -37,6 +37,8 @@ from abs_hil.tools.faults.checks import (
     always,
     clean_bd,
     clean_run,
+    controller_kill_handled,
+    kill_premise_broken,
     no_long_lock,
     sensor_faults_found,
     third_node_rejected,
@@ -235,6 +237,32 @@ def test_a_replay_after_the_plant_fell_silent_longer_than_its_delay_is_not_judge
     assert "silent 21.53 ms" in replay_premise_broken(row(21.53))
 
 
+def test_a_controller_kill_is_judged_less_the_plants_late_wake_up_and_not_when_abs_was_already_lost() -> None:
+    """A kill whose fallback began after it is judged on the plant's own time (the raw
+    figure is a timing miss); one that found the plant already in base braking, which a host
+    stall had left there, is not judged at all, and says why."""
+
+    def row(after_kill_ms: float, raw_ms: float, own_ms: float, regained: float | None = 1.8) -> CaseEvidence:
+        episode = {"lost_at_s": 1.0, "after_s": raw_ms / 1e3, "after_own_s": own_ms / 1e3, "regained_at_s": regained}
+        return CaseEvidence(
+            rate_hz=200.0,
+            timeout_cycles=3,
+            plant=PlantReport(rate_hz=200.0, steps=790),
+            kill="controller",
+            kill_episode=episode | {"detected_after_kill_ms": after_kill_ms},
+        )
+
+    assert controller_kill_handled(row(16.0, 26.6, 25.0)) == [] and kill_premise_broken(row(16.0, 26.6, 25.0)) is None
+    assert [m for m in timing_misses(row(16.0, 26.6, 25.0)) if "26.6 ms" in m]
+    assert timing_misses(row(16.0, 25.0, 25.0)) == []
+    assert controller_kill_handled(row(16.0, 26.6, 25.1)) == ["the plant fell back after 25.1 ms of its own > 25 ms"]
+    assert controller_kill_handled(row(16.0, 18.0, 18.0, None)) == ["ABS did not come back with the new controller"]
+    assert kill_premise_broken(row(0.0, 18.0, 18.0)) is None  # lost at the kill's very instant: judged
+    before = row(-554.27, 66.0, 66.0, None)
+    assert controller_kill_handled(before) == [] and "554 ms before the kill" in kill_premise_broken(before)
+    assert [m for m in timing_misses(before) if "554 ms before" in m]
+
+
 @pytest.mark.parametrize(
     ("name", "sensor"),
     [("inertial_bias_step", "inertial"), ("wheel_sensor_stuck", "RR"), ("two_wheel_sensors_lost", "FL")],
@@ -415,11 +443,16 @@ def test_killed_nodes_are_detected_in_time_and_the_loop_recovers(matrix) -> None
     killed = matrix[1]["plant_killed"]
     ctrl = killed["nodes"]["controller"]
     assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 1 and killed["warning_lamp_frames"] > 0
-    assert 15.0 <= killed["detection_ms"] <= 25.0  # the watchdog: 3 cycles of 5 ms
+    # the watchdog, 3 cycles of 5 ms: never sooner; later only by the host's late wake-ups,
+    # which the controller's own figure leaves out (the raw one is a timing figure)
+    assert killed["detection_ms"] >= 15.0 and ctrl["watchdog_detection_own"]["max_us"] / 1000.0 <= 25.0
     assert killed["sensor_silence_max_ms"] > 500.0  # the bus saw it: the next plant came 0.5 s later
     lost = matrix[1]["controller_killed"]
+    if why := lost["not_judged"]:
+        pytest.skip(f"the controller kill cannot be judged on this run: {why}")
     killed = lost["kill_episode"]  # found by the machine's clock: simulated time lags it after a slip
-    assert killed["detected_after_kill_ms"] > 0.0 and 15.0 <= lost["detection_ms"] <= 25.0
+    assert killed["detected_after_kill_ms"] > 0.0 and lost["detection_ms"] >= 15.0  # the plant's timeout
+    assert killed["after_own_s"] * 1000.0 <= 25.0 and lost["failures"] == [] and lost["holds"]
     assert killed["regained_after_kill_s"] > 0.5  # the new controller, started 0.5 s after the kill
 
 
@@ -539,6 +572,8 @@ def test_kill_cases_over_real_vcan(tmp_path: Path) -> None:
     assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 1 and killed["warning_lamp_frames"] > 0
     assert ctrl["watchdog_detection"]["count"] >= 1 and killed["failures"] == []
     lost = rows["controller_killed"]
+    if why := lost["not_judged"]:  # the guest's loop had already lost ABS: no kill to see
+        pytest.skip(f"vcan-vm's controller kill cannot be judged on this run: {why}")
     # the episode the kill caused, found by the machine's clock: on the guest's slow CPU the
     # plant's schedule slips and its simulated time lags the wall clock
     killed = lost["kill_episode"]

@@ -219,9 +219,9 @@ def test_base_braking_after_more_than_the_timeout_not_at_it(plant: Plant, monkey
 def test_each_fallback_is_logged_with_when_and_after_how_long_and_when_regained(
     plant: Plant, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Simulated times to 0.1 ms, the silence to 10 us, and this machine's monotonic times (for
-    lining up with the other processes' logs); the first loss and the first recovery are
-    also reported on their own."""
+    """Simulated times to 0.1 ms, the silence to 10 us (raw, and less the step's late wake-up),
+    and this machine's monotonic times (for lining up with the other processes' logs); the
+    first loss and the first recovery are also reported on their own."""
     clock = HandClock(5000.0)
     monkeypatch.setattr(plant_node, "time", clock)
     node = plant.node
@@ -236,11 +236,13 @@ def test_each_fallback_is_logged_with_when_and_after_how_long_and_when_regained(
     assert not node.base_braking and node.abs_regained_at_s == 0.6543
     clock.now += 0.25
     node._last_valid = clock.now - 2.0000049
+    node._late_s = 0.25  # the host woke this step 0.25 s late
     node._apply(0.9)
     assert node.fallbacks == [
         {
             "lost_at_s": 0.1235,
             "after_s": 1.23457,
+            "after_own_s": 1.23457,
             "regained_at_s": 0.6543,
             "lost_monotonic_s": 5000.0,
             "regained_monotonic_s": 5000.5,
@@ -248,6 +250,7 @@ def test_each_fallback_is_logged_with_when_and_after_how_long_and_when_regained(
         {
             "lost_at_s": 0.9,
             "after_s": 2.0,
+            "after_own_s": 1.75,
             "regained_at_s": None,
             "lost_monotonic_s": 5000.75,
             "regained_monotonic_s": None,
@@ -389,11 +392,16 @@ def test_lockstep_with_spin_polls_for_its_command_for_spin_then_sleeps(monkeypat
     assert clock.now >= 1024.01
 
 
-def test_what_queued_before_the_stop_is_discarded_with_its_counters(plant: Plant) -> None:
+def test_what_queued_before_the_stop_is_discarded_with_its_counters(
+    plant: Plant, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """A plant that starts long after its controller finds a backlog (over udp_multicast it
     can fill the receive buffer, and the kernel then drops the stop's first command): it is
     dropped unread before the stop, and its alive counters forgotten, so the next status
-    with a counter already seen is taken, not rejected as repeated."""
+    with a counter already seen is taken, not rejected as repeated. The kernel's drops it
+    reports are the stop's: those of the backlog are not."""
+    drops = iter([22, 25])
+    monkeypatch.setattr(plant_node, "receive_drops", lambda bus: next(drops))
     status = {
         "Algorithm": c.ALGORITHMS["smc-ndob"],
         "ControllerState": c.CONTROLLER_STATES["active"],
@@ -412,4 +420,4 @@ def test_what_queued_before_the_stop_is_discarded_with_its_counters(plant: Plant
     assert plant.node.bus.recv(0.0) is None and plant.node.valid_commands == 0
     plant.peer.send(plant.ecu.encode("ControllerStatus", status, counter=0))  # seen before the discard
     assert not plant.node._handle(plant.node.bus.recv(1.0), None)
-    assert plant.node.codec.rejected == 0
+    assert plant.node.codec.rejected == 0 and plant.node.summary()["receive_drops"] == 3

@@ -378,15 +378,10 @@ class ControllerService:
         }
 
     def receives(self) -> dict[str, int]:
-        """The contract's messages its bus's receive filters let through, with their IDs
-        (python-can's rule; all of them without filters)."""
-        filters = self.bus.filters or [{"can_id": 0, "can_mask": 0}]
+        """The contract's messages its bus's receive filters let through, with their IDs, by
+        the bus's own rule (python-can's, the one its software filtering applies)."""
         return {
             m.name: m.frame_id
             for m in self.codec.db.messages
-            if any(
-                m.frame_id & f["can_mask"] == f["can_id"] & f["can_mask"]
-                and f.get("extended", m.is_extended_frame) == m.is_extended_frame
-                for f in filters
-            )
+            if self.bus._matches_filters(can.Message(arbitration_id=m.frame_id, is_extended_id=m.is_extended_frame))
         }

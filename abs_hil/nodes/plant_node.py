@@ -120,6 +120,7 @@ class PlantNode:
         self.abs_regained_at_s: float | None = None
         self.fallback_detection_s: float | None = None  # last valid command -> base braking (wall s)
         self.frames_sent = 0
+        self._drops_before = 0  # the kernel's receive drops before the stop
         self.fallback_episodes = 0
         # the first MAX_FALLBACK_LOG episodes: when (simulated s, and this machine's monotonic
         # clock, which its other processes share), after how long a silence, when regained
@@ -128,6 +129,7 @@ class PlantNode:
         self.missing_commands = 0
         self.late_steps = 0
         self.lateness = Histogram()
+        self._late_s = 0.0  # how late the current step woke (realtime): the host's part, not the plant's
         self.overruns = 0  # steps that overran a whole cycle: the schedule slipped
         self.slipped_s = 0.0  # by this much in all [s]
         self.valid_commands = 0  # commands that passed the codec, applied or not
@@ -282,10 +284,12 @@ class PlantNode:
         """Drop what queued before the stop, and the counters it carried: a plant that started
         long after its controller (compiling its physics after an edit took 12 s here) finds
         a backlog of the controller's status frames, which can fill its receive buffer, and
-        the kernel then drops the stop's first command."""
+        the kernel then drops the stop's first command; the drops that backlog caused are
+        not the stop's."""
         while self.bus.recv(timeout=0.0) is not None:
             pass
         self.codec.resync()
+        self._drops_before = receive_drops(self.bus) or 0  # the stop's own drops are counted from here
 
     def _resume_needed(self) -> int:
         """Cycles in a row with a valid command before ABS resumes: ``resume_cycles`` after the
@@ -325,6 +329,8 @@ class PlantNode:
                         {
                             "lost_at_s": round(sim_t, 4),
                             "after_s": round(silent, 5),
+                            # the same less this step's late wake-up: the plant's own part
+                            "after_own_s": round(max(silent - self._late_s, 0.0), 5),
                             "regained_at_s": None,
                             "lost_monotonic_s": time.monotonic(),
                             "regained_monotonic_s": None,
@@ -421,7 +427,7 @@ class PlantNode:
             elif polling:
                 os.sched_yield()  # a node sharing this CPU (the controller, say) still gets it
         now = time.perf_counter()
-        late = now - deadline
+        late = self._late_s = now - deadline
         self.lateness.add(late)
         if late > LATE_S:
             self.late_steps += 1
@@ -482,7 +488,7 @@ class PlantNode:
             "rejections_by_message": {f"{m}: {cause}": n for (m, cause), n in self.codec.rejections_by_message.items()},
             "foreign_frames": self.codec.foreign,
             "frames_sent": self.frames_sent,
-            "receive_drops": receive_drops(self.bus),
+            "receive_drops": None if (drops := receive_drops(self.bus)) is None else drops - self._drops_before,
             "host_steal_pct": self.host_steal_pct,
             "estimates_received": self.estimates_received,
             "controller_wheel_sensor_faults": self.controller_wheel_faults,

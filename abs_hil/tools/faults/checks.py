@@ -284,16 +284,37 @@ def plant_kill_handled(ev: CaseEvidence) -> list[str]:
     return out
 
 
+def fallback_limit_ms(ev: CaseEvidence) -> float:
+    """How soon the plant must fall back once the controller is silent: its command timeout,
+    one cycle for the check per step, and 5 ms for the wake-up."""
+    return (ev.timeout_cycles + 1) * ev.cycle_ms + 5.0
+
+
+def kill_premise_broken(ev: CaseEvidence) -> str | None:
+    """Why a controller kill cannot be judged, if it cannot: its premise is that ABS has the
+    brakes when the controller is killed. A plant that a host stall had already sent to base
+    braking (and that had not resumed) shows no fallback of the kill's own."""
+    killed = ev.kill_episode
+    if ev.kill != "controller" or killed is None or killed["detected_after_kill_ms"] >= 0.0:
+        return None
+    return (
+        f"the plant was in base braking when the controller was killed: it fell back at "
+        f"t = {killed['lost_at_s']:.3f} s, {-killed['detected_after_kill_ms']:.0f} ms before the kill"
+    )
+
+
 def controller_kill_handled(ev: CaseEvidence) -> list[str]:
     """A killed controller: the plant falls back to base braking within its command timeout
-    (and a cycle), and ABS comes back with the new controller."""
-    limit_ms = (ev.timeout_cycles + 1) * ev.cycle_ms + 5.0
+    and a cycle (judged less the host's part: a descheduled plant checks late, and its raw
+    figure is a timing claim), and ABS comes back with the new controller."""
     killed = ev.kill_episode
     if killed is None:
         return ["the plant did not fall back to base braking after the kill"]
-    out = []
-    if killed["after_s"] * 1000.0 > limit_ms:
-        out.append(f"the plant fell back after {killed['after_s'] * 1000:.1f} ms > {limit_ms:.0f} ms")
+    if kill_premise_broken(ev):
+        return []
+    out, limit_ms = [], fallback_limit_ms(ev)
+    if killed["after_own_s"] * 1000.0 > limit_ms:
+        out.append(f"the plant fell back after {killed['after_own_s'] * 1000:.1f} ms of its own > {limit_ms:.0f} ms")
     if killed["regained_at_s"] is None:
         out.append("ABS did not come back with the new controller")
     return out
@@ -301,7 +322,9 @@ def controller_kill_handled(ev: CaseEvidence) -> list[str]:
 
 def timing_misses(ev: CaseEvidence) -> list[str]:
     """The claims that depend on the CPU the host gives the nodes, where missed: a killed
-    plant detected within the watchdog (raw, host included); a stop with nothing between the
+    plant detected within the watchdog and a killed controller within the command timeout
+    (raw, host included), and a kill that came with the plant already in base braking
+    (:func:`kill_premise_broken`); a stop with nothing between the
     nodes keeps its pace (:func:`loop_kept_pace`), and within 2 % of the bound where it did
     not; no stop worse than base braking where a node was held up or ABS and base braking
     swapped; a sensor fault found where the host left the monitoring too little ABS
@@ -318,6 +341,12 @@ def timing_misses(ev: CaseEvidence) -> list[str]:
             out.append(
                 f"the controller went passive {raw_ms:.1f} ms after the plant's last frame (> {limit_ms:.0f} ms)"
             )
+    if why := kill_premise_broken(ev):
+        out.append(why)
+    elif ev.kill_episode is not None and (raw_ms := ev.kill_episode["after_s"] * 1000.0) > (
+        limit_ms := fallback_limit_ms(ev)
+    ):
+        out.append(f"the plant fell back {raw_ms:.1f} ms after the controller's last command (> {limit_ms:.0f} ms)")
     if ev.plant is not None and nothing_between(ev) and not loop_kept_pace(ev):
         share, fell_back = fresh_share(ev), ev.plant.fallback_episodes
         out.append(

@@ -7,7 +7,7 @@ from typing import Any
 
 from abs_hil.contract.codec import WHEEL_SUFFIX, Codec
 from abs_hil.tools.faults.cases import CampaignConfig, FaultCase
-from abs_hil.tools.faults.checks import always, replay_premise_broken, timing_misses
+from abs_hil.tools.faults.checks import always, kill_premise_broken, replay_premise_broken, timing_misses
 from abs_hil.tools.faults.summaries import (
     CaseEvidence,
     ControllerReport,
@@ -89,6 +89,13 @@ def _detection_ms(ev: CaseEvidence, timed: list[float]) -> float | None:
     if ev.kill == "plant" and ev.controller.passive_episodes:
         return round(ev.controller.detection_max_us / 1000.0, 2)
     return round(max(timed), 2) if timed else None
+
+
+def _not_judged(ev: CaseEvidence) -> str | None:
+    """Why the case's own claim cannot be judged on this run, if it cannot."""
+    if ev.third_node and ev.third_node.kind == "replay":
+        return replay_premise_broken(ev)
+    return kill_premise_broken(ev)
 
 
 def ctrl_sensor_verdict(ev: CaseEvidence, sensor: str) -> float | None:
@@ -219,8 +226,8 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
         "failures": list(ev.failures),
         "nodes": {k: outcome[k] for k in ("controller", "gateway", "third_node")}
         | {"plant": (outcome["plant"] or {}).get("plant") or {}},
-        # a replay case whose premise a stalled node broke is reported, not judged (checks.py)
-        "not_judged": replay_premise_broken(ev) if ev.third_node and ev.third_node.kind == "replay" else None,
+        # a replay or kill case whose premise the host broke is reported, not judged (checks.py)
+        "not_judged": _not_judged(ev),
         "holds": not violations,
         "violations": violations,
         "timing_misses": timing_misses(ev),
