@@ -140,8 +140,10 @@ def test_plant_killed_mid_stop_controller_goes_passive_then_serves_the_next_plan
     ctrl = json.loads((tmp_path / "c.json").read_text())
     second = json.loads((tmp_path / "p2.json").read_text())
     assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 1  # the kill (a load hiccup may add more)
-    detect = ctrl["watchdog_detection"]
-    assert detect["max_us"] < 3 * 5000 + 50_000  # within the watchdog (3 cycles at 200 Hz) plus one receive wait
+    # the watchdog, 3 cycles at 200 Hz: never sooner, and within it, a cycle and 5 ms of the
+    # controller's own time (the raw figure adds the host's late wake-ups: a timing figure)
+    assert ctrl["watchdog_detection"]["max_us"] >= 3 * 5000
+    assert ctrl["watchdog_detection_own"]["max_us"] <= 3 * 5000 + 5000 + 5000
     # the controller resynced to the new plant: it rejected none of its frames (with the old
     # run's counters it would reject the new ones), and the plant none of its commands
     assert ctrl["rejected_total"] == 0 and second["reached_exit"], ctrl["rejections"]
