@@ -19,7 +19,7 @@ from abs_hil.nodes.bus import BusSpec, open_bus
 from abs_hil.nodes.controller_node import LISTEN, ControllerService, ServiceConfig, controller_listens
 from abs_hil.nodes.loop import RunConfig, controller_config, default_gains, simulate
 from abs_hil.nodes.plant_node import PlantNode, PlantNodeConfig
-from abs_hil.tools.runner import run_in_process
+from abs_hil.tools.runner import lockstep_broken, run_in_process
 from conftest import scenario
 
 
@@ -542,6 +542,35 @@ def test_lockstep_in_one_process_serves_the_controller_in_the_plant_s_thread(mon
     cfg = PlantNodeConfig(mode="realtime", rate_hz=200.0, command_timeout_s=1.0, command_deadline=None)
     realtime = run_in_process(scenario("low_mu"), service_cfg("low_mu"), cfg, threading.Event())
     assert realtime.ok and set(threads) == {"abs-hil-controller"}
+
+
+def test_a_lockstep_stop_that_went_on_without_a_command_says_it_is_not_the_offline_loops(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A controller that never answers some cycles (it missed their frames) leaves the
+    plant to go on after the lockstep timeout: the run fails and says why, rather than pass
+    off a different stop as the offline loop's. A stop asked to end is not such a run."""
+    handle, seen = ControllerService.handle, []
+
+    def missing_one(self: ControllerService, frame: can.Message) -> None:
+        seen.append(frame)
+        if not 300 <= len(seen) < 320:
+            handle(self, frame)
+
+    monkeypatch.setattr(ControllerService, "handle", missing_one)
+    cfg = PlantNodeConfig(lockstep_timeout_s=0.05)
+    outcome = run_in_process(scenario("low_mu"), service_cfg("low_mu"), cfg, threading.Event())
+    missing = outcome.summary["plant"]["missing_commands"]
+    assert missing >= 1 and not outcome.ok
+    assert outcome.failures == [
+        f"lockstep: {missing} cycles went on without the controller's command (none came within 0.05 s): "
+        "this stop is not the offline loop's"
+    ]
+    stopped = threading.Event()
+    stopped.set()
+    assert lockstep_broken(outcome.summary["plant"], cfg, stopped) == []
+    assert lockstep_broken({"missing_commands": 0}, cfg, threading.Event()) == []
+    assert lockstep_broken({"missing_commands": 3}, PlantNodeConfig(mode="realtime"), threading.Event()) == []
 
 
 def test_the_controller_takes_the_bench_s_truth_only_on_truth_inputs() -> None:

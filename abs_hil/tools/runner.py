@@ -88,6 +88,19 @@ class RunOutcome:
         return not self.failures
 
 
+def lockstep_broken(plant: dict, plant_cfg: PlantNodeConfig, stop: threading.Event) -> list[str]:
+    """A lockstep stop in which the plant went on without a cycle's command (a node held up
+    or silent longer than the lockstep timeout) is no longer the offline loop's: say so,
+    unless the stop was asked to end (its last cycle then has no answer)."""
+    missing = plant.get("missing_commands", 0)
+    if plant_cfg.mode != "lockstep" or not missing or stop.is_set():
+        return []
+    return [
+        f"lockstep: {missing} cycles went on without the controller's command (none came within "
+        f"{plant_cfg.lockstep_timeout_s:g} s): this stop is not the offline loop's"
+    ]
+
+
 def _label(summary: dict, service_cfg: ServiceConfig) -> dict:
     summary["controller"] = service_cfg.algo
     summary["gains"] = gains_for(service_cfg.algo, list(service_cfg.controller.gains))
@@ -126,6 +139,7 @@ def run_in_process(
     summary = _label(result.summary(), service_cfg)
     summary["controller_node"] = service.summary()
     summary["log"] = recording.finish()
+    failures += lockstep_broken(summary["plant"], plant_cfg, stop)
     return RunOutcome(summary, failures, result)
 
 
@@ -254,6 +268,7 @@ def run_in_processes(
         if controller.returncode != 0:
             failures.append(f"controller failed (exit {controller.returncode}): {_last_line(ctrl_err)}")
         summary["controller_node"] = None
+    failures += lockstep_broken(summary["plant"], plant_cfg, stop)
     return RunOutcome(summary, failures)
 
 
