@@ -236,7 +236,7 @@ def test_each_fallback_is_logged_with_when_and_after_how_long_and_when_regained(
     assert not node.base_braking and node.abs_regained_at_s == 0.6543
     clock.now += 0.25
     node._last_valid = clock.now - 2.0000049
-    node._late_s = 0.25  # the host woke this step 0.25 s late
+    node._late_s = 1.5  # the host woke this step 1.5 s late
     node._apply(0.9)
     assert node.fallbacks == [
         {
@@ -250,7 +250,7 @@ def test_each_fallback_is_logged_with_when_and_after_how_long_and_when_regained(
         {
             "lost_at_s": 0.9,
             "after_s": 2.0,
-            "after_own_s": 1.75,
+            "after_own_s": 0.5,
             "regained_at_s": None,
             "lost_monotonic_s": 5000.75,
             "regained_monotonic_s": None,
@@ -400,8 +400,8 @@ def test_what_queued_before_the_stop_is_discarded_with_its_counters(
     dropped unread before the stop, and its alive counters forgotten, so the next status
     with a counter already seen is taken, not rejected as repeated. The kernel's drops it
     reports are the stop's: those of the backlog are not."""
-    drops = iter([22, 25])
-    monkeypatch.setattr(plant_node, "receive_drops", lambda bus: next(drops))
+    drops = iter([22, 25, 0, 4])
+    monkeypatch.setattr(plant_node, "receive_drops", lambda bus: next(drops) if bus is plant.node.bus else None)
     status = {
         "Algorithm": c.ALGORITHMS["smc-ndob"],
         "ControllerState": c.CONTROLLER_STATES["active"],
@@ -421,3 +421,5 @@ def test_what_queued_before_the_stop_is_discarded_with_its_counters(
     plant.peer.send(plant.ecu.encode("ControllerStatus", status, counter=0))  # seen before the discard
     assert not plant.node._handle(plant.node.bus.recv(1.0), None)
     assert plant.node.codec.rejected == 0 and plant.node.summary()["receive_drops"] == 3
+    plant.node._discard_backlog()  # a stop with no drops before it
+    assert plant.node.summary()["receive_drops"] == 4
