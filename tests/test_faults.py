@@ -40,6 +40,7 @@ from abs_hil.tools.faults.checks import (
     controller_kill_handled,
     kill_premise_broken,
     no_long_lock,
+    restart_premise_broken,
     sensor_faults_found,
     third_node_rejected,
 )
@@ -242,7 +243,9 @@ def test_a_controller_kill_is_judged_less_the_plants_late_wake_up_and_not_when_a
     figure is a timing miss); one that found the plant already in base braking, which a host
     stall had left there, is not judged at all, and says why."""
 
-    def row(after_kill_ms: float, raw_ms: float, own_ms: float, regained: float | None = 1.8) -> CaseEvidence:
+    def row(
+        after_kill_ms: float, raw_ms: float, own_ms: float, regained: float | None = 1.8, margin_s: float = 2.5
+    ) -> CaseEvidence:
         episode = {"lost_at_s": 1.0, "after_s": raw_ms / 1e3, "after_own_s": own_ms / 1e3, "regained_at_s": regained}
         return CaseEvidence(
             rate_hz=200.0,
@@ -250,6 +253,7 @@ def test_a_controller_kill_is_judged_less_the_plants_late_wake_up_and_not_when_a
             plant=PlantReport(rate_hz=200.0, steps=790),
             kill="controller",
             kill_episode=episode | {"detected_after_kill_ms": after_kill_ms},
+            restart_margin_s=margin_s,
         )
 
     assert controller_kill_handled(row(16.0, 26.6, 25.0)) == [] and kill_premise_broken(row(16.0, 26.6, 25.0)) is None
@@ -261,6 +265,16 @@ def test_a_controller_kill_is_judged_less_the_plants_late_wake_up_and_not_when_a
     before = row(-554.27, 66.0, 66.0, None)
     assert controller_kill_handled(before) == [] and "554 ms before the kill" in kill_premise_broken(before)
     assert [m for m in timing_misses(before) if "554 ms before" in m]
+    # ABS back with the new controller, judged where it had 2 s or more of the stop once it served
+    assert controller_kill_handled(row(16.0, 18.0, 18.0, None, 2.0)) == [
+        "ABS did not come back with the new controller"
+    ]
+    late = row(16.0, 18.0, 18.0, None, 1.99)
+    assert controller_kill_handled(late) == [] and "served 1.99 s before the stop ended" in restart_premise_broken(late)
+    assert [m for m in timing_misses(late) if "1.99 s" in m]
+    gone = row(16.0, 18.0, 18.0, None, 0.0)
+    assert restart_premise_broken(gone) == "the stop had ended before the new controller served"
+    assert restart_premise_broken(row(16.0, 18.0, 18.0, 1.8, 0.5)) is None  # it came back: nothing unjudged
 
 
 @pytest.mark.parametrize(
@@ -572,7 +586,9 @@ def test_kill_cases_over_real_vcan(tmp_path: Path) -> None:
     assert ctrl["runs_started"] == 2 and ctrl["passive_episodes"] >= 1 and killed["warning_lamp_frames"] > 0
     assert ctrl["watchdog_detection"]["count"] >= 1 and killed["failures"] == []
     lost = rows["controller_killed"]
-    if why := lost["not_judged"]:  # the guest's loop had already lost ABS: no kill to see
+    # the guest's loop had already lost ABS (no kill to see), or the new controller took
+    # longer to start than the stop had left (19 s once)
+    if why := lost["not_judged"]:
         pytest.skip(f"vcan-vm's controller kill cannot be judged on this run: {why}")
     # the episode the kill caused, found by the machine's clock: on the guest's slow CPU the
     # plant's schedule slips and its simulated time lags the wall clock

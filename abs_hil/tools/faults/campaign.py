@@ -241,7 +241,7 @@ def _drive(run: _Case, recording: Recording) -> dict:
     scenario = faulted_scenario(cfg, case, run.dir)
     plant = run.start("plant", plant_command(cfg, scenario), ready="abs-hil plant:")
     cpu_at_start = host_cpu_ticks()
-    killed_at = None
+    killed_at = restart_margin_s = None
     second = None
     if case.kill is not None:
         time.sleep(cfg.kill_after_s)
@@ -254,10 +254,13 @@ def _drive(run: _Case, recording: Recording) -> dict:
             plant = second = run.start("plant_2", plant_command(cfg, scenario), ready="abs-hil plant:")
         else:
             controller = second = run.start("controller_2", controller_command(cfg, controller_bus), ready="serving")
+            served_at, plant_ran = time.monotonic(), plant.proc.poll() is None
     try:
         plant.proc.wait(timeout=120.0)
     except subprocess.TimeoutExpired:
         raise CampaignError(f"{case.name}: the plant did not finish within 120 s") from None
+    if case.kill == "controller":  # how much of the stop the new controller had
+        restart_margin_s = round(time.monotonic() - served_at, 3) if plant_ran else 0.0
     steal = host_steal_pct(cpu_at_start, host_cpu_ticks())
     if third is not None:
         try:
@@ -282,6 +285,7 @@ def _drive(run: _Case, recording: Recording) -> dict:
         "host_steal_pct": steal,
         "restarted": second is not None,
         "killed_at": killed_at,
+        "restart_margin_s": restart_margin_s,
         "failures": failures,
     }
 

@@ -30,6 +30,10 @@ MAX_LOCK_S = 0.150
 #: takes 0.42 s to pass its 1.5 m/s^2 threshold on the case's 2 m/s^2 step, then it
 #: confirms for 0.2 s.
 SENSOR_JUDGED_ABS_S = 1.0
+#: ABS back with a restarted controller is judged only if the stop had this much left once
+#: it served [s]: its counters resynchronise (up to 16 frames) and the plant resumes after 3
+#: fresh cycles in a row, which at 50 Hz take up to 0.4 s.
+RESTART_JUDGED_S = 2.0
 #: A stop is judged as a clean one only if its plant had a fresh command in this share of its
 #: cycles or more: a host that made more of them late slowed the loop, not the code.
 FRESH_SHARE = 0.99
@@ -303,6 +307,21 @@ def kill_premise_broken(ev: CaseEvidence) -> str | None:
     )
 
 
+def restart_premise_broken(ev: CaseEvidence) -> str | None:
+    """Why ABS back with the new controller cannot be judged, where it did not come back: the
+    new controller must find the stop running, ``RESTART_JUDGED_S`` or more of it left once
+    it serves (in vcan-vm on a loaded CI host it took 19 s to start, and the stop had ended
+    5.4 s before)."""
+    killed, margin_s = ev.kill_episode, ev.restart_margin_s
+    if ev.kill != "controller" or killed is None or killed["regained_at_s"] is not None or margin_s is None:
+        return None
+    if margin_s <= 0.0:
+        return "the stop had ended before the new controller served"
+    if margin_s < RESTART_JUDGED_S:
+        return f"the new controller served {margin_s:.2f} s before the stop ended ({RESTART_JUDGED_S:g} s asked)"
+    return None
+
+
 def controller_kill_handled(ev: CaseEvidence) -> list[str]:
     """A killed controller: the plant falls back to base braking within its command timeout
     and a cycle (judged less the host's part: a descheduled plant checks late, and its raw
@@ -315,7 +334,7 @@ def controller_kill_handled(ev: CaseEvidence) -> list[str]:
     out, limit_ms = [], fallback_limit_ms(ev)
     if killed["after_own_s"] * 1000.0 > limit_ms:
         out.append(f"the plant fell back after {killed['after_own_s'] * 1000:.1f} ms of its own > {limit_ms:.0f} ms")
-    if killed["regained_at_s"] is None:
+    if killed["regained_at_s"] is None and not restart_premise_broken(ev):
         out.append("ABS did not come back with the new controller")
     return out
 
@@ -341,7 +360,7 @@ def timing_misses(ev: CaseEvidence) -> list[str]:
             out.append(
                 f"the controller went passive {raw_ms:.1f} ms after the plant's last frame (> {limit_ms:.0f} ms)"
             )
-    if why := kill_premise_broken(ev):
+    if why := kill_premise_broken(ev) or restart_premise_broken(ev):
         out.append(why)
     elif ev.kill_episode is not None and (raw_ms := ev.kill_episode["after_s"] * 1000.0) > (
         limit_ms := fallback_limit_ms(ev)

@@ -7,7 +7,13 @@ from typing import Any
 
 from abs_hil.contract.codec import WHEEL_SUFFIX, Codec
 from abs_hil.tools.faults.cases import CampaignConfig, FaultCase
-from abs_hil.tools.faults.checks import always, kill_premise_broken, replay_premise_broken, timing_misses
+from abs_hil.tools.faults.checks import (
+    always,
+    kill_premise_broken,
+    replay_premise_broken,
+    restart_premise_broken,
+    timing_misses,
+)
 from abs_hil.tools.faults.summaries import (
     CaseEvidence,
     ControllerReport,
@@ -65,6 +71,7 @@ def evidence(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict, los
         gateway=GatewayReport.from_summary(outcome["gateway"]) if outcome["gateway"] else None,
         kill=case.kill,
         kill_episode=kill_episode(plant, outcome["killed_at"]) if plant and case.kill == "controller" else None,
+        restart_margin_s=outcome.get("restart_margin_s"),
         bd_ratio=run_summary.get("bd_ratio", 1.0),
         bd_ratio_base_braking=round(locked_wheel_distance(load_scenario(cfg.scenario)) / bd_min, 5) if bd_min else 1.0,
         wheel_lock=bool(run_summary.get("wheel_lock")),
@@ -95,7 +102,7 @@ def _not_judged(ev: CaseEvidence) -> str | None:
     """Why the case's own claim cannot be judged on this run, if it cannot."""
     if ev.third_node and ev.third_node.kind == "replay":
         return replay_premise_broken(ev)
-    return kill_premise_broken(ev)
+    return kill_premise_broken(ev) or restart_premise_broken(ev)
 
 
 def ctrl_sensor_verdict(ev: CaseEvidence, sensor: str) -> float | None:
@@ -223,6 +230,7 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
         "abs_lost_at_s": lost_at,
         "abs_regained_at_s": regained_at,
         "kill_episode": ev.kill_episode,
+        "restart_margin_s": ev.restart_margin_s,
         "failures": list(ev.failures),
         "nodes": {k: outcome[k] for k in ("controller", "gateway", "third_node")}
         | {"plant": (outcome["plant"] or {}).get("plant") or {}},

@@ -178,6 +178,7 @@ class CaseEvidence:
     gateway: GatewayReport | None = None
     kill: str | None = None  # "plant" or "controller"
     kill_episode: dict[str, Any] | None = None  # the plant's fallback that a controller kill caused
+    restart_margin_s: float | None = None  # a restarted controller served this long before the stop ended
     bd_ratio: float = 1.0
     bd_ratio_base_braking: float = 1.0
     wheel_lock: bool = False
