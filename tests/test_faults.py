@@ -265,16 +265,16 @@ def test_a_controller_kill_is_judged_less_the_plants_late_wake_up_and_not_when_a
     before = row(-554.27, 66.0, 66.0, None)
     assert controller_kill_handled(before) == [] and "554 ms before the kill" in kill_premise_broken(before)
     assert [m for m in timing_misses(before) if "554 ms before" in m]
-    # ABS back with the new controller, judged where it had 2 s or more of the stop once it served
-    assert controller_kill_handled(row(16.0, 18.0, 18.0, None, 2.0)) == [
-        "ABS did not come back with the new controller"
-    ]
-    late = row(16.0, 18.0, 18.0, None, 1.99)
-    assert controller_kill_handled(late) == [] and "served 1.99 s before the stop ended" in restart_premise_broken(late)
-    assert [m for m in timing_misses(late) if "1.99 s" in m]
+    # ABS back with the new controller, judged where it had 100 cycles (0.5 s at 200 Hz) or
+    # more of the stop once it served
+    no_resume = ["ABS did not come back with the new controller"]
+    assert controller_kill_handled(row(16.0, 18.0, 18.0, None, 0.5)) == no_resume
+    late = row(16.0, 18.0, 18.0, None, 0.49)
+    assert controller_kill_handled(late) == [] and "served 0.49 s before the stop ended" in restart_premise_broken(late)
+    assert [m for m in timing_misses(late) if "0.49 s" in m]
     gone = row(16.0, 18.0, 18.0, None, 0.0)
     assert restart_premise_broken(gone) == "the stop had ended before the new controller served"
-    assert restart_premise_broken(row(16.0, 18.0, 18.0, 1.8, 0.5)) is None  # it came back: nothing unjudged
+    assert restart_premise_broken(row(16.0, 18.0, 18.0, 1.8, 0.1)) is None  # it came back: nothing unjudged
 
 
 @pytest.mark.parametrize(

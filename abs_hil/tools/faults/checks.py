@@ -30,10 +30,10 @@ MAX_LOCK_S = 0.150
 #: takes 0.42 s to pass its 1.5 m/s^2 threshold on the case's 2 m/s^2 step, then it
 #: confirms for 0.2 s.
 SENSOR_JUDGED_ABS_S = 1.0
-#: ABS back with a restarted controller is judged only if the stop had this much left once
-#: it served [s]: its counters resynchronise (up to 16 frames) and the plant resumes after 3
-#: fresh cycles in a row, which at 50 Hz take up to 0.4 s.
-RESTART_JUDGED_S = 2.0
+#: ABS back with a restarted controller is judged only if the stop had this many cycles left
+#: once it served: its counters resynchronise (up to 16 frames), then the plant resumes after
+#: 3 fresh cycles in a row (19 cycles; 2 s at 50 Hz, 0.5 s at 200 Hz).
+RESTART_JUDGED_CYCLES = 100
 #: A stop is judged as a clean one only if its plant had a fresh command in this share of its
 #: cycles or more: a host that made more of them late slowed the loop, not the code.
 FRESH_SHARE = 0.99
@@ -309,16 +309,16 @@ def kill_premise_broken(ev: CaseEvidence) -> str | None:
 
 def restart_premise_broken(ev: CaseEvidence) -> str | None:
     """Why ABS back with the new controller cannot be judged, where it did not come back: the
-    new controller must find the stop running, ``RESTART_JUDGED_S`` or more of it left once
-    it serves (in vcan-vm on a loaded CI host it took 19 s to start, and the stop had ended
-    5.4 s before)."""
+    new controller must find the stop running, ``RESTART_JUDGED_CYCLES`` or more of it left
+    once it serves (in vcan-vm on a loaded CI host it took 19 s to start, and the stop had
+    ended 5.4 s before)."""
     killed, margin_s = ev.kill_episode, ev.restart_margin_s
     if ev.kill != "controller" or killed is None or killed["regained_at_s"] is not None or margin_s is None:
         return None
     if margin_s <= 0.0:
         return "the stop had ended before the new controller served"
-    if margin_s < RESTART_JUDGED_S:
-        return f"the new controller served {margin_s:.2f} s before the stop ended ({RESTART_JUDGED_S:g} s asked)"
+    if margin_s < (asked_s := RESTART_JUDGED_CYCLES / ev.rate_hz):
+        return f"the new controller served {margin_s:.2f} s before the stop ended ({asked_s:g} s asked)"
     return None
 
 
