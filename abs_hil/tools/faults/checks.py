@@ -414,7 +414,7 @@ def sensor_faults_unjudged(ev: CaseEvidence) -> str | None:
     )
 
 
-def _found_at(ev: CaseEvidence) -> dict[str, float | None]:
+def sensors_found_at(ev: CaseEvidence) -> dict[str, float | None]:
     """When the controller's monitoring found each sensor faulty [s into the stop] (None: never)."""
     found = dict(zip(WHEEL_SUFFIX, ev.controller.wheel_sensor_lost_at_s, strict=True))
     return {**found, INERTIAL: ev.controller.inertial_fault_at_s}
@@ -422,7 +422,7 @@ def _found_at(ev: CaseEvidence) -> dict[str, float | None]:
 
 def _unfound(ev: CaseEvidence) -> list[str]:
     """The faulted sensors the controller did not find faulty after their fault began."""
-    found = _found_at(ev)
+    found = sensors_found_at(ev)
     return [f.sensor for f in ev.sensor_faults if (at := found[f.sensor]) is None or at < f.t_s]
 
 
@@ -433,7 +433,7 @@ def sensor_faults_found(ev: CaseEvidence) -> list[str]:
     faulted = {f.sensor for f in ev.sensor_faults}
     out = [
         f"the controller found the sound {sensor} sensor faulty at {at} s"
-        for sensor, at in _found_at(ev).items()
+        for sensor, at in sensors_found_at(ev).items()
         if sensor not in faulted and at is not None
     ]
     if sensor_faults_unjudged(ev):

@@ -12,6 +12,7 @@ from abs_hil.tools.faults.checks import (
     kill_premise_broken,
     replay_premise_broken,
     restart_premise_broken,
+    sensors_found_at,
     timing_misses,
 )
 from abs_hil.tools.faults.summaries import (
@@ -23,7 +24,6 @@ from abs_hil.tools.faults.summaries import (
 )
 from plant_emulator.bounds import locked_wheel_distance
 from plant_emulator.scenario import load_scenario
-from plant_emulator.sensors import INERTIAL
 
 
 def kill_episode(plant: PlantReport, killed_at: float | None) -> dict | None:
@@ -105,13 +105,6 @@ def _not_judged(ev: CaseEvidence) -> str | None:
     return kill_premise_broken(ev) or restart_premise_broken(ev)
 
 
-def ctrl_sensor_verdict(ev: CaseEvidence, sensor: str) -> float | None:
-    """When the controller found ``sensor`` (a wheel or the inertial sensor) faulty [s], or None."""
-    if sensor == INERTIAL:
-        return ev.controller.inertial_fault_at_s
-    return ev.controller.wheel_sensor_lost_at_s[WHEEL_SUFFIX.index(sensor)]
-
-
 def _accounts(
     ev: CaseEvidence, plant: PlantReport, restarted: bool
 ) -> tuple[list[str], list[float], list[str], list[str]]:
@@ -149,8 +142,9 @@ def _accounts(
         )
         if plant.abs_regained_at_s is not None:
             recovery.append(f"ABS regained at t = {plant.abs_regained_at_s:.3f} s")
+    found_at = sensors_found_at(ev)
     for fault in ev.sensor_faults:
-        found = ctrl_sensor_verdict(ev, fault.sensor)
+        found = found_at[fault.sensor]
         if found is not None:
             ms = (found - fault.t_s) * 1000.0
             timed.append(ms)
