@@ -13,7 +13,7 @@ import pytest
 from netns import ABS_HIL, GROUP, NETNS, in_netns
 
 from abs_hil.nodes.loop import RunConfig, simulate
-from abs_hil.tools.runner import NodeFailed, _await_line
+from abs_hil.tools.runner import NodeFailed, _await_line, _wait
 from conftest import scenario
 
 BUS = f"--interface udp_multicast --channel {GROUP}"
@@ -210,3 +210,17 @@ def test_the_run_starts_its_plant_once_the_controller_serves() -> None:
         _await_line(mute, "serving", stop, 20.0)
     mute.kill()
     mute.wait()
+
+
+def test_a_stop_request_reaches_the_child_once_and_stays_set() -> None:
+    """A stop asked of the run is forwarded to the child as one SIGINT, and the run still
+    knows it was asked (a lockstep stop ended early is not a lost lockstep)."""
+    counts = _child(
+        "import signal, sys, time; n = []; signal.signal(signal.SIGINT, lambda *_: n.append(1)); "
+        "print('ready', file=sys.stderr, flush=True); time.sleep(1.0); print(len(n))"
+    )
+    assert _await_line(counts, "ready", threading.Event(), 20.0)[1] is None
+    stop = threading.Event()
+    stop.set()
+    out, _ = _wait("child", counts, stop, 20.0)
+    assert out.split() == ["1"] and stop.is_set()

@@ -293,14 +293,14 @@ def _await_line(proc: subprocess.Popen, text: str, stop: threading.Event, timeou
 
 def _wait(name: str, proc: subprocess.Popen, stop: threading.Event, timeout_s: float) -> tuple[str, str]:
     """Wait for a child, forwarding a stop request as SIGINT; kill it past the timeout."""
-    deadline_checks = max(1, int(timeout_s / 0.1))
+    deadline_checks, forwarded = max(1, int(timeout_s / 0.1)), False
     for _ in range(deadline_checks):
         try:
             return proc.communicate(timeout=0.1)
         except subprocess.TimeoutExpired:
-            if stop.is_set():
+            if stop.is_set() and not forwarded:  # once; the caller's event stays set
                 proc.send_signal(signal.SIGINT)
-                stop.clear()
+                forwarded = True
     proc.kill()
     proc.communicate()
     raise NodeFailed(f"{name} did not finish within {timeout_s:g} s and was killed")
