@@ -1,8 +1,6 @@
 """``python -m abs_hil``: the same as the ``abs-hil`` command."""
 
-import sys
-
-from abs_hil.cli import main
+from abs_hil.cli import entry
 
 if __name__ == "__main__":  # not when a spawned worker process imports it
-    sys.exit(main())
+    entry()

@@ -186,3 +186,22 @@ def test_busload_command() -> None:
     assert p.returncode == 0
     report = json.loads(p.stdout)
     assert report["total_worst_pct"] < 100.0 and report["without_truth_worst_pct"] <= 70.0
+
+
+def test_a_ctrl_c_after_the_command_finished_does_not_kill_it() -> None:
+    """A stop forwarded just as a node finished (``abs-hil run`` passing on a Ctrl-C) came
+    after its summary was printed: the process still exits with the command's own code."""
+    script = (
+        "import os, signal, sys, time\n"
+        "import abs_hil.cli as cli\n"
+        "cli.main = lambda: print('summary') or 0\n"
+        "real_exit = sys.exit\n"
+        "def late_stop(code):\n"
+        "    os.kill(os.getpid(), signal.SIGINT)\n"
+        "    time.sleep(0.2)\n"
+        "    real_exit(code)\n"
+        "sys.exit = late_stop\n"
+        "cli.entry()\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert (done.returncode, done.stdout, done.stderr) == (0, "summary\n", "")

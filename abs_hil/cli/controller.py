@@ -76,9 +76,10 @@ def run(args: argparse.Namespace) -> int:
     codec = load_codec(args.dbc)
     apply_realtime(args, "controller")
     bus = open_node_bus(spec, codec, controller_listens(cfg))
-    try:
-        service = ControllerService(bus, cfg, codec)
-        with stop_on_signals() as stop:
+    # to the end: a second stop request (the run's, as this one ends) costs no summary
+    with stop_on_signals() as stop:
+        try:
+            service = ControllerService(bus, cfg, codec)
 
             def ready() -> None:
                 print(
@@ -88,11 +89,11 @@ def run(args: argparse.Namespace) -> int:
                 )
 
             service.serve(stop, ready)
-    finally:
-        bus.shutdown()
-    summary = service.summary()
-    if args.format == "json":
-        print_json(summary)
-    else:
-        print(format_text(summary))
-    return 0
+        finally:
+            bus.shutdown()
+        summary = service.summary()
+        if args.format == "json":
+            print_json(summary)
+        else:
+            print(format_text(summary))
+        return 0

@@ -31,6 +31,7 @@ from abs_hil.cli.nodes import (
 )
 from abs_hil.cli.simulate import format_text
 from abs_hil.nodes.bus import add_bus_arguments
+from abs_hil.nodes.loop import RunResult
 from abs_hil.nodes.plant_node import LISTEN, PlantNode
 
 
@@ -145,9 +146,10 @@ def run(args: argparse.Namespace) -> int:
     codec = load_codec(args.dbc)
     apply_realtime(args, "plant")
     bus = open_node_bus(spec, codec, LISTEN)
-    stops: list[dict] = []
-    try:
-        with stop_on_signals() as stop:
+    # to the end: a stop asked as the stop ends (a run forwarding Ctrl-C) costs no summary
+    with stop_on_signals() as stop:
+        stops: list[dict] = []
+        try:
             print(f"abs-hil plant: {scenario.name} ({cfg.mode}) on {spec.describe()}", file=sys.stderr, flush=True)
             for k in range(args.stops):
                 # a fresh vehicle, record and E2E state each stop: memory stays that of one stop
@@ -157,8 +159,12 @@ def run(args: argparse.Namespace) -> int:
                 stops.append(result.summary())
                 if stop.is_set():
                     break
-    finally:
-        bus.shutdown()
+        finally:
+            bus.shutdown()
+        return _report(args, stops, result)
+
+
+def _report(args: argparse.Namespace, stops: list[dict], result: RunResult) -> int:
     if args.out:
         write_csv(result.series, args.out)
     if args.stops > 1:
