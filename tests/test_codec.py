@@ -364,6 +364,9 @@ def test_a_frame_cantools_cannot_decode_is_counted_malformed(monkeypatch: pytest
     def broken(*args: object, **kwargs: object) -> dict:
         raise ValueError("undecodable")
 
+    # a message the codec's own layout does not take (a user's big-endian signal, say) goes
+    # through cantools
+    monkeypatch.setitem(rx._layouts, "WheelSpeedsFront", None)
     monkeypatch.setattr(rx._by_id[frame.arbitration_id], "decode_simple", broken)
     assert rx.decode(frame) is None and rx.rejections[c.MALFORMED] == 1 and rx.rejected == 1
 
@@ -492,6 +495,7 @@ def test_each_rejection_is_counted_against_its_message_and_cause(monkeypatch: py
     data[2] |= 0x03  # no such valve mode
     valve.data = c.apply_profile2_crc(bytes(data), tx._data_ids["ValveModeCommand"][data[1] & 0x0F])
     assert rx.decode(valve) is None
+    monkeypatch.setitem(rx._layouts, "WheelSpeedsFront", None)  # through cantools, which fails
     monkeypatch.setattr(rx._by_id[frames[6].arbitration_id], "decode_simple", lambda *a, **k: 1 / 0)
     assert rx.decode(frames[6]) is None
     wheel = "WheelSpeedsFront"
@@ -630,3 +634,267 @@ def test_the_encode_check_takes_and_refuses_exactly_what_cantools_strict_does() 
                 continue
             assert expected is not None and bytes(frame.data) == expected, (msg.name, values)
     assert tried == 60 * len(tx.db.messages) and 0 < refused < tried
+
+
+# --- the codec's own layout against cantools ---------------------------------------------
+
+MESSAGES = [m.name for m in c.load_database(DBC).messages]
+#: one codec for the property tests below, cantools' side of each comparison (they keep no
+#: per-node state in it); the codec's own side, the layout, is built in each test, so that a
+#: mutant of it is the one tested
+LAYOUTS = c.Codec(DBC)
+
+
+def _same(ours: dict, theirs: dict) -> bool:
+    """The same signals in the same order, each the same value of the same type."""
+    return list(ours.items()) == list(theirs.items()) and [type(v) for v in ours.values()] == [
+        type(v) for v in theirs.values()
+    ]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(min_size=8, max_size=8))
+def test_the_codecs_own_decode_is_cantools_own_on_any_payload(payload: bytes) -> None:
+    """Every message of the contract, on any 8 bytes: the values cantools decodes (raw
+    value-table numbers), or None exactly where one lies outside its DBC range."""
+    codec = LAYOUTS
+    for name in MESSAGES:
+        msg = codec._by_name[name]
+        theirs = msg.decode_simple(payload, decode_choices=False)
+        inside = all(low <= theirs[s] <= high for s, low, high in codec._limits[name])
+        ours = c._unpack(c._layout(msg), int.from_bytes(payload, "little"))
+        assert (ours is not None and _same(ours, theirs)) if inside else ours is None
+
+
+VALUE = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(-10.0, 300.0),
+    st.integers(-10, 70000),
+    st.sampled_from(["apply", "hold", "dump", "no such name"]),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(MESSAGES), st.data(), st.booleans(), st.booleans())
+def test_the_codecs_own_encode_packs_what_cantools_packs(
+    name: str, data: st.DataObject, strict: bool, saturate: bool
+) -> None:
+    """Any values for a message's signals (in and out of range, NaN, value-table names, a
+    missing one): where the codec packs them itself, the bytes are cantools' own; where it
+    does not, cantools encodes (or refuses) them, as before there was a layout."""
+    codec = LAYOUTS
+    layout = c._layout(codec._by_name[name])
+    signals = [field[0] for field in layout.pack]
+    values = {s: data.draw(VALUE) for s in signals if data.draw(st.integers(0, 20))}
+    word = c._pack(layout, values, strict, saturate)
+    if word is None:
+        return
+    assert word & 0xFFF == 0  # the E2E fields are the codec's to write
+    general = codec._encode_general(codec._by_name[name], values, 0, strict, saturate)
+    assert word.to_bytes(8, "little") == general
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(MESSAGES), st.data())
+def test_numbers_the_fields_hold_take_the_codecs_own_path(name: str, data: st.DataObject) -> None:
+    """The codec's own path is the one taken for plain numbers (cantools only for the rest):
+    any value inside each signal's DBC range, in every mode; with saturation any number at
+    all, held to the range exactly as the values clamped first and encoded by cantools."""
+    layout, limits = c._layout(LAYOUTS._by_name[name]), LAYOUTS.ranges[name]
+    names = [f[0] for f in LAYOUTS._layouts[name].pack]
+    inside = {s: data.draw(st.floats(*limits[s])) for s in names}
+    at_bounds = ({s: limits[s][0] for s in names}, {s: limits[s][1] for s in names})
+    for values in (inside, *at_bounds):
+        for strict, saturate in ((True, False), (False, False), (False, True), (True, True)):
+            assert c._pack(layout, values, strict, saturate) is not None, (values, strict, saturate)
+    beyond = {s: data.draw(st.floats(-1e6, 1e6)) for s in names}
+    word = c._pack(layout, beyond, True, True)
+    general = LAYOUTS._encode_general(LAYOUTS._by_name[name], beyond, 0, True, True)
+    assert word is not None and word.to_bytes(8, "little") == general
+
+
+def test_scaled_and_offset_signals_of_a_users_dbc_are_cantools_own(tmp_path: Path) -> None:
+    """Signals with an offset, a float one and an integer one with an integer scale (cantools'
+    own integer conversion): on random payloads and values the codec's layout decodes and
+    packs them as cantools does."""
+    dbc = _edited_dbc(
+        tmp_path,
+        "DriverTorqueFront : 12|13@1+ (0.5,0) [0|4095.5]",
+        "DriverTorqueFront : 12|13@1+ (0.5,-100) [-100|3995.5]",
+    )
+    dbc.write_text(
+        dbc.read_text().replace("WheelLoad_FL : 12|13@1+ (1,0) [0|8000]", "WheelLoad_FL : 12|13@1+ (2,10) [10|8000]")
+    )
+    codec, rng = c.Codec(dbc), random.Random(7)
+    for name, signal in (("DriverBrakeDemand", "DriverTorqueFront"), ("WheelLoads", "WheelLoad_FL")):
+        msg, layout = codec._by_name[name], codec._layouts[name]
+        assert msg.get_signal_by_name(signal).offset != 0
+        for _ in range(2000):
+            payload = rng.randbytes(8)
+            theirs = msg.decode_simple(payload, decode_choices=False)
+            ours = c._unpack(layout, int.from_bytes(payload, "little"))
+            inside = all(low <= theirs[s] <= high for s, low, high in codec._limits[name])
+            assert (ours is not None and _same(ours, theirs)) if inside else ours is None
+            values = {f[0]: rng.uniform(f[6] - 50.0, f[7] + 50.0) for f in layout.pack}
+            word = c._pack(layout, values, False, True)
+            assert word is not None
+            assert word.to_bytes(8, "little") == codec._encode_general(msg, values, 0, False, True)
+
+
+VALVES = ("--output", "valve", "--send-estimates", "--format", "json", "--log")
+
+
+@pytest.mark.slow
+def test_a_recorded_run_decodes_and_encodes_frame_for_frame_as_cantools_does(tmp_path: Path) -> None:
+    """Over a recorded stop (valve output, so both command kinds are on the bus): every frame
+    decodes as cantools decodes it, and the codec packs its values back into its own bytes."""
+    log = tmp_path / "run.blf"
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "abs_hil",
+            "run",
+            "--scenario",
+            "split_mu",
+            "--controller",
+            "rule-based",
+            *VALVES,
+            str(log),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
+    assert done.returncode in (0, 1), done.stderr
+    codec, seen = c.Codec(DBC), set()
+    for frame in can.LogReader(log):
+        msg = codec._by_id.get(frame.arbitration_id)
+        if msg is None:
+            continue
+        payload = bytes(frame.data)
+        theirs = msg.decode_simple(payload, decode_choices=False)
+        ours = c._unpack(codec._layouts[msg.name], int.from_bytes(payload, "little"))
+        assert ours is not None and _same(ours, theirs), (msg.name, payload.hex())
+        values = {k: v for k, v in ours.items() if k not in c.E2E_FIELDS}
+        word = c._pack(codec._layouts[msg.name], values, True, False)
+        assert word is not None and word | payload[1] << 8 & 0xF00 | payload[0] == int.from_bytes(payload, "little")
+        seen.add(msg.name)
+    assert seen >= {*c.SENSOR_MESSAGES, "ValveModeCommand", "ControllerStatus", "PlantStatus", "RunControl"}
+    assert seen >= {"DriverBrakeDemand", *c.ESTIMATE_MESSAGES}
+
+
+def test_a_dbc_that_moves_an_e2e_field_is_refused(tmp_path: Path) -> None:
+    """Profile 2 fixes where its CRC and counter sit; a DBC elsewhere would be read wrongly."""
+    dbc = _edited_dbc(
+        tmp_path,
+        ' SG_ Counter : 8|4@1+ (1,0) [0|15] "" AbsController\n SG_ WheelSpeed_FL',
+        ' SG_ Counter : 56|4@1+ (1,0) [0|15] "" AbsController\n SG_ WheelSpeed_FL',
+    )
+    with pytest.raises(
+        c.DbcError, match=r"'WheelSpeedsFront': E2E profile 2 puts Counter at bit 8, 4 bits.*\(8\|4@1\+\)$"
+    ):
+        c.Codec(dbc)
+
+
+def test_what_the_layout_does_not_cover_is_left_to_cantools() -> None:
+    """A float or big-endian signal, a multiplexed, container or shorter message: cantools'."""
+    from cantools.database.can import Message, Signal
+    from cantools.database.conversion import BaseConversion
+
+    def message(size: int = 8, **value: object) -> Message:
+        signals = [
+            Signal("CRC", 0, 8),
+            Signal("Counter", 8, 4),
+            Signal("Value", **({"start": 16, "length": 16} | value)),
+        ]
+        return Message(0x300, "Extra", size, signals)
+
+    assert c._layout(message()) is not None
+    as_float = BaseConversion.factory(scale=1, offset=0, is_float=True)
+    assert c._layout(message(start=32, length=32, conversion=as_float)) is None
+    assert c._layout(message(byte_order="big_endian", start=23)) is None
+    assert c._layout(message(size=4)) is None
+    mux = [Signal("CRC", 0, 8), Signal("Counter", 8, 4), Signal("Mux", 12, 4, is_multiplexer=True)]
+    mux.append(Signal("Value", 16, 16, multiplexer_ids=[1], multiplexer_signal="Mux"))
+    assert Message(0x302, "Muxed", 8, mux).is_multiplexed() and c._layout(Message(0x302, "Muxed", 8, mux)) is None
+    box = Message(0x301, "Box", 8, [], contained_messages=[message()])
+    assert box.is_container and c._layout(box) is None
+
+
+def test_a_big_endian_signal_in_a_users_dbc_goes_through_cantools(tmp_path: Path) -> None:
+    """A signal outside the codec's own layout: that message is encoded and decoded by
+    cantools, with the same checks."""
+    dbc = _edited_dbc(tmp_path, " SG_ YawRate : 44|16@1-", " SG_ YawRate : 55|16@0-")
+    tx, rx = c.Codec(dbc), c.Codec(dbc)
+    assert tx._layouts["InertialSensor"] is None and tx._layouts["WheelSpeedsFront"] is not None
+    frame = tx.encode("InertialSensor", {"LongAccel": -7.5, "LatAccel": 0.5, "YawRate": -0.25})
+    assert tx._by_name["InertialSensor"].decode(frame.data)["YawRate"] == -0.25
+    d = rx.decode(frame)
+    assert d is not None and (d.signals["LongAccel"], d.signals["YawRate"]) == (-7.5, -0.25)
+    with pytest.raises(EncodeError):
+        tx.encode("InertialSensor", {"LongAccel": -70.0, "LatAccel": 0.5, "YawRate": -0.25})
+    saturated = rx.decode(
+        tx.encode("InertialSensor", {"LongAccel": -70.0, "LatAccel": 0.5, "YawRate": 9.0}, saturate=True)
+    )
+    assert saturated is not None and (saturated.signals["LongAccel"], saturated.signals["YawRate"]) == (-65.536, 3.2767)
+
+
+def test_a_users_message_outside_the_layout_is_range_checked_both_ways(tmp_path: Path) -> None:
+    """Through cantools too, a value outside the DBC range is refused on a checked encode,
+    sent as it is unchecked, and rejected on receipt, counted against its message."""
+    dbc = _edited_dbc(
+        tmp_path, " SG_ YawRate : 44|16@1- (0.0001,0) [-3.2768|3.2767]", " SG_ YawRate : 55|16@0- (0.0001,0) [-1|1]"
+    )
+    tx, rx = c.Codec(dbc), c.Codec(dbc)
+    assert tx._layouts["InertialSensor"] is None
+    values = {"LongAccel": -7.5, "LatAccel": 0.5, "YawRate": 2.0}
+    with pytest.raises(EncodeError):
+        tx.encode("InertialSensor", values)
+    frame = tx.encode("InertialSensor", values, checked=False)
+    assert tx._by_name["InertialSensor"].decode(frame.data)["YawRate"] == 2.0
+    assert rx.decode(frame) is None and rx.rejections[c.RANGE] == 1
+    assert dict(rx.rejections_by_message) == {("InertialSensor", c.RANGE): 1} and rx.last_rejection == c.RANGE
+
+
+def test_the_contracts_frames_never_go_through_cantools_per_frame(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every message of the contract is encoded and decoded by the codec's own layout: with
+    cantools' encode and decode gone, a frame of each still goes out and comes back."""
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    for name in MESSAGES:
+        values = {s: limits[0] for s, limits in tx.ranges[name].items() if s not in c.E2E_FIELDS}
+        for codec in (tx, rx):
+            monkeypatch.setattr(codec._by_name[name], "encode", lambda *a, **k: 1 / 0)
+            monkeypatch.setattr(codec._by_name[name], "decode_simple", lambda *a, **k: 1 / 0)
+        d = rx.decode(tx.encode(name, values))
+        assert d is not None and {s: d.signals[s] for s in values} == values, name
+
+
+def test_a_raw_number_beyond_its_field_is_left_to_cantools_which_refuses_it() -> None:
+    """A value outside the DBC range whose raw number the field cannot hold (a signed field's
+    +32768, an unsigned one's -1), encoded unchecked: cantools refuses it, not a wrapped field."""
+    codec = c.Codec(DBC)
+    layout = c._layout(codec._by_name["InertialSensor"])
+    for long_accel in (65.536, -65.538):
+        values = {"LongAccel": long_accel, "LatAccel": 0.0, "YawRate": 0.0}
+        assert c._pack(layout, values, False, False) is None
+        with pytest.raises(OverflowError):
+            codec.encode("InertialSensor", values, checked=False)
+    assert c._pack(layout, {"LongAccel": -65.536, "LatAccel": 0.0, "YawRate": 0.0}, False, False) is not None
+    with pytest.raises(OverflowError):
+        codec.encode("BrakeTorqueCommand", {"SensorCounter": 0, **dict.fromkeys(c.BRAKE_TORQUES, -1)}, checked=False)
+
+
+def test_a_saturating_encode_holds_every_value_to_its_range_on_the_codecs_own_path(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Values far outside their ranges, saturated: the frame carries each range's bound."""
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    monkeypatch.setattr(tx._by_name["InertialSensor"], "encode", lambda *a, **k: 1 / 0)
+    d = rx.decode(tx.encode("InertialSensor", {"LongAccel": -1e6, "LatAccel": 1e6, "YawRate": 0.5}, saturate=True))
+    assert d is not None and (d.signals["LongAccel"], d.signals["LatAccel"], d.signals["YawRate"]) == (
+        -65.536,
+        65.534,
+        0.5,
+    )

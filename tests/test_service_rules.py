@@ -145,6 +145,8 @@ def test_a_malformed_frame_lights_the_dlc_flag(ecu: Ecu, monkeypatch: pytest.Mon
     ecu.start()
     frame = c.driver_demand_frame(ecu.plant, (2500.0,) * 4)
     message = ecu.service.codec._by_id[frame.arbitration_id]
+    # a message outside the codec's own layout (a user's DBC) goes through cantools, which fails
+    monkeypatch.setitem(ecu.service.codec._layouts, message.name, None)
     monkeypatch.setattr(message, "decode_simple", lambda *a, **k: 1 / 0)
     ecu.feed(frame)
     assert ecu.service.codec.rejections[c.MALFORMED] == 1 and ecu.status()["FaultFlags"] == c.FAULT_DLC

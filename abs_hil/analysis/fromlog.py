@@ -67,9 +67,7 @@ class _Builder:
             if self.estimate_row is not None:
                 self.speed_estimates[self.estimate_row] = float(d.signals["EstimatedSpeed"])
         elif self.estimate_row is not None:
-            self.load_estimates[self.estimate_row] = tuple(
-                float(d.signals[f"EstimatedLoad_{w}"]) for w in c.WHEEL_SUFFIX
-            )
+            self.load_estimates[self.estimate_row] = tuple(float(d.signals[name]) for name in c.ESTIMATED_LOADS)
 
 
 def load_run(

@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import can
 import cantools
+from cantools.database.conversion import BaseConversion
 from fastcrc import crc8
 
 from abs_hil.contract.messages import BrakeCommand, Measurement, Truth, VehicleEstimate
@@ -29,16 +30,21 @@ from abs_hil.core.hydraulics import VALVE_MODES
 DEFAULT_DBC = Path(str(resources.files("abs_hil.contract") / "abs_hil.dbc"))  # package data; dbc/ links to it
 
 WHEEL_SUFFIX = ("FL", "FR", "RL", "RR")
+#: The per-wheel signals, FL FR RL RR.
+BRAKE_TORQUES = tuple(f"BrakeTorque_{w}" for w in WHEEL_SUFFIX)
+VALVE_MODES_SIGNALS = tuple(f"ValveMode_{w}" for w in WHEEL_SUFFIX)
+WHEEL_LOADS = tuple(f"WheelLoad_{w}" for w in WHEEL_SUFFIX)
+ESTIMATED_LOADS = tuple(f"EstimatedLoad_{w}" for w in WHEEL_SUFFIX)
 
 #: Messages and signals the code relies on; a DBC lacking one is refused at start-up.
 REQUIRED: dict[str, tuple[str, ...]] = {
     "RunControl": ("Command", "RunId", "CyclePeriod"),
-    "BrakeTorqueCommand": ("SensorCounter", *(f"BrakeTorque_{w}" for w in WHEEL_SUFFIX)),
-    "ValveModeCommand": ("SensorCounter", *(f"ValveMode_{w}" for w in WHEEL_SUFFIX)),
+    "BrakeTorqueCommand": ("SensorCounter", *BRAKE_TORQUES),
+    "ValveModeCommand": ("SensorCounter", *VALVE_MODES_SIGNALS),
     "WheelSpeedsFront": ("WheelSpeed_FL", "WheelSpeed_FR"),
     "WheelSpeedsRear": ("WheelSpeed_RL", "WheelSpeed_RR"),
     "VehicleReference": ("VehicleSpeed", "VehicleAccel", "PlantStep"),
-    "WheelLoads": tuple(f"WheelLoad_{w}" for w in WHEEL_SUFFIX),
+    "WheelLoads": WHEEL_LOADS,
     "InertialSensor": ("LongAccel", "LatAccel", "YawRate"),
     "AbsVehicleEstimate": (
         "EstimatedSpeed",
@@ -49,7 +55,7 @@ REQUIRED: dict[str, tuple[str, ...]] = {
         "AbsOff",
         "SensorCounter",
     ),
-    "AbsLoadEstimate": tuple(f"EstimatedLoad_{w}" for w in WHEEL_SUFFIX),
+    "AbsLoadEstimate": ESTIMATED_LOADS,
     "DriverBrakeDemand": ("DriverTorqueFront", "DriverTorqueRear", "BrakePedal"),
     "ControllerStatus": (
         "Algorithm",
@@ -133,7 +139,12 @@ def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
     bytes 1.. and the data ID, exactly cantools' ``compute_profile2_crc`` (the tests check
     it against cantools on random payloads), computed by fastcrc's compiled CRC: about
     0.3 us against 9 us, and the nodes compute it about ten times a cycle."""
-    return crc8.autosar(bytes(payload[1:]) + bytes((data_id,)))
+    return _profile2_crc(bytes(payload), bytes((data_id,)))
+
+
+def _profile2_crc(data: bytes, id_byte: bytes) -> int:
+    """:func:`profile2_crc` of a payload that is ``bytes`` already, with its data ID as a byte."""
+    return crc8.autosar(data[1:] + id_byte)
 
 
 def apply_profile2_crc(payload: bytes | bytearray, data_id: int) -> bytearray:
@@ -176,10 +187,22 @@ def load_database(path: str | Path | None = None) -> cantools.database.can.Datab
             msg = db.get_message_by_name(name)
         except KeyError:
             raise DbcError(f"{p}: message {name!r} is missing") from None
-        have = {s.name for s in msg.signals}
+        have = {s.name: s for s in msg.signals}
         for sig in (*E2E_SIGNALS, *signals):
             if sig not in have:
                 raise DbcError(f"{p}: message {name!r} lacks signal {sig!r}")
+        for sig, (start, length) in E2E_FIELDS.items():
+            field = have[sig]
+            if (field.start, field.length, field.byte_order, field.is_signed) != (
+                start,
+                length,
+                "little_endian",
+                False,
+            ):
+                raise DbcError(
+                    f"{p}: message {name!r}: E2E profile 2 puts {sig} at bit {start}, {length} bits, "
+                    f"unsigned little-endian ({start}|{length}@1+)"
+                )
         if msg.length != 8:
             raise DbcError(f"{p}: message {name!r} must be 8 bytes, not {msg.length}")
         if len(_data_ids(msg, p)) != 16:
@@ -215,6 +238,116 @@ class _RxState:
     last_counter: int | None = None
 
 
+#: Profile 2's own fields, as every message must place them: (start bit, length).
+E2E_FIELDS = {"CRC": (0, 8), "Counter": (8, 4)}
+
+
+class _Layout(NamedTuple):
+    """One message's signals as plain little-endian integer fields of the payload read as one
+    number, ``raw = (word >> shift) & mask`` (two's complement where ``sign`` is the top bit),
+    with each signal's range: what a frame's encode and decode need, without cantools'
+    general code per frame. Plain tuples per field, in the message's signal order (fastest
+    to walk); packing leaves the E2E fields to the codec, which writes them itself."""
+
+    #: (name, shift, mask, sign, scale, offset, below, above): below..above the range the
+    #: receive check takes (:attr:`Codec._limits`)
+    unpack: tuple[tuple[str, int, int, int, int | float, int | float, float, float], ...]
+    #: (name, shift, mask, low, high, to_raw, minimum, maximum, below, above): low..high the
+    #: raw numbers the field holds (outside them bitstruct refuses to pack); to_raw the
+    #: conversion's own; minimum..maximum the DBC range a saturated value is held to,
+    #: below..above the range cantools' strict encode tolerates
+    pack: tuple[tuple, ...]
+
+
+def _dbc_range(s: cantools.database.can.Signal) -> tuple[float, float]:
+    """A signal's DBC range, unbounded where the DBC states none."""
+    return (-math.inf if s.minimum is None else s.minimum, math.inf if s.maximum is None else s.maximum)
+
+
+def _receive_range(s: cantools.database.can.Signal) -> tuple[float, float]:
+    """A signal's DBC range as the receive check takes it (a billionth of slack for a decoded
+    value's float rounding)."""
+    minimum, maximum = _dbc_range(s)
+    return minimum - 1e-9, maximum + 1e-9
+
+
+def _strict_range(s: cantools.database.can.Signal) -> tuple[float, float]:
+    """A signal's DBC range as cantools' strict encode tolerates it (a millionth of its scale)."""
+    minimum, maximum = _dbc_range(s)
+    tolerance = abs(s.conversion.scale) * 1e-6
+    return minimum - tolerance, maximum + tolerance
+
+
+def _layout(msg: cantools.database.can.Message) -> _Layout | None:
+    """The message's layout, if every signal is a plain little-endian integer (the contract's
+    kind); None leaves the message to cantools' general code."""
+    if msg.is_container or msg.is_multiplexed() or msg.length != 8:
+        return None
+    unpack, pack = [], []
+    for s in msg.signals:
+        if s.byte_order != "little_endian" or s.is_float:
+            return None
+        # the number conversion a value table wraps, as cantools' own factory builds it: what
+        # decode_choices=False and a numeric encode use
+        number = BaseConversion.factory(scale=s.scale, offset=s.offset)
+        half, mask = 1 << (s.length - 1), (1 << s.length) - 1
+        low, high = (-half, half - 1) if s.is_signed else (0, mask)
+        unpack.append((s.name, s.start, mask, half if s.is_signed else 0, number.scale, number.offset))
+        unpack[-1] += _receive_range(s)
+        if s.name in E2E_FIELDS:  # the codec writes them itself
+            continue
+        pack.append((s.name, s.start, mask, low, high, number.numeric_scaled_to_raw, *_dbc_range(s)))
+        pack[-1] += _strict_range(s)
+    return _Layout(tuple(unpack), tuple(pack))
+
+
+def _unpack(layout: _Layout, word: int) -> dict[str, float] | None:
+    """The signal values of a payload read as one little-endian number, exactly as cantools'
+    ``decode_simple`` gives them with raw value-table numbers (the same raw integer, scale
+    and offset, in that order); None if one lies outside its DBC range."""
+    out: dict[str, float] = {}
+    for name, shift, mask, sign, scale, offset, below, above in layout.unpack:
+        raw = (word >> shift) & mask
+        if raw & sign:
+            raw -= mask + 1
+        value = raw * scale + offset  # cantools' raw_to_scaled (an int for its identity: 1 and 0)
+        # equivalent mutants: < for <= differs only for a value exactly 1e-9 outside a bound,
+        # which no signal of a resolution coarser than that decodes to
+        inside = below <= value <= above  # pragma: no mutate
+        if not inside:
+            return None
+        out[name] = value
+    return out
+
+
+def _pack(layout: _Layout, values: dict[str, float], strict: bool, saturate: bool) -> int | None:
+    """The payload of these values as one little-endian number (the E2E fields zero), exactly
+    as cantools' encode packs it; None for anything it would not take as plain numbers: a
+    name, a missing value, NaN, a raw number the field cannot hold, or with ``strict`` a
+    value outside the range or a signal the message lacks (cantools then encodes, or raises,
+    itself). ``saturate`` first holds each value to its DBC range, as a sensor saturates."""
+    if strict and len(values) != len(layout.pack):
+        return None
+    word = 0
+    get = values.get
+    try:
+        for name, shift, mask, low, high, to_raw, lo, hi, below, above in layout.pack:
+            value = get(name)
+            if not isinstance(value, (int, float)):
+                return None
+            if saturate:
+                value = lo if value < lo else (hi if value > hi else value)
+            elif strict and not below <= value <= above:
+                return None
+            raw = to_raw(value)
+            if not low <= raw <= high:
+                return None
+            word |= (raw & mask) << shift
+    except (ValueError, OverflowError):  # NaN or infinity
+        return None
+    return word
+
+
 class Codec:
     """Encode and decode the contract's messages for one node.
 
@@ -238,34 +371,22 @@ class Codec:
         #: (minimum, maximum) of every signal, per message
         self.ranges = {m.name: {s.name: (s.minimum, s.maximum) for s in m.signals} for m in self.db.messages}
         #: the same as open intervals for the receive check, (name, below, above) per signal
-        self._limits = {
-            m.name: tuple(
-                (
-                    s.name,
-                    -math.inf if s.minimum is None else s.minimum - 1e-9,
-                    math.inf if s.maximum is None else s.maximum + 1e-9,
-                )
-                for s in m.signals
-            )
-            for m in self.db.messages
-        }
+        self._limits = {m.name: tuple((s.name, *_receive_range(s)) for s in m.signals) for m in self.db.messages}
         self._by_id = {m.frame_id: m for m in self.db.messages}
+        #: what encode and decode look up per frame (cantools' are properties): ID by name,
+        #: and name and length by ID
+        self._frame_ids = {m.name: m.frame_id for m in self.db.messages}
+        self._receivable = {m.frame_id: (m.name, m.length) for m in self.db.messages}
+        #: per message: its layout where every signal is the contract's kind (else cantools')
+        self._layouts = {m.name: _layout(m) for m in self.db.messages}
         #: per message: its signals, and each one's range with cantools' strict tolerance
         self._encode_limits = {
-            m.name: (
-                {s.name for s in m.signals},
-                tuple(
-                    (
-                        s.name,
-                        -math.inf if s.minimum is None else s.minimum - abs(s.conversion.scale) * 1e-6,
-                        math.inf if s.maximum is None else s.maximum + abs(s.conversion.scale) * 1e-6,
-                    )
-                    for s in m.signals
-                ),
-            )
+            m.name: ({s.name for s in m.signals}, tuple((s.name, *_strict_range(s)) for s in m.signals))
             for m in self.db.messages
         }
         self._data_ids = {m.name: _data_ids(m, dbc_path(str(path) if path else None)) for m in self.db.messages}
+        #: the same, each as the one byte the CRC covers after the payload
+        self._id_bytes = {name: tuple(bytes((i,)) for i in ids) for name, ids in self._data_ids.items()}
         self._tx_counter: Counter[str] = Counter()
         self._rx: dict[str, _RxState] = {}
         self.rejections: Counter[str] = Counter()
@@ -287,11 +408,11 @@ class Codec:
             msg.decode(data, decode_choices=False)
 
     def frame_id(self, name: str) -> int:
-        return self._by_name[name].frame_id
+        return self._frame_ids[name]
 
     def name_of(self, frame_id: int) -> str | None:
-        msg = self._by_id.get(frame_id)
-        return msg.name if msg else None
+        known = self._receivable.get(frame_id)
+        return known[0] if known else None
 
     # --- transmit -------------------------------------------------------------------
     def encode(
@@ -301,21 +422,37 @@ class Codec:
         counter: int | None = None,
         protect: bool = True,
         checked: bool = True,
+        saturate: bool = False,
     ) -> can.Message:
         """Encode, number and protect one frame. Values outside the DBC range raise cantools'
-        ``EncodeError`` unless ``checked=False`` (the caller clamped them already).
+        ``EncodeError`` unless ``checked=False`` (the caller clamped them already), or
+        ``saturate`` holds them to it (:func:`clamp_to_signal`, as a sensor saturates).
         ``protect=False`` leaves the CRC byte zero (for offline quantisation only)."""
-        msg = self._by_name[name]
         if counter is None:
             counter = self._tx_counter[name] % 16
             self._tx_counter[name] += 1
-        values = {**OPTIONAL_SIGNALS.get(name, {}), **signals, "CRC": 0, "Counter": counter}
-        if checked and not self._encodable(name, values):
-            msg.encode(values, strict=True)  # cantools' own check raises, naming the signal
-        data = msg.encode(values, strict=False)
+        if name in OPTIONAL_SIGNALS:
+            signals = {**OPTIONAL_SIGNALS[name], **signals}
+        layout = self._layouts[name]
+        word = _pack(layout, signals, checked, saturate) if layout else None
+        if word is None:  # cantools' general code: the same bytes, or its own error
+            data = self._encode_general(self._by_name[name], signals, counter, checked, saturate)
+        else:
+            data = (word | counter << 8).to_bytes(8, "little")
         if protect:
-            data = apply_profile2_crc(data, self._data_ids[name][counter])
-        return can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False)
+            data = bytes((_profile2_crc(data, self._id_bytes[name][counter]),)) + data[1:]
+        return can.Message(arbitration_id=self._frame_ids[name], data=data, is_extended_id=False)
+
+    def _encode_general(
+        self, msg: cantools.database.can.Message, signals: dict[str, float], counter: int, checked: bool, saturate: bool
+    ) -> bytes:
+        """The payload through cantools (the CRC byte zero), for what the layout does not take."""
+        if saturate:
+            signals = clamp_to_signal(self, msg.name, signals)
+        values = {**signals, "CRC": 0, "Counter": counter}
+        if checked and not self._encodable(msg.name, values):
+            msg.encode(values, strict=True)  # cantools' own check raises, naming the signal
+        return msg.encode(values, strict=False)
 
     def _encodable(self, name: str, values: dict[str, float]) -> bool:
         """True if cantools' strict encode would take these values: exactly the message's
@@ -347,32 +484,27 @@ class Codec:
         if frame.is_extended_id or frame.is_remote_frame or frame.is_error_frame:
             self.foreign += 1
             return None
-        msg = self._by_id.get(frame.arbitration_id)
-        if msg is None:
+        known = self._receivable.get(frame.arbitration_id)
+        if known is None:
             self.foreign += 1
             return None
-        name, data = msg.name, bytes(frame.data)
-        if len(data) != msg.length or frame.dlc != msg.length:
+        name, length = known
+        data = bytes(frame.data)
+        if len(data) != length or frame.dlc != length:
             self.reject(name, DLC)
             return None
         counter = data[1] & 0x0F
-        if verify and data[0] != profile2_crc(data, self._data_ids[name][counter]):
+        if verify and data[0] != _profile2_crc(data, self._id_bytes[name][counter]):
             self.reject(name, CRC)
             return None
-        try:
-            # none of the contract's messages is a container
-            # equivalent mutant: None for RAW_CHOICES (as false); with it, None for data and a
-            # dropped argument are not made
-            signals = msg.decode_simple(data, decode_choices=RAW_CHOICES)  # pragma: no mutate
-        except Exception:  # cantools' decode errors have several types
-            self.reject(name, MALFORMED)
-            return None
-        for signal, below, above in self._limits[name]:
-            value = signals[signal]
-            # equivalent mutants: < for <= differs only for a value exactly 1e-9 outside a bound,
-            # which no signal of a resolution coarser than that decodes to
-            inside = below <= value <= above  # pragma: no mutate
-            if not inside:
+        layout = self._layouts[name]
+        if layout is None:
+            signals = self._decode_general(self._by_name[name], data)
+            if signals is None:
+                return None
+        else:
+            signals = _unpack(layout, int.from_bytes(data, "little"))
+            if signals is None:
                 self.reject(name, RANGE)
                 return None
         if verify and name in self._sequenced:
@@ -397,6 +529,26 @@ class Codec:
         self.accepted += 1
         return Decoded(name, signals, counter, frame.timestamp)
 
+    def _decode_general(self, msg: cantools.database.can.Message, data: bytes) -> dict[str, float] | None:
+        """The signals through cantools and the range check, for what the layout does not take;
+        None if rejected (counted)."""
+        try:
+            # equivalent mutant: None for RAW_CHOICES (as false); with it, None for data and a
+            # dropped argument are not made
+            signals = msg.decode_simple(data, decode_choices=RAW_CHOICES)  # pragma: no mutate
+        except Exception:  # cantools' decode errors have several types
+            self.reject(msg.name, MALFORMED)
+            return None
+        for signal, below, above in self._limits[msg.name]:
+            value = signals[signal]
+            # equivalent mutants: < for <= differs only for a value exactly 1e-9 outside a bound,
+            # which no signal of a resolution coarser than that decodes to
+            inside = below <= value <= above  # pragma: no mutate
+            if not inside:
+                self.reject(msg.name, RANGE)
+                return None
+        return signals
+
     def resync(self) -> None:
         """Forget the last counters (a sender restarted, or a new run began)."""
         self._rx.clear()
@@ -414,7 +566,7 @@ def sensor_signals(
 ) -> dict[str, dict[str, float]]:
     """Signal values of one sensor cycle, per message: the sensors' readings and the truth."""
     return {
-        "WheelLoads": {f"WheelLoad_{w}": f for w, f in zip(WHEEL_SUFFIX, truth.fz, strict=True)},
+        "WheelLoads": dict(zip(WHEEL_LOADS, truth.fz, strict=True)),
         "VehicleReference": {"VehicleSpeed": truth.v_ref, "VehicleAccel": truth.a_ref, "PlantStep": step % 65536},
         "WheelSpeedsFront": {"WheelSpeed_FL": omega[0], "WheelSpeed_FR": omega[1]},
         "WheelSpeedsRear": {"WheelSpeed_RL": omega[2], "WheelSpeed_RR": omega[3]},
@@ -423,12 +575,13 @@ def sensor_signals(
 
 
 def clamp_to_signal(codec: Codec, name: str, signals: dict[str, float]) -> dict[str, float]:
-    """Clamp physical values into their signals' DBC ranges (a sensor saturates)."""
+    """Clamp physical values into their signals' DBC ranges (a sensor saturates); a signal
+    without a range keeps its value."""
     ranges = codec.ranges[name]
     out = {}
     for key, value in signals.items():
         lo, hi = ranges[key]
-        out[key] = lo if value < lo else (hi if value > hi else value)
+        out[key] = lo if lo is not None and value < lo else (hi if hi is not None and value > hi else value)
     return out
 
 
@@ -443,10 +596,7 @@ def sensor_frames(
 ) -> list[can.Message]:
     """The frames of one sensor cycle, InertialSensor last."""
     values = sensor_signals(step, omega, accel, yaw_rate, truth)
-    return [
-        codec.encode(name, clamp_to_signal(codec, name, values[name]), protect=protect, checked=False)
-        for name in SENSOR_MESSAGES
-    ]
+    return [codec.encode(name, values[name], protect=protect, saturate=True) for name in SENSOR_MESSAGES]
 
 
 def estimate_frames(codec: Codec, sensor_counter: int, estimate: VehicleEstimate) -> list[can.Message]:
@@ -460,50 +610,42 @@ def estimate_frames(codec: Codec, sensor_counter: int, estimate: VehicleEstimate
         "AbsOff": int(estimate.abs_off),
         "SensorCounter": sensor_counter,
     }
-    loads = {f"EstimatedLoad_{w}": round(f) for w, f in zip(WHEEL_SUFFIX, estimate.fz, strict=True)}
+    loads = {name: round(f) for name, f in zip(ESTIMATED_LOADS, estimate.fz, strict=True)}
     return [
-        codec.encode("AbsVehicleEstimate", clamp_to_signal(codec, "AbsVehicleEstimate", vehicle), checked=False),
-        codec.encode("AbsLoadEstimate", clamp_to_signal(codec, "AbsLoadEstimate", loads), checked=False),
+        codec.encode("AbsVehicleEstimate", vehicle, saturate=True),
+        codec.encode("AbsLoadEstimate", loads, saturate=True),
     ]
 
 
 def torque_command_frame(codec: Codec, sensor_counter: int, command: BrakeCommand, protect: bool = True) -> can.Message:
-    signals = {f"BrakeTorque_{w}": round(t) for w, t in zip(WHEEL_SUFFIX, command.brake_torque, strict=True)}
+    signals = {name: round(t) for name, t in zip(BRAKE_TORQUES, command.brake_torque, strict=True)}
     return codec.encode(
-        "BrakeTorqueCommand",
-        {"SensorCounter": sensor_counter, **clamp_to_signal(codec, "BrakeTorqueCommand", signals)},
-        protect=protect,
-        # equivalent mutants: checked True or left out (the values are clamped just above, so
-        # cantools' range check cannot fail; False only saves its cost)
-        checked=False,  # pragma: no mutate
+        "BrakeTorqueCommand", {"SensorCounter": sensor_counter, **signals}, protect=protect, saturate=True
     )
 
 
 def valve_command_frame(codec: Codec, sensor_counter: int, modes: tuple[int, ...]) -> can.Message:
-    signals = {f"ValveMode_{w}": int(m) for w, m in zip(WHEEL_SUFFIX, modes, strict=True)}
+    signals = {name: int(m) for name, m in zip(VALVE_MODES_SIGNALS, modes, strict=True)}
     return codec.encode("ValveModeCommand", {"SensorCounter": sensor_counter, **signals})
 
 
 def command_valves(decoded: Decoded) -> tuple[int, int, int, int]:
-    return tuple(int(decoded.signals[f"ValveMode_{w}"]) for w in WHEEL_SUFFIX)  # type: ignore[return-value]
+    return tuple(int(decoded.signals[name]) for name in VALVE_MODES_SIGNALS)  # type: ignore[return-value]
 
 
 def command_torques(decoded: Decoded) -> tuple[float, float, float, float]:
-    return tuple(float(decoded.signals[f"BrakeTorque_{w}"]) for w in WHEEL_SUFFIX)  # type: ignore[return-value]
+    return tuple(float(decoded.signals[name]) for name in BRAKE_TORQUES)  # type: ignore[return-value]
 
 
 def driver_demand_frame(codec: Codec, driver_torque: tuple[float, ...]) -> can.Message:
     return codec.encode(
         "DriverBrakeDemand",
-        clamp_to_signal(
-            codec,
-            "DriverBrakeDemand",
-            {
-                "DriverTorqueFront": driver_torque[0],
-                "DriverTorqueRear": driver_torque[2],
-                "BrakePedal": 1.0 if max(driver_torque) > 0.0 else 0.0,
-            },
-        ),
+        {
+            "DriverTorqueFront": driver_torque[0],
+            "DriverTorqueRear": driver_torque[2],
+            "BrakePedal": 1.0 if max(driver_torque) > 0.0 else 0.0,
+        },
+        saturate=True,
     )
 
 
@@ -579,7 +721,7 @@ class SensorAssembler:
         truth = None
         if has_truth:
             r = reference.signals  # type: ignore[union-attr]
-            fz = tuple(float(loads.signals[f"WheelLoad_{w}"]) for w in WHEEL_SUFFIX)  # type: ignore[union-attr]
+            fz = tuple(float(loads.signals[name]) for name in WHEEL_LOADS)  # type: ignore[union-attr]
             truth = Truth(r["VehicleSpeed"], r["VehicleAccel"], fz)  # type: ignore[arg-type]
             self.plant_step = int(r["PlantStep"])
         s = d.signals

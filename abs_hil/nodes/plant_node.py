@@ -215,7 +215,7 @@ class PlantNode:
             if self._estimate_row is not None and self._estimate_row < self.recorder.rows:
                 self.recorder.set_estimate(self._estimate_row, v_ref=float(s["EstimatedSpeed"]))
         elif self._estimate_row is not None and self._estimate_row < self.recorder.rows:
-            fz = tuple(float(d.signals[f"EstimatedLoad_{w}"]) for w in c.WHEEL_SUFFIX)
+            fz = tuple(float(d.signals[name]) for name in c.ESTIMATED_LOADS)
             self.recorder.set_estimate(self._estimate_row, fz=fz)
 
     def _handle(self, frame: can.Message, expected_counter: int | None) -> bool:

@@ -46,9 +46,7 @@ def cycle_frames(codec: c.Codec) -> tuple[list[can.Message], can.Message]:
     omega = (80.0,) * 4
     truth = Truth(25.0, -8.0, (3900.0, 3900.0, 1500.0, 1500.0))
     frames = c.sensor_frames(codec, 0, omega, (-8.0, 0.0), 0.0, truth)
-    command = codec.encode(
-        "BrakeTorqueCommand", {f"BrakeTorque_{w}": 1000 for w in c.WHEEL_SUFFIX} | {"SensorCounter": 0}
-    )
+    command = codec.encode("BrakeTorqueCommand", dict.fromkeys(c.BRAKE_TORQUES, 1000) | {"SensorCounter": 0})
     return frames, command
 
 
