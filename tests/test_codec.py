@@ -367,7 +367,7 @@ def test_a_frame_cantools_cannot_decode_is_counted_malformed(monkeypatch: pytest
     # a message the codec's own layout does not take (a user's big-endian signal, say) goes
     # through cantools
     monkeypatch.setitem(rx._layouts, "WheelSpeedsFront", None)
-    monkeypatch.setattr(rx._by_id[frame.arbitration_id], "decode_simple", broken)
+    monkeypatch.setattr(rx._by_name[rx.name_of(frame.arbitration_id)], "decode_simple", broken)
     assert rx.decode(frame) is None and rx.rejections[c.MALFORMED] == 1 and rx.rejected == 1
 
 
@@ -496,7 +496,7 @@ def test_each_rejection_is_counted_against_its_message_and_cause(monkeypatch: py
     valve.data = c.apply_profile2_crc(bytes(data), tx._data_ids["ValveModeCommand"][data[1] & 0x0F])
     assert rx.decode(valve) is None
     monkeypatch.setitem(rx._layouts, "WheelSpeedsFront", None)  # through cantools, which fails
-    monkeypatch.setattr(rx._by_id[frames[6].arbitration_id], "decode_simple", lambda *a, **k: 1 / 0)
+    monkeypatch.setattr(rx._by_name[rx.name_of(frames[6].arbitration_id)], "decode_simple", lambda *a, **k: 1 / 0)
     assert rx.decode(frames[6]) is None
     wheel = "WheelSpeedsFront"
     expected = {(wheel, cause): 1 for _, cause in steps} | {("ValveModeCommand", c.RANGE): 1, (wheel, c.MALFORMED): 1}
@@ -642,7 +642,7 @@ MESSAGES = [m.name for m in c.load_database(DBC).messages]
 #: one codec for the property tests below, cantools' side of each comparison (they keep no
 #: per-node state in it); the codec's own side, the layout, is built in each test, so that a
 #: mutant of it is the one tested
-LAYOUTS = c.Codec(DBC)
+CANTOOLS_SIDE = c.Codec(DBC)
 
 
 def _same(ours: dict, theirs: dict) -> bool:
@@ -657,7 +657,7 @@ def _same(ours: dict, theirs: dict) -> bool:
 def test_the_codecs_own_decode_is_cantools_own_on_any_payload(payload: bytes) -> None:
     """Every message of the contract, on any 8 bytes: the values cantools decodes (raw
     value-table numbers), or None exactly where one lies outside its DBC range."""
-    codec = LAYOUTS
+    codec = CANTOOLS_SIDE
     for name in MESSAGES:
         msg = codec._by_name[name]
         theirs = msg.decode_simple(payload, decode_choices=False)
@@ -682,7 +682,7 @@ def test_the_codecs_own_encode_packs_what_cantools_packs(
     """Any values for a message's signals (in and out of range, NaN, value-table names, a
     missing one): where the codec packs them itself, the bytes are cantools' own; where it
     does not, cantools encodes (or refuses) them, as before there was a layout."""
-    codec = LAYOUTS
+    codec = CANTOOLS_SIDE
     layout = c._layout(codec._by_name[name])
     signals = [field[0] for field in layout.pack]
     values = {s: data.draw(VALUE) for s in signals if data.draw(st.integers(0, 20))}
@@ -700,8 +700,8 @@ def test_numbers_the_fields_hold_take_the_codecs_own_path(name: str, data: st.Da
     """The codec's own path is the one taken for plain numbers (cantools only for the rest):
     any value inside each signal's DBC range, in every mode; with saturation any number at
     all, held to the range exactly as the values clamped first and encoded by cantools."""
-    layout, limits = c._layout(LAYOUTS._by_name[name]), LAYOUTS.ranges[name]
-    names = [f[0] for f in LAYOUTS._layouts[name].pack]
+    layout, limits = c._layout(CANTOOLS_SIDE._by_name[name]), CANTOOLS_SIDE.ranges[name]
+    names = [f[0] for f in CANTOOLS_SIDE._layouts[name].pack]
     inside = {s: data.draw(st.floats(*limits[s])) for s in names}
     at_bounds = ({s: limits[s][0] for s in names}, {s: limits[s][1] for s in names})
     for values in (inside, *at_bounds):
@@ -709,7 +709,7 @@ def test_numbers_the_fields_hold_take_the_codecs_own_path(name: str, data: st.Da
             assert c._pack(layout, values, strict, saturate) is not None, (values, strict, saturate)
     beyond = {s: data.draw(st.floats(-1e6, 1e6)) for s in names}
     word = c._pack(layout, beyond, True, True)
-    general = LAYOUTS._encode_general(LAYOUTS._by_name[name], beyond, 0, True, True)
+    general = CANTOOLS_SIDE._encode_general(CANTOOLS_SIDE._by_name[name], beyond, 0, True, True)
     assert word is not None and word.to_bytes(8, "little") == general
 
 
@@ -770,9 +770,9 @@ def test_a_recorded_run_decodes_and_encodes_frame_for_frame_as_cantools_does(tmp
     assert done.returncode in (0, 1), done.stderr
     codec, seen = c.Codec(DBC), set()
     for frame in can.LogReader(log):
-        msg = codec._by_id.get(frame.arbitration_id)
-        if msg is None:
+        if (name := codec.name_of(frame.arbitration_id)) is None:
             continue
+        msg = codec._by_name[name]
         payload = bytes(frame.data)
         theirs = msg.decode_simple(payload, decode_choices=False)
         ours = c._unpack(codec._layouts[msg.name], int.from_bytes(payload, "little"))

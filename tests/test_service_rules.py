@@ -144,7 +144,7 @@ def test_a_rejection_lights_its_flag_and_the_lamp_in_the_next_status_only(ecu: E
 def test_a_malformed_frame_lights_the_dlc_flag(ecu: Ecu, monkeypatch: pytest.MonkeyPatch) -> None:
     ecu.start()
     frame = c.driver_demand_frame(ecu.plant, (2500.0,) * 4)
-    message = ecu.service.codec._by_id[frame.arbitration_id]
+    message = ecu.service.codec._by_name[ecu.service.codec.name_of(frame.arbitration_id)]
     # a message outside the codec's own layout (a user's DBC) goes through cantools, which fails
     monkeypatch.setitem(ecu.service.codec._layouts, message.name, None)
     monkeypatch.setattr(message, "decode_simple", lambda *a, **k: 1 / 0)

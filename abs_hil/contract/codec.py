@@ -69,7 +69,9 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     ),
     "PlantStatus": ("PlantState", "PlantMode", "SimTime", "StepCounter"),
 }
-E2E_SIGNALS = ("CRC", "Counter")
+#: Profile 2's own fields, as every message must place them: (start bit, length).
+E2E_FIELDS = {"CRC": (0, 8), "Counter": (8, 4)}
+E2E_SIGNALS = tuple(E2E_FIELDS)
 #: Signals a sender may leave out, and the value they then carry (0: "not stated").
 OPTIONAL_SIGNALS: dict[str, dict[str, int]] = {"RunControl": {"CyclePeriod": 0}}
 
@@ -238,10 +240,6 @@ class _RxState:
     last_counter: int | None = None
 
 
-#: Profile 2's own fields, as every message must place them: (start bit, length).
-E2E_FIELDS = {"CRC": (0, 8), "Counter": (8, 4)}
-
-
 class _Layout(NamedTuple):
     """One message's signals as plain little-endian integer fields of the payload read as one
     number, ``raw = (word >> shift) & mask`` (two's complement where ``sign`` is the top bit),
@@ -292,12 +290,12 @@ def _layout(msg: cantools.database.can.Message) -> _Layout | None:
         number = BaseConversion.factory(scale=s.scale, offset=s.offset)
         half, mask = 1 << (s.length - 1), (1 << s.length) - 1
         low, high = (-half, half - 1) if s.is_signed else (0, mask)
-        unpack.append((s.name, s.start, mask, half if s.is_signed else 0, number.scale, number.offset))
-        unpack[-1] += _receive_range(s)
+        sign = half if s.is_signed else 0
+        unpack.append((s.name, s.start, mask, sign, number.scale, number.offset, *_receive_range(s)))
         if s.name in E2E_FIELDS:  # the codec writes them itself
             continue
-        pack.append((s.name, s.start, mask, low, high, number.numeric_scaled_to_raw, *_dbc_range(s)))
-        pack[-1] += _strict_range(s)
+        to_raw = number.numeric_scaled_to_raw
+        pack.append((s.name, s.start, mask, low, high, to_raw, *_dbc_range(s), *_strict_range(s)))
     return _Layout(tuple(unpack), tuple(pack))
 
 
@@ -372,7 +370,6 @@ class Codec:
         self.ranges = {m.name: {s.name: (s.minimum, s.maximum) for s in m.signals} for m in self.db.messages}
         #: the same as open intervals for the receive check, (name, below, above) per signal
         self._limits = {m.name: tuple((s.name, *_receive_range(s)) for s in m.signals) for m in self.db.messages}
-        self._by_id = {m.frame_id: m for m in self.db.messages}
         #: what encode and decode look up per frame (cantools' are properties): ID by name,
         #: and name and length by ID
         self._frame_ids = {m.name: m.frame_id for m in self.db.messages}
@@ -399,9 +396,12 @@ class Codec:
         self.lost = 0  # frames missing between two accepted ones (counter gaps within MaxDeltaCounter)
 
     def warm_up(self) -> None:
-        """Encode, protect, check and decode one frame of every message once, so that the
-        first real frame pays no one-off set-up cost (a millisecond or more per message)."""
+        """Encode, protect, check and decode one frame of every message cantools serves, so
+        that its first real frame pays no one-off set-up cost (cantools' takes a millisecond or
+        more per message; the codec's own layout has none)."""
         for msg in self.db.messages:
+            if self._layouts[msg.name] is not None:
+                continue
             values = {sig.name: (sig.minimum or 0.0) for sig in msg.signals}
             data = apply_profile2_crc(msg.encode(values, strict=False), self._data_ids[msg.name][0])
             profile2_crc(data, self._data_ids[msg.name][0])
