@@ -26,7 +26,7 @@ from conftest import scenario
 def service_cfg(name: str, algo: str = "smc-ndob") -> ServiceConfig:
     sc = scenario(name)
     gains = default_gains(sc, algo)
-    return ServiceConfig(algo=algo, controller=controller_config(sc, RunConfig(controller=algo), gains))
+    return ServiceConfig(algo=algo, controller=controller_config(RunConfig(controller=algo), gains))
 
 
 @pytest.mark.parametrize(("name", "algo"), [("high_mu", "smc-ndob"), ("low_mu", "smc-ndob"), ("high_mu", "smc")])

@@ -13,7 +13,7 @@ from test_cli import abs_hil
 from abs_hil.core.kpi import ESTIMATION_MIN_SPEED_MPS
 from abs_hil.nodes.loop import RunConfig, RunResult, simulate
 from conftest import run, scenario
-from plant_emulator.scenario import shipped_scenarios
+from plant_emulator.scenario import load_scenario, shipped_scenarios
 from plant_emulator.sensors import SensorFault
 
 #: Where the speed estimate holds within 2 % (p99) with SMC+NDOB.
@@ -182,6 +182,29 @@ def test_an_accelerometer_bias_step_is_found_and_abs_holds(size: float) -> None:
     then the wheels' own forces stand in for the accelerometer. No wheel locks, and the stop
     stays within 3 % of the bound."""
     s = faulted(SensorFault(1.0, "inertial", "bias_step", size)).summary()
+    assert 1.0 < s["sensor_monitoring"]["inertial_fault_at_s"] < 2.0
+    assert not s["wheel_lock"] and s["bd_ratio"] <= 1.03
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "lag", "hydraulic"])
+def test_a_laden_car_keeps_its_accelerometer_believed(actuator: str) -> None:
+    """1500 kg against the ECU's nominal 1100: the wheels take 36 % more force for the same
+    deceleration, which the inertial check read as a faulty accelerometer (found at 0.4-0.5 s,
+    the speed estimate then 46-99 % off, p99) before it learned the scale over the first
+    braking (estimation.MASS_LEARN_S)."""
+    sc = load_scenario("high_mu", {"vehicle.mass_kg": 1500.0})
+    s = simulate(sc, RunConfig(actuator=actuator)).summary()
+    assert s["sensor_monitoring"]["inertial_fault_at_s"] is None
+    assert s["estimation"]["speed"]["rel_p99"] < 0.02
+
+
+@pytest.mark.parametrize("size", [2.0, -2.0])
+def test_an_accelerometer_bias_step_on_a_laden_car_is_found(size: float) -> None:
+    sc = load_scenario("high_mu", {"vehicle.mass_kg": 1500.0})
+    sc = dataclasses.replace(
+        sc, sensors=dataclasses.replace(sc.sensors, faults=(SensorFault(1.0, "inertial", "bias_step", size),))
+    )
+    s = simulate(sc, RunConfig()).summary()
     assert 1.0 < s["sensor_monitoring"]["inertial_fault_at_s"] < 2.0
     assert not s["wheel_lock"] and s["bd_ratio"] <= 1.03
 

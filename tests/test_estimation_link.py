@@ -49,7 +49,7 @@ class Link:
 def lossy_stop(name: str, link: Link, truth_inputs: bool = False) -> tuple[RunResult, dict | None]:
     sc = scenario(name)
     cfg = RunConfig(control_period_s=PERIOD_S, truth_inputs=truth_inputs)
-    controller = make_controller("smc-ndob", controller_config(sc, cfg, default_gains(sc, "smc-ndob")), "torque")
+    controller = make_controller("smc-ndob", controller_config(cfg, default_gains(sc, "smc-ndob")), "torque")
     plant, recorder = Plant(sc, cfg.actuator, cfg.plant_step_s), Recorder()
     command, previous, k = None, None, 0
     for step in range(int(sc.max_time_s / PERIOD_S)):

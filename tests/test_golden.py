@@ -13,9 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from test_bus import service_cfg
+from test_envelope import KNOWN
 
 from abs_hil.nodes.loop import RunConfig, RunResult, simulate
 from abs_hil.nodes.plant_node import PlantNodeConfig
+from abs_hil.tools import envelope as env
 from abs_hil.tools.runner import run_in_process
 from conftest import scenario
 
@@ -30,18 +32,30 @@ CASES = [
 ]
 
 
-def fingerprint(result: RunResult) -> dict:
-    """The KPIs, and a hash of each recorded series' float64 bytes."""
+def fingerprint(result: RunResult, locked: RunResult | None) -> dict:
+    """The KPIs, a hash of each recorded series' float64 bytes, and the envelope's verdict
+    beside the locked-wheel stop of the same scenario and actuator (None for that one)."""
     summary, series = result.summary(), result.series
     hashes = {
         k: hashlib.sha256(np.ascontiguousarray(v, dtype=float).tobytes()).hexdigest()[:16] for k, v in series.items()
     }
-    return {"kpis": {k: summary.get(k) for k in KPI_KEYS}, "series": hashes}
+    verdict = None if locked is None else env.judge(judged_row(result), judged_row(locked))
+    return {"kpis": {k: summary.get(k) for k in KPI_KEYS}, "series": hashes, "verdict": verdict}
+
+
+def judged_row(result: RunResult) -> dict:
+    return result.summary() | {"lock_above_s": env.lock_above_s(result)}
+
+
+def stop(name: str, controller: str, actuator: str) -> RunResult:
+    """A golden stop, set up as the envelope sets it up (select-low where the sides differ)."""
+    select_low = name in env.SELECT_LOW and controller != "none"
+    return simulate(scenario(name), RunConfig(controller=controller, actuator=actuator, select_low_rear=select_low))
 
 
 def offline(name: str, controller: str, actuator: str) -> dict:
-    r = simulate(scenario(name), RunConfig(controller=controller, actuator=actuator))
-    return fingerprint(r)
+    locked = None if controller == "none" else stop(name, "none", actuator)
+    return fingerprint(stop(name, controller, actuator), locked)
 
 
 def over_the_bus() -> dict:
@@ -68,6 +82,22 @@ def golden() -> dict:
 @pytest.mark.parametrize(("name", "controller", "actuator"), CASES)
 def test_an_offline_stop_is_bit_for_bit_the_golden_one(name: str, controller: str, actuator: str, golden: dict) -> None:
     assert offline(name, controller, actuator) == golden[f"{name}/{controller}/{actuator}"]
+
+
+@pytest.mark.parametrize(
+    ("name", "controller", "actuator"),
+    [
+        pytest.param(n, c, a, marks=pytest.mark.xfail(strict=True, reason=KNOWN[(n, c, a, False)]))
+        if (n, c, a, False) in KNOWN
+        else (n, c, a)
+        for n, c, a in CASES
+        if c != "none"
+    ],
+)
+def test_a_golden_stop_is_inside_the_envelope(name: str, controller: str, actuator: str, golden: dict) -> None:
+    """The recorded verdict, not only the values: a stop recorded anew that breaks the
+    envelope fails here all the same."""
+    assert golden[f"{name}/{controller}/{actuator}"]["verdict"] == []
 
 
 def test_a_lockstep_bus_stop_is_the_golden_one(golden: dict) -> None:

@@ -149,7 +149,7 @@ def test_the_valve_output_estimate_tracks_the_plant_it_never_reads() -> None:
 
     sc = load_scenario("high_mu")
     cfg = RunConfig(controller="smc-ndob", actuator="hydraulic")
-    ctrl = make_controller("smc-ndob", controller_config(sc, cfg, default_gains(sc, "smc-ndob")), "valve")
+    ctrl = make_controller("smc-ndob", controller_config(cfg, default_gains(sc, "smc-ndob")), "valve")
     plant = Plant(sc, "hydraulic")
     worst = 0.0
     from abs_hil.nodes.loop import measurement
@@ -168,7 +168,7 @@ def test_the_valve_output_estimate_tracks_the_plant_it_never_reads() -> None:
 def test_rule_parameters_come_from_one_yaml_and_bad_ones_are_one_line(tmp_path: Path) -> None:
     params = load_rule_params()
     assert 0.0 < params.slip_hold < params.slip_dump < 0.3
-    rules = rule_vector(params, controller_config(load_scenario("high_mu"), RunConfig(), (0.0, 0.0)))
+    rules = rule_vector(params, controller_config(RunConfig(), (0.0, 0.0)))
     assert valve_rule(params.slip_dump + 0.01, 0.0, rules) == hy.DUMP
     assert valve_rule(params.slip_dump + 0.01, params.reaccel_threshold_mps2 + 1.0, rules) == hy.HOLD  # recovering
     assert valve_rule(0.99, 9.81, rules) == hy.DUMP  # locked: its relative acceleration is the car's deceleration
@@ -283,7 +283,7 @@ def test_hydraulic_stops_converge() -> None:
 def test_valve_commands_over_the_bus_equal_the_quantised_offline_loop(algo: str) -> None:
     sc = load_scenario("high_mu")
     cfg = RunConfig(controller=algo, actuator="hydraulic", quantise=True)
-    ccfg = controller_config(sc, cfg, default_gains(sc, algo))
+    ccfg = controller_config(cfg, default_gains(sc, algo))
     outcome = run_in_process(
         sc,
         ServiceConfig(algo=algo, controller=ccfg, output="valve"),

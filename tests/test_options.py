@@ -60,6 +60,7 @@ def test_every_controller_option_reaches_the_controller_process(algo: str) -> No
     sc = scenario("low_mu")
     run = RunConfig(
         controller=algo,
+        actuator="lag",
         gains=(20.5, 9.25),
         control_period_s=0.002,
         tire_model_error=0.15,
@@ -69,7 +70,7 @@ def test_every_controller_option_reaches_the_controller_process(algo: str) -> No
     )
     cfg = ServiceConfig(
         algo=algo,
-        controller=controller_config(sc, run, run.gains),
+        controller=controller_config(run, run.gains),
         watchdog_cycles=4,
         hold_cycles=2,
         output="valve",
@@ -77,7 +78,7 @@ def test_every_controller_option_reaches_the_controller_process(algo: str) -> No
         dbc=str(DEFAULT_DBC),
         send_estimates=True,
     )
-    assert len(flagged(cfg)) == 7 and len(flagged(cfg.controller)) == 6
+    assert len(flagged(cfg)) == 7 and len(flagged(cfg.controller)) == 7
     args = build_parser().parse_args(["controller", *controller_args(BUS, "low_mu", cfg)])
     assert service_config(args, sc) == cfg
 

@@ -111,6 +111,10 @@ def test_a_scenarios_own_parameters_override_the_common_ones_and_set_its_run_cou
         ({"criteria": {"bd_ratio": {"below": 1}}}, "criteria.bd_ratio: expected {max: limit}"),
         ({"samples": 0}, "samples: expected a whole number >= 1"),
         ({"controller": "pid"}, "controller: expected one of"),
+        (
+            {"parameters": {"controller": {"choice": ["smc", "pid"]}}},
+            "controller: expected controllers among",
+        ),
         ({"colour": "red"}, "colour: unknown key"),
     ],
 )
@@ -483,12 +487,47 @@ def test_a_gains_file_that_is_not_one_is_one_line_exit_2(tmp_path: Path, capsys)
         assert len(err.splitlines()) == 1 and why in err, err
 
 
-def test_parse_tune_defaults_to_the_scenarios_gains() -> None:
+def test_parse_tune_defaults_to_the_controllers_own_gains() -> None:
     section = {k: v for k, v in TUNE["tune"].items() if k != "start"}
     ts = parse_tune(parse_spec({**TUNE, "tune": {**section, "gains": {"front": [1, 60], "rear": [1, 60]}}}), "smc")
-    assert ts.start == (54.0, 24.0)  # high_mu's SMC gains (paper Table 3)
+    assert ts.start == (54.0, 24.0)  # SMC's one set for every road
     with pytest.raises(SpecError, match="missing"):
         parse_tune(parse_spec({k: v for k, v in TUNE.items() if k != "tune"}), "smc")
+    drawn = {**TUNE, "parameters": {"controller": {"choice": ["smc", "smc-ndob"]}}}
+    with pytest.raises(SpecError, match=r"parameters\.controller: a tuning spec tunes one controller"):
+        parse_tune(parse_spec(drawn), "smc")
+
+
+def test_a_drawn_controller_runs_beside_locked_wheels_on_the_same_road() -> None:
+    """The envelope's KPIs in a sweep: each run's controller drawn, its distance over the
+    locked-wheel stop's on the same drawn road (a second stop, made only where a criterion
+    asks for it), and its longest lock above 15 km/h."""
+    from abs_hil.core.kpi import lock_above_s
+    from abs_hil.nodes.loop import RunConfig, simulate
+
+    spec = parse_spec(
+        {
+            "seed": 3,
+            "samples": 4,
+            "scenarios": {"low_mu": {"road.mu": {"uniform": [0.25, 0.35]}}},
+            "parameters": {"controller": {"choice": ["smc", "smc-ndob", "rule-based"]}},
+            "criteria": {"bd_over_locked": {"max": 1.0}, "lock_above_15kmh_s": {"max": 0.1}},
+        }
+    )
+    rows = run_batch(spec, range(4))
+    controllers = [json.loads(r["controller"]) for r in rows]  # a parameter that is no number: JSON
+    assert len(set(controllers)) > 1
+    for row, controller in zip(rows, controllers, strict=True):
+        sc = load_scenario("low_mu", {"road.mu": row["road.mu"]})
+        own = simulate(sc, RunConfig(controller=controller))
+        locked = simulate(sc, RunConfig(controller="none"))
+        assert row["bd_over_locked"] == own.kpis.bd_m / locked.kpis.bd_m
+        assert row["lock_above_15kmh_s"] == lock_above_s(own.series["t"], own.series["speed"], own.series["slip"])
+        assert row["pass.bd_over_locked"] == (row["bd_over_locked"] <= 1.0)
+        assert f"--algo {controller}" in row["command"]
+    assert "bd_over_locked" not in [k for k, _, _ in parse_spec({**SPEC}).criteria]
+    plain = run_batch(parse_spec(SPEC), [0])[0]
+    assert plain["bd_over_locked"] is None  # no criterion asks for it: no second stop
 
 
 @pytest.mark.slow

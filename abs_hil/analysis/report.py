@@ -123,7 +123,9 @@ def build_report(out_dir: str | Path) -> dict:
         "total variation of the applied brake torque summed over the wheels. BD_min is the same plant with "
         "every tire held at its peak force, drag included. The controller's nominal tire is eq. 2 at mu = 1; "
         "it does not know the road mu. As in the paper (CarSim gave its controller the vehicle speed), the "
-        "controllers run on the truth inputs here; matrix.md has every controller on its own estimates too.",
+        "controllers run on the truth inputs here; matrix.md has every controller on its own estimates too. "
+        "The gains are the paper's per road (Table 3, `--paper-gains`), which need the road's mu; everywhere "
+        "else abs-hil runs one gain set per controller on every road, as an ECU must.",
     ]
     records = []
     blocks = [(name, act, 0.0) for name in ("high_mu", "low_mu") for act in ("ideal", "lag")]

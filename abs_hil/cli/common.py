@@ -216,7 +216,13 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="KF,KR",
         help="SMC gains K_front,K_rear in 1/s, or a YAML file with gains: [KF, KR] (abs-hil tune writes one); "
-        "default: the scenario's, paper Table 3",
+        "default: one set for every road (smc 54,24; smc-ndob 17,12)",
+    )
+    parser.add_argument(
+        "--paper-gains",
+        action="store_true",
+        help="with no --gains, the scenario's own: the paper's per-road Table 3 values, which need the "
+        "road's mu an ECU does not know (a bench comparison)",
     )
     parser.add_argument(
         "--control-period",

@@ -208,8 +208,8 @@ def run(args: argparse.Namespace) -> int:
     try:  # the controller as every stop builds it: bad rule parameters fail here, once
         check_output(cfg)
         base = load_scenario(data.base_scenario)
-        gains = cfg.gains or default_gains(base, cfg.controller)
-        make_controller(cfg.controller, controller_config(base, cfg, gains), cfg.resolved_output)
+        gains = cfg.gains or default_gains(base, cfg.controller, cfg.paper_gains)
+        make_controller(cfg.controller, controller_config(cfg, gains), cfg.resolved_output)
     except (ValueError, ScenarioError) as exc:
         raise CliError(str(exc)) from None
     try:

@@ -24,6 +24,7 @@ from abs_hil.cli.nodes import (
     stop_on_signals,
 )
 from abs_hil.controllers import gains_label
+from abs_hil.core.actuators import ACTUATORS
 from abs_hil.nodes.bus import add_bus_arguments
 from abs_hil.nodes.controller_node import ControllerService, controller_listens
 
@@ -43,6 +44,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         help="take the default gains and nominal vehicle from this scenario (default high_mu)",
     )
     add_set_argument(parser)
+    parser.add_argument(
+        "--actuator",
+        choices=sorted(ACTUATORS),
+        default="ideal",
+        help="the brake actuator its commands drive, as its own model knows it: a lag actuator's "
+        "torque is modelled from the commands, not taken as commanded (default ideal)",
+    )
     add_controller_node_arguments(parser)
     add_realtime_arguments(parser)
     add_dbc_argument(parser)

@@ -62,10 +62,10 @@ def open_node_bus(spec: BusSpec, codec: Codec, listen: tuple[str, ...]) -> can.B
 
 def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfig:
     """The controller service's setup from the command line, as the offline loop builds it."""
-    gains = args.gains or default_gains(scenario, args.controller)
+    gains = args.gains or default_gains(scenario, args.controller, args.paper_gains)
     cfg = RunConfig(
         controller=args.controller,
-        actuator=getattr(args, "actuator", "ideal"),  # abs-hil run knows the plant's actuator
+        actuator=args.actuator,  # what the ECU drives (abs-hil run: the plant's)
         gains=gains,
         control_period_s=args.control_period or 1.0 / getattr(args, "rate", 1000.0),  # run knows the plant's rate
         tire_model_error=args.tire_model_error,
@@ -76,7 +76,7 @@ def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfi
     )
     return ServiceConfig(
         algo=args.controller,
-        controller=controller_config(scenario, cfg, gains),
+        controller=controller_config(cfg, gains),
         watchdog_cycles=args.watchdog_cycles,
         hold_cycles=args.hold_cycles,
         spin_us=args.spin,

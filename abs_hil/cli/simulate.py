@@ -46,6 +46,7 @@ def run_config(args: argparse.Namespace) -> RunConfig:
         controller=args.controller,
         actuator=args.actuator,
         gains=args.gains,
+        paper_gains=args.paper_gains,
         control_period_s=args.control_period or 0.001,
         plant_step_s=args.plant_step or DEFAULT_PLANT_STEP_S,
         tire_model_error=args.tire_model_error,
@@ -78,6 +79,7 @@ def format_text(summary: dict) -> str:
     if summary.get("valve_switches_per_s") is not None:
         lines.insert(-1, f"  valves            {summary['valve_switches_per_s']:.1f} switches/s per wheel")
     lines.insert(1, "  inputs            " + inputs_text(summary))
+    lines.insert(-1, "  supervisor        " + supervisor_text(summary.get("supervisor")))
     if summary["bd_ratio"] < 1.0:
         lines.append(
             "  WARNING: the braking distance is below the physical bound (every tyre at its peak force): "
@@ -86,6 +88,18 @@ def format_text(summary: dict) -> str:
     if not summary["reached_exit"]:
         lines.append("  WARNING: the exit speed was not reached within the scenario's max_time_s")
     return "\n".join(lines)
+
+
+def supervisor_text(supervisor: dict | None) -> str:
+    """What the safety supervisor did: nothing, braking given back, or the brakes handed to the driver."""
+    if not supervisor:
+        return "not run"
+    parts = []
+    if supervisor["give_backs"]:
+        parts.append(f"braking given back {supervisor['give_backs']}x ({supervisor['given_back_wheel_s']:.3f} wheel-s)")
+    if supervisor["reason"]:
+        parts.append(f"base braking from {supervisor['base_braking_at_s']:.3f} s: {supervisor['reason']}")
+    return "; ".join(parts) or "no intervention"
 
 
 def inputs_text(summary: dict) -> str:

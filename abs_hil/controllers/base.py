@@ -21,6 +21,8 @@ from typing import ClassVar
 
 from abs_hil.contract.messages import BrakeCommand, Measurement, Truth, VehicleEstimate
 from abs_hil.controllers.estimation import ALL_WHEELS, NominalVehicle, VehicleEstimator
+from abs_hil.controllers.supervisor import Supervisor
+from abs_hil.controllers.torque_model import TorqueEstimate
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.actuators import ActuatorParams
 
@@ -44,6 +46,9 @@ class ControllerConfig:
     yaw_diff_start_nm: float = 0.0  # the front difference allowed at brake onset
     yaw_diff_rate_nm_per_s: float = 150.0  # and its growth [N m/s]
     hydraulics: ActuatorParams = field(default_factory=ActuatorParams)  # the modulator's nominal data
+    # the actuator its torque commands drive, as its own model knows it: ideal (the torque as
+    # commanded), lag (the nominal delay, lag and slew above: see torque_model.py), hydraulic
+    actuator: str = field(default="ideal", metadata={"flag": "--actuator"})
     valve_deadband_bar: float = 3.0  # valve output: hold while the pressure estimate is this close
     valve_min_mode_s: float = 0.004  # valve output: keep a mode at least this long (the valve's own minimum)
     valve_boundary_layer: float = 0.2  # valve output: the SMC's boundary layer [slip] (see smc_brake_torque)
@@ -64,17 +69,24 @@ class Controller(ABC):
 
     name: ClassVar[str]
     uses_gains: ClassVar[bool] = False  # the sliding-mode laws take K_front, K_rear (eq. 29)
+    #: its gains on every road (an ECU does not know the road's mu), for a law with gains
+    default_gains: ClassVar[tuple[float, float] | None] = None
 
     def __init__(self, config: ControllerConfig) -> None:
         self.config = config
         self.estimator = VehicleEstimator(config)
+        # every law runs inside it (supervisor.py); a valve command's give-back is not made
+        self.supervisor = Supervisor(config.control_period_s, config.r_eff_m, config.actuator != "hydraulic")
         self.reset()
 
     def reset(self) -> None:
         """Forget all state (a new stop begins)."""
         self.estimator.reset()
+        self.supervisor.reset()
         self.estimate: VehicleEstimate | None = None
         self._applied: tuple[float, ...] = (0.0,) * 4
+        c = self.config  # a lag actuator's torque is the controller's model of it, not its command
+        self._torque_model = TorqueEstimate(c.hydraulics, c.control_period_s) if c.actuator == "lag" else None
         # the modulator is in its failsafe (over the bus: the plant says it brakes on the
         # driver's demand, not on our commands), so what the wheels get is the driver's torque
         self.actuator_bypassed = False
@@ -84,17 +96,34 @@ class Controller(ABC):
         """Forget the law's own state."""
 
     def step(self, m: Measurement) -> BrakeCommand:
-        """This cycle's brake command from this cycle's measurement: estimate, then control,
-        then the reaction to lost sensors."""
+        """This cycle's brake command from this cycle's measurement: estimate, then control
+        (with the reaction to lost sensors), then the supervisor's judgement of it."""
         if self.actuator_bypassed:  # over the last period the driver braked, whatever we sent
             self.applied(m.driver_torque)  # the observer and the monitoring must see what brakes
+            if self._torque_model:
+                self._torque_model.settle(m.driver_torque)
         estimate = self.estimate = self.estimator.update(m, self._applied, self.actuator_bypassed, self.releasable())
-        if estimate.abs_off:
-            command = BrakeCommand(m.driver_torque, (hy.APPLY,) * 4)  # base braking: valves at rest
+        base = estimate.abs_off or self.supervisor.base_braking
+        command = self._base_braking(m) if base else self.control(m, estimate, self.estimator.caps)
+        overridden = False
+        if not base:
+            e = estimate
+            given, base = self.supervisor.check(
+                m.t, e.omega, m.accel[0], not e.inertial_fault, e.v_ref, m.driver_torque, command.brake_torque
+            )
+            overridden = base or given is not None
+            command = self._base_braking(m) if base else command._replace(brake_torque=given or command.brake_torque)
+        delivered = self._torque_model.advance(command.brake_torque) if self._torque_model else command.brake_torque
+        if self._torque_model or overridden:
+            self.applied(delivered)  # the law's observer must see what brakes, not what it asked
         else:
-            command = self.control(m, estimate, self.estimator.caps)
-        self._applied = command.brake_torque
+            self._applied = delivered
         return command
+
+    @staticmethod
+    def _base_braking(m: Measurement) -> BrakeCommand:
+        """ABS off: the driver's torque, the valves at rest (inlet open, outlet closed)."""
+        return BrakeCommand(m.driver_torque, (hy.APPLY,) * 4)
 
     @abstractmethod
     def control(self, m: Measurement, estimate: VehicleEstimate, caps: tuple[float, ...]) -> BrakeCommand:

@@ -53,6 +53,13 @@ KMH = 1.0 / 3.6
 IMPLAUSIBLE_FORCE = 1.5
 #: The accelerometer's disagreement with the wheels' forces is filtered over this long [s].
 RESIDUAL_FILTER_S = 0.3
+#: The car's load is unknown to the ECU: over the first ``MASS_LEARN_S`` of braking harder
+#: than ``MASS_LEARN_DECEL_MPS2`` it learns how the accelerometer's reading scales against the
+#: wheels' forces over the nominal mass (the nominal over the true mass, least squares),
+#: within ``MASS_SCALE_RANGE`` (a car from 10 % lighter to 1.7 times its nominal mass) ...
+MASS_LEARN_S = 0.3
+MASS_LEARN_DECEL_MPS2 = 2.0
+MASS_SCALE_RANGE = (0.6, 1.1)
 #: The accelerometer reads less than this [m/s^2] while the car cruises (a grade's share).
 CRUISE_ACCEL_MPS2 = 2.0
 #: A blind start (an ECU that starts while the car brakes) releases every wheel this long at most [s].
@@ -155,6 +162,10 @@ class EstimatorMemory(NamedTuple):
     rejected_readings: int = 1  # readings not believed in a row
     next_probe: int = 1  # the rear wheel to probe next (2 or 3)
     virtual_model: int = 1  # the wheels' specific force, lagged like the sensor [m/s^2]
+    mass_scale: int = 1  # nominal over true mass, learned (MASS_LEARN_S): the virtual force's scale
+    mass_learn_t: int = 1  # braking seen for learning it [s]
+    mass_sum_av: int = 1  # sum of accelerometer x virtual force over it
+    mass_sum_vv: int = 1  # sum of virtual force squared
     virtual_residual: int = 1  # accelerometer minus it, filtered [m/s^2]
     virtual_t: int = 1  # how long the residual has been beyond the threshold [s]
     inertial_fault: int = 1
@@ -281,6 +292,7 @@ def start_estimate(
     memory[MEMORY.accel_prev] = memory[MEMORY.accel_ref] = accel_x
     memory[MEMORY.fx_load], memory[MEMORY.fy_load] = accel_x, accel_y
     memory[MEMORY.virtual_model] = accel_x
+    memory[MEMORY.mass_scale] = 1.0
     memory[MEMORY.probe_wheel] = -1.0
     memory[MEMORY.probe_end] = -1.0
     memory[MEMORY.next_probe] = 2.0
@@ -372,15 +384,24 @@ def monitor_inertial(
 ) -> None:
     """The accelerometer against the wheels' forces (both through the sensor's lag, then a
     ``RESIDUAL_FILTER_S`` filter, slow enough that an actuator lagging its command, whose
-    torque the ECU takes for the command's, averages out): beyond the threshold for the
-    confirmation time, it is faulty."""
+    torque the ECU takes for the command's, averages out), the forces scaled by the car's
+    mass as learned over the first braking (``MASS_LEARN_S``: a laden car's wheels take more
+    force for the same deceleration; a bias step afterwards is an offset, not a scale):
+    beyond the threshold for the confirmation time, it is faulty."""
     if memory[MEMORY.inertial_fault] or not valid:
         return
     ts = params[PARAMS.period]
     lag = params[PARAMS.accel_lag]
     gain = 1.0 if lag <= 0.0 else -math.expm1(-ts / lag)
     memory[MEMORY.virtual_model] += (virtual - memory[MEMORY.virtual_model]) * gain
-    residual = accel_x - memory[MEMORY.virtual_model]
+    model = memory[MEMORY.virtual_model]
+    if memory[MEMORY.mass_learn_t] < MASS_LEARN_S and model < -MASS_LEARN_DECEL_MPS2:
+        memory[MEMORY.mass_learn_t] += ts
+        memory[MEMORY.mass_sum_av] += accel_x * model
+        memory[MEMORY.mass_sum_vv] += model * model
+        low, high = MASS_SCALE_RANGE
+        memory[MEMORY.mass_scale] = min(max(memory[MEMORY.mass_sum_av] / memory[MEMORY.mass_sum_vv], low), high)
+    residual = accel_x - memory[MEMORY.mass_scale] * model
     memory[MEMORY.virtual_residual] += (residual - memory[MEMORY.virtual_residual]) * -math.expm1(
         -ts / RESIDUAL_FILTER_S
     )
@@ -406,8 +427,9 @@ def predict_speed(
     ts = params[PARAMS.period]
     b, vy = memory[MEMORY.b], memory[MEMORY.vy]
     memory[MEMORY.vy] = (vy + ts * (accel_y - yaw_rate * memory[MEMORY.v])) * math.exp(-ts / LATERAL_LEAK_S)
-    if memory[MEMORY.inertial_fault]:
-        accel = (virtual - b if valid else memory[MEMORY.accel_ref] - yaw_rate * vy) + yaw_rate * vy
+    if memory[MEMORY.inertial_fault]:  # the wheels' forces over the mass learned for them
+        virtual_scaled = memory[MEMORY.mass_scale] * virtual
+        accel = (virtual_scaled - b if valid else memory[MEMORY.accel_ref] - yaw_rate * vy) + yaw_rate * vy
         memory[MEMORY.v] += ts * accel
         memory[MEMORY.p_vv] += (ts * 1.0) ** 2  # the wheels' force is a noisier accelerometer
     else:

@@ -176,6 +176,7 @@ class SlidingMode(Controller):
     name = "smc"
     uses_gains = True
     uses_observer = False
+    default_gains = (54.0, 24.0)  # Table 3's dry-road gains: on low mu the paper's 51/35 buy nothing (docs/model.md)
 
     def restart(self) -> None:
         c = self.config
@@ -232,3 +233,4 @@ class SlidingModeNdob(SlidingMode):
 
     name = "smc-ndob"
     uses_observer = True
+    default_gains = (17.0, 12.0)  # Table 3's dry-road gains, on every road (docs/model.md)

@@ -91,6 +91,15 @@ def longest_lock(t: np.ndarray, locked: np.ndarray) -> float:
     return float(longest)
 
 
+#: The envelope judges locks above this speed [m/s] (15 km/h): below it ABS hands over.
+LOCK_JUDGED_ABOVE_MPS = 15.0 / 3.6
+
+
+def lock_above_s(t: np.ndarray, speed: np.ndarray, slip: np.ndarray, speed_mps: float = LOCK_JUDGED_ABOVE_MPS) -> float:
+    """The longest any wheel stayed locked [s] while the car was faster than ``speed_mps``."""
+    return longest_lock(t, (slip < LOCK_SLIP) & (speed > speed_mps)[:, None])
+
+
 def compute_kpis(
     t: np.ndarray,
     speed: np.ndarray,

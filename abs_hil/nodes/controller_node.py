@@ -316,6 +316,7 @@ class ControllerService:
         if self._timed_out and self.in_run:
             flags |= c.FAULT_SENSOR_TIMEOUT
         estimate = self.controller.estimate
+        handed_back = self.controller.supervisor.base_braking  # the supervisor gave the brakes to the driver
         if estimate is not None and estimate.wheel_faults:
             flags |= c.FAULT_WHEEL_SENSOR
         if estimate is not None and estimate.inertial_fault:
@@ -326,10 +327,12 @@ class ControllerService:
             {
                 "Algorithm": c.ALGORITHMS[self.cfg.algo],
                 "ControllerState": c.CONTROLLER_STATES[
-                    "fault" if self.state == "active" and estimate is not None and estimate.abs_off else self.state
+                    "fault"
+                    if self.state == "active" and ((estimate is not None and estimate.abs_off) or handed_back)
+                    else self.state
                 ],
                 "OutputMode": c.OUTPUT_MODES[self.cfg.output],
-                "WarningLamp": 1 if flags else 0,
+                "WarningLamp": 1 if flags or handed_back else 0,
                 "FaultFlags": flags,
                 "RunId": self.run_id,
                 "Rejections": min(self.codec.rejected, 65535),
@@ -354,6 +357,7 @@ class ControllerService:
             "gains": gains_for(self.cfg.algo, list(self.cfg.controller.gains)),
             "inputs": "truth inputs" if self.cfg.controller.truth_inputs else "estimated",
             "sensor_monitoring": self.controller.estimator.diagnostics(),
+            "supervisor": self.controller.supervisor.summary(),
             "control_period_s": self.control_period_s,
             "cycles": self.cycles,
             "commands_sent": self.commands_sent,

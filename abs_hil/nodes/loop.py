@@ -18,7 +18,15 @@ import numpy as np
 
 from abs_hil.contract.codec import Quantiser
 from abs_hil.contract.messages import Truth, VehicleEstimate
-from abs_hil.controllers import VALVE_NATIVE, BrakeCommand, ControllerConfig, Measurement, gains_for, make_controller
+from abs_hil.controllers import (
+    CONTROLLERS,
+    VALVE_NATIVE,
+    BrakeCommand,
+    ControllerConfig,
+    Measurement,
+    gains_for,
+    make_controller,
+)
 from abs_hil.core.kpi import Kpis, abs_activity, compute_kpis, estimation_errors
 from plant_emulator.bounds import bd_min
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
@@ -42,7 +50,8 @@ class RunConfig:
 
     controller: str = "smc-ndob"
     actuator: str = "ideal"
-    gains: tuple[float, float] | None = None  # None: the scenario's default for the controller
+    gains: tuple[float, float] | None = None  # None: the controller's own (default_gains)
+    paper_gains: bool = False  # with no gains given, the scenario's (the paper's per-road Table 3)
     control_period_s: float = 0.001
     plant_step_s: float = DEFAULT_PLANT_STEP_S
     tire_model_error: float = 0.0  # relative error of the controller's nominal tire, e.g. 0.15
@@ -113,9 +122,12 @@ class RunResult:
         return estimation_errors(window, s["vx"], s["v_est"], s["fz"], s["fz_est"])
 
 
-def default_gains(scenario: Scenario, controller: str) -> tuple[float, float]:
-    """The scenario's gains for a controller (Table 3), or the SMC+NDOB defaults."""
-    return scenario.gains.get(controller, scenario.gains.get("smc-ndob", ControllerConfig().gains))
+def default_gains(scenario: Scenario, controller: str, paper_gains: bool = False) -> tuple[float, float]:
+    """A controller's gains: its own, one set for every road, since an ECU does not know the
+    road; with ``paper_gains`` the scenario's (the paper's per-road Table 3 values, a bench
+    comparison). A controller without gains gets SMC+NDOB's, which it does not use."""
+    own = CONTROLLERS[controller].default_gains or ControllerConfig().gains
+    return scenario.gains.get(controller, own) if paper_gains else own
 
 
 def measurement(out: PlantOutputs, sensors: SensorReadings) -> Measurement:
@@ -125,16 +137,17 @@ def measurement(out: PlantOutputs, sensors: SensorReadings) -> Measurement:
     return Measurement(out.t, sensors.omega, sensors.accel, sensors.yaw_rate, out.driver_torque, truth)
 
 
-def controller_config(scenario: Scenario, cfg: RunConfig, gains: tuple[float, float]) -> ControllerConfig:
-    """The controller's tuning; its vehicle data are its own nominal ones (ControllerConfig's),
-    not the plant's."""
+def controller_config(cfg: RunConfig, gains: tuple[float, float]) -> ControllerConfig:
+    """The controller's tuning; its vehicle and actuator data are its own nominal ones
+    (ControllerConfig's: the modulator's nominal data), not the plant's, so that a scenario's
+    or a sweep's ``actuator:`` changes the plant only and is the ECU's model error, as its
+    ``vehicle:`` is. Which kind of actuator it drives it knows."""
     return ControllerConfig(
         gains=gains,
         control_period_s=cfg.control_period_s,
-        max_torque_nm=scenario.actuator.max_torque_nm,
         tire_model_error=cfg.tire_model_error,
         select_low_rear=cfg.select_low_rear,
-        hydraulics=scenario.actuator,  # the ECU is calibrated for this car's modulator
+        actuator=cfg.actuator,
         rule_params=cfg.rule_params,
         truth_inputs=cfg.truth_inputs,
     )
@@ -230,8 +243,8 @@ def apply_and_advance(plant: Plant, command: BrakeCommand | None, period_s: floa
 def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
     """Run one stop offline until the exit speed (or the scenario's time limit)."""
     check_output(cfg)
-    gains = cfg.gains or default_gains(scenario, cfg.controller)
-    controller = make_controller(cfg.controller, controller_config(scenario, cfg, gains), cfg.resolved_output)
+    gains = cfg.gains or default_gains(scenario, cfg.controller, cfg.paper_gains)
+    controller = make_controller(cfg.controller, controller_config(cfg, gains), cfg.resolved_output)
     plant = Plant(scenario, cfg.actuator, cfg.plant_step_s)
     quantiser = Quantiser(control_period_s=cfg.control_period_s) if cfg.quantise else None
     recorder = Recorder()
@@ -253,4 +266,5 @@ def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
     result = result_from(scenario, cfg, gains_for(cfg.controller, gains), recorder.series(), wall_s)
     result.extra["valve_switches_per_s"] = valve_switch_rate(plant, result.kpis.stop_time_s)
     result.extra["sensor_monitoring"] = controller.estimator.diagnostics()
+    result.extra["supervisor"] = controller.supervisor.summary()
     return result

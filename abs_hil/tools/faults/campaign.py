@@ -118,7 +118,7 @@ def campaign_service(cfg: CampaignConfig) -> ServiceConfig:
     run = RunConfig(controller=cfg.algo, control_period_s=1.0 / cfg.rate_hz)
     return ServiceConfig(
         algo=cfg.algo,
-        controller=controller_config(scenario, run, default_gains(scenario, cfg.algo)),
+        controller=controller_config(run, default_gains(scenario, cfg.algo)),
         watchdog_cycles=cfg.watchdog_cycles,
         output=run.resolved_output,
         spin_us=default_spin_us(),

@@ -10,6 +10,7 @@ that dies. Serially (``workers=0``) the same batches run in this process, withou
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import json
 import logging
@@ -27,6 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import yaml
 
+from abs_hil.core.kpi import lock_above_s
 from abs_hil.nodes.loop import RunConfig, simulate
 from abs_hil.tools.sweep.spec import FLAG_COLUMNS, KPI_COLUMNS, Run, SweepSpec, excess
 from plant_emulator.scenario import ScenarioError, load_scenario
@@ -55,7 +57,8 @@ def yaml_scalar(value: Any) -> str:
 
 def simulate_command(spec: SweepSpec, run: Run) -> str:
     """The ``abs-hil simulate`` command line that reproduces one run."""
-    args = ["abs-hil", "simulate", "--scenario", run.scenario, "--algo", spec.controller, "--actuator", spec.actuator]
+    controller = run.values.get("controller", spec.controller)
+    args = ["abs-hil", "simulate", "--scenario", run.scenario, "--algo", controller, "--actuator", spec.actuator]
     if spec.output:
         args += ["--output", spec.output]
     if spec.select_low:
@@ -77,7 +80,7 @@ def run_config(spec: SweepSpec, values: dict[str, Any]) -> RunConfig:
     """The offline loop's set-up for one run: the spec's controller, its drawn parameters."""
     gains = values.get("gains")
     return RunConfig(
-        controller=spec.controller,
+        controller=values.get("controller", spec.controller),
         actuator=spec.actuator,
         gains=None if gains is None else (float(gains[0]), float(gains[1])),
         tire_model_error=float(values.get("tire_model_error", 0.0)),
@@ -128,8 +131,14 @@ def run_one(spec: SweepSpec, index: int, gains: tuple[float, float] | None = Non
     for p in spec.parameters():
         row[p.key] = _cell(run.values[p.key], p.numeric) if p.key in run.values else None
     try:
-        summary = simulate(load_scenario(run.scenario, run.overrides), run_config(spec, run.values)).summary()
-        row |= kpis_of(summary) | {"error": None}
+        scenario, cfg = load_scenario(run.scenario, run.overrides), run_config(spec, run.values)
+        result = simulate(scenario, cfg)
+        s = result.series
+        row |= kpis_of(result.summary()) | {"error": None}
+        row["lock_above_15kmh_s"] = lock_above_s(s["t"], s["speed"], s["slip"])
+        if any(kpi == "bd_over_locked" for kpi, _, _ in spec.criteria):  # a second stop: only where judged
+            locked = simulate(scenario, dataclasses.replace(cfg, controller="none", gains=None, select_low_rear=False))
+            row["bd_over_locked"] = result.kpis.bd_m / locked.kpis.bd_m
     except (ScenarioError, ValueError) as exc:
         row |= dict.fromkeys((*KPI_COLUMNS, *FLAG_COLUMNS)) | {"error": str(exc)}
     row |= judge(spec, row)

@@ -24,7 +24,7 @@ from abs_hil.core.actuators import ACTUATORS
 from plant_emulator.scenario import ScenarioError, load_scenario, yaml_problem
 
 #: Parameters of the controller's set-up rather than of the scenario's YAML.
-CONFIG_PARAMETERS = ("tire_model_error", "gains")
+CONFIG_PARAMETERS = ("tire_model_error", "gains", "controller")
 DISTRIBUTIONS = ("uniform", "normal", "choice", "grid")
 #: The KPIs a run reports (a summary's keys), and those a criterion may judge.
 KPI_COLUMNS = (
@@ -41,6 +41,8 @@ KPI_COLUMNS = (
     "valve_switches_per_s",
     "speed_error_p99",
     "load_error_p99",
+    "lock_above_15kmh_s",  # the longest lock above 15 km/h [s] (the envelope's)
+    "bd_over_locked",  # BD over the locked-wheel stop's (controller none) on the same drawn road
 )
 FLAG_COLUMNS = ("wheel_lock", "reached_exit", "below_bound")
 _TOP_KEYS = (
@@ -238,6 +240,8 @@ def _check_config_value(p: Parameter, where: str, fail: Any) -> None:
     for value in _candidates(p):
         if p.key == "tire_model_error" and not (_is_number(value) and value > -1.0):
             fail(where, f"a tyre model error is a fraction above -1, got {value!r}")
+        if p.key == "controller" and value not in CONTROLLERS:
+            fail(where, f"expected controllers among: {', '.join(CONTROLLERS)}, got {value!r}")
         if p.key == "gains" and not (
             isinstance(value, list) and len(value) == 2 and all(_is_number(g) and g > 0 for g in value)
         ):

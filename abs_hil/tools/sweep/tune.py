@@ -57,6 +57,8 @@ def parse_tune(spec: SweepSpec, controller: str) -> TuneSpec:
     if not CONTROLLERS[controller].uses_gains:
         with_gains = ", ".join(n for n, c in CONTROLLERS.items() if c.uses_gains)
         fail("--algo", f"{controller} has no gains to tune (tune takes {with_gains})")
+    if any(p.key == "controller" for p in spec.parameters()):
+        fail("parameters.controller", "a tuning spec tunes one controller's gains: give it --algo, not a parameter")
     raw = spec.raw.get("tune")
     if not isinstance(raw, dict):
         fail("tune", "missing: a tuning spec has tune: {objective, gains, ...}")
