@@ -64,6 +64,13 @@ BAD_INPUT: dict[str, list[tuple[tuple[str, ...], int]]] = {
         (("sweep", "{file}", "--runs", "0"), 2),
         (("sweep", "{file}", "--out", "{file}"), 2),
     ],
+    "envelope": [
+        (("envelope", "--scenario", "no_such_road"), 2),
+        (("envelope", "--controller", "none"), 2),
+        (("envelope", "--workers", "-1"), 2),
+        (("envelope", "--inputs", "sometimes"), 2),
+        (("envelope", "--out", "{file}/x"), 2),
+    ],
     "sweep_report": [
         (("sweep-report", "{tmp}/none"), 2),
         (("sweep-report", "{tmp}"), 2),

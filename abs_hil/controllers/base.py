@@ -103,16 +103,19 @@ class Controller(ABC):
             if self._torque_model:
                 self._torque_model.settle(m.driver_torque)
         estimate = self.estimate = self.estimator.update(m, self._applied, self.actuator_bypassed, self.releasable())
-        base = estimate.abs_off or self.supervisor.base_braking
-        command = self._base_braking(m) if base else self.control(m, estimate, self.estimator.caps)
-        overridden = False
-        if not base:
+        overridden = False  # the supervisor changed the law's command
+        if estimate.abs_off or self.supervisor.base_braking:
+            command = self._base_braking(m)
+        else:
+            command = self.control(m, estimate, self.estimator.caps)
             e = estimate
             given, base = self.supervisor.check(
                 m.t, e.omega, m.accel[0], not e.inertial_fault, e.v_ref, m.driver_torque, command.brake_torque
             )
-            overridden = base or given is not None
-            command = self._base_braking(m) if base else command._replace(brake_torque=given or command.brake_torque)
+            if base:
+                command, overridden = self._base_braking(m), True
+            elif given is not None:
+                command, overridden = command._replace(brake_torque=given), True
         delivered = self._torque_model.advance(command.brake_torque) if self._torque_model else command.brake_torque
         if self._torque_model or overridden:
             self.applied(delivered)  # the law's observer must see what brakes, not what it asked

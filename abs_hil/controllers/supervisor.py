@@ -203,6 +203,7 @@ class Supervisor:
 
     def __init__(self, control_period_s: float, r_eff_m: float, torque_output: bool) -> None:
         self._params = np.array((control_period_s, r_eff_m, float(torque_output)))
+        self._torque = np.zeros(4)  # the command judged, in place (a law may answer in integers)
         self.reset()
 
     def reset(self) -> None:
@@ -214,7 +215,8 @@ class Supervisor:
     ) -> tuple[tuple[float, ...] | None, bool]:
         """The torque to command instead of the law's (None: the law's stands) and whether
         the brakes are the driver's from now on."""
-        out = np.array(torque, dtype=float)  # a law may answer in integers: the ramp is not
+        out = self._torque
+        out[:] = torque
         base = supervise(self._memory, out, t_s, omega, accel_x, inertial_ok, v_est, driver, self._params)
         given = out.tolist()
         return (tuple(given) if not base and given != list(torque) else None), base
