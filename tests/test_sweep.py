@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 
 from abs_hil.cli import main
 from abs_hil.cli.common import gains_file
-from abs_hil.tools.sweep.engine import ResultStore, judge, run_batch, run_sweep, yaml_scalar
+from abs_hil.tools.sweep.engine import ResultStore, judge, run_batch, run_sweep, setup_of, yaml_scalar
 from abs_hil.tools.sweep.spec import SpecError, parse_spec
 from abs_hil.tools.sweep.tune import aggregate, parse_tune, tune
 from plant_emulator.scenario import load_scenario
@@ -528,6 +528,8 @@ def test_a_drawn_controller_runs_beside_locked_wheels_on_the_same_road() -> None
     assert "bd_over_locked" not in [k for k, _, _ in parse_spec({**SPEC}).criteria]
     plain = run_batch(parse_spec(SPEC), [0])[0]
     assert plain["bd_over_locked"] is None  # no criterion asks for it: no second stop
+    assert setup_of(spec)["controller"] == "drawn per run (its column)"  # the report's header
+    assert setup_of(parse_spec(SPEC))["controller"] == "smc-ndob"
 
 
 @pytest.mark.slow

@@ -109,12 +109,6 @@ class LagActuator(Actuator):
         p = self.params
         return lag_step(self.torque, self._target, math.exp(-h / p.lag_tau_s), p.slew_nm_per_s * h)
 
-    def settle(self, brake_torque: tuple[float, ...]) -> None:
-        """Put the caliper at a steady torque, nothing pending (a model that resumes from it)."""
-        self._pending.clear()
-        self._target = tuple(self.clip(tb) for tb in brake_torque)
-        self.torque[:] = self._target
-
 
 @compiled
 def lag_step(

@@ -171,9 +171,11 @@ def schema(spec: SweepSpec) -> pa.Schema:
 
 
 def setup_of(spec: SweepSpec) -> dict[str, Any]:
-    """What every run of the spec shares: the controller and how it is set up."""
+    """What every run of the spec shares: the controller (unless it is drawn per run) and how
+    it is set up."""
+    drawn = any(p.key == "controller" for p in spec.parameters())
     return {
-        "controller": spec.controller,
+        "controller": "drawn per run (its column)" if drawn else spec.controller,
         "actuator": spec.actuator,
         "output": spec.output,
         "select_low": spec.select_low,
