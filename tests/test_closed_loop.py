@@ -68,8 +68,12 @@ def test_commands_stay_within_driver_demand_and_actuator() -> None:
 
 
 def test_lag_actuator_smc_iaca_is_the_papers_order() -> None:
-    """docs/physics.md: the paper's IACA (2-3e5 N m) fits an ~18 kN m/s slew-limited actuator."""
-    r = run("high_mu", "smc", actuator="lag", truth_inputs=True)
+    """docs/physics.md: the paper's IACA (2-3e5 N m) fits its sign-function SMC on an ~18 kN m/s
+    slew-limited actuator (the paper's law: abs-hil's default behind it is a boundary layer)."""
+    from abs_hil.nodes.loop import RunConfig, simulate
+
+    paper = RunConfig(controller="smc", actuator="lag", truth_inputs=True, boundary_layer=0.0, paper_gains=True)
+    r = simulate(scenario("high_mu"), paper)
     assert 1.5e5 < r.kpis.iaca_nm < 4.5e5
     assert run("high_mu", "smc", truth_inputs=True).kpis.iaca_nm > 20 * r.kpis.iaca_nm
 

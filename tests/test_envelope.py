@@ -43,7 +43,7 @@ KNOWN: dict[tuple[str, str, str, bool], str] = {
     ("spare_tyre", "rule-based", "lag", True): RULE_BASED_LAG,
     **{("spare_tyre", c, "hydraulic", False): SPEED_P99 for c in env.CONTROLLERS},
     **{("spare_tyre", "rule-based", a, False): SPEED_P99 for a in ("ideal", "lag")},
-    **{("split_mu", "smc", a, False): SPEED_P99 for a in ("ideal", "lag", "hydraulic")},
+    **{("split_mu", "smc", a, False): SPEED_P99 for a in ("ideal", "hydraulic")},
 }
 
 

@@ -64,6 +64,7 @@ def test_every_controller_option_reaches_the_controller_process(algo: str) -> No
         gains=(20.5, 9.25),
         control_period_s=0.002,
         tire_model_error=0.15,
+        boundary_layer=0.05,
         select_low_rear=True,
         rule_params=RULES,
         truth_inputs=True,
@@ -78,7 +79,7 @@ def test_every_controller_option_reaches_the_controller_process(algo: str) -> No
         dbc=str(DEFAULT_DBC),
         send_estimates=True,
     )
-    assert len(flagged(cfg)) == 7 and len(flagged(cfg.controller)) == 7
+    assert len(flagged(cfg)) == 7 and len(flagged(cfg.controller)) == 8
     args = build_parser().parse_args(["controller", *controller_args(BUS, "low_mu", cfg)])
     assert service_config(args, sc) == cfg
 

@@ -49,6 +49,7 @@ def run_block(scenario: Scenario, actuator: str, tire_model_error: float = 0.0) 
                     actuator=actuator,
                     gains=scenario.gains[v.gains_from],
                     tire_model_error=tire_model_error,
+                    boundary_layer=0.0,  # the paper's sign function, on every actuator
                     truth_inputs=True,  # the paper's setting: CarSim gave its controller the speed
                 ),
             ),
@@ -124,8 +125,9 @@ def build_report(out_dir: str | Path) -> dict:
         "every tire held at its peak force, drag included. The controller's nominal tire is eq. 2 at mu = 1; "
         "it does not know the road mu. As in the paper (CarSim gave its controller the vehicle speed), the "
         "controllers run on the truth inputs here; matrix.md has every controller on its own estimates too. "
-        "The gains are the paper's per road (Table 3, `--paper-gains`), which need the road's mu; everywhere "
-        "else abs-hil runs one gain set per controller on every road, as an ECU must.",
+        "The gains are the paper's per road (Table 3, `--paper-gains`), which need the road's mu, and the law "
+        "its sign function on every actuator (`--boundary-layer 0`); everywhere else abs-hil runs one gain "
+        "set per controller on every road, as an ECU must, with a boundary layer behind the lag actuator.",
     ]
     records = []
     blocks = [(name, act, 0.0) for name in ("high_mu", "low_mu") for act in ("ideal", "lag")]

@@ -239,6 +239,14 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
         "(default: valve for the hydraulic actuator, torque otherwise)",
     )
     parser.add_argument(
+        "--boundary-layer",
+        type=non_negative_float,
+        default=None,
+        metavar="SLIP",
+        help="SMC's boundary layer, sat(s/SLIP) for sign(s); 0: the paper's sign function (default: the sign "
+        "function, 0.2 behind valves or the lag actuator, which cannot follow its switching)",
+    )
+    parser.add_argument(
         "--select-low", action="store_true", help="select-low on the rear axle: the low-mu side governs both"
     )
     parser.add_argument("--rule-params", metavar="YAML", help="rule-based: its parameters (default: the shipped ones)")

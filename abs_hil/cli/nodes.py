@@ -69,6 +69,7 @@ def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfi
         gains=gains,
         control_period_s=args.control_period or 1.0 / getattr(args, "rate", 1000.0),  # run knows the plant's rate
         tire_model_error=args.tire_model_error,
+        boundary_layer=args.boundary_layer,
         output=args.output,
         select_low_rear=args.select_low,
         rule_params=args.rule_params,

@@ -50,6 +50,7 @@ def run_config(args: argparse.Namespace) -> RunConfig:
         control_period_s=args.control_period or 0.001,
         plant_step_s=args.plant_step or DEFAULT_PLANT_STEP_S,
         tire_model_error=args.tire_model_error,
+        boundary_layer=args.boundary_layer,
         quantise=args.quantise,
         output=args.output,
         select_low_rear=args.select_low,

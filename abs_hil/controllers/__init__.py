@@ -28,7 +28,8 @@ def gains_label(gains: list[float] | tuple[float, ...] | None) -> str:
 
 def make_controller(name: str, config: ControllerConfig, output: str = "torque") -> Controller:
     """The controller called ``name`` (see ``CONTROLLERS``); ``output="valve"`` makes a
-    torque controller command valves through its own pressure estimate."""
+    torque controller command valves through its own pressure estimate (its law with the
+    boundary layer valves need, ``ControllerConfig.smc_boundary_layer``)."""
     try:
         cls = CONTROLLERS[name]
     except KeyError:
@@ -36,8 +37,8 @@ def make_controller(name: str, config: ControllerConfig, output: str = "torque")
     if output not in OUTPUTS:
         raise ValueError(f"unknown output {output!r}; choose torque or valve")
     if output == "valve" and name not in VALVE_NATIVE:
-        layer = config.boundary_layer or config.valve_boundary_layer
-        return ValveOutput(cls(dataclasses.replace(config, boundary_layer=layer)), config)
+        law = dataclasses.replace(config, boundary_layer=config.smc_boundary_layer(valves=True))
+        return ValveOutput(cls(law), config)
     return cls(config)
 
 

@@ -39,7 +39,9 @@ class ControllerConfig:
     observer_bandwidth_hz: float = 100.0  # NDOB bandwidth (paper section 6.1)
     # the nominal tire's relative error: it is (1 + error) * eq. 2 at mu 1; 0.15 = 15 % off
     tire_model_error: float = field(default=0.0, metadata={"flag": "--tire-model-error"})
-    boundary_layer: float = 0.0  # SMC: 0 is the paper's sign function; > 0 a sat(s/phi) layer [slip]
+    # SMC: > 0 a sat(s/phi) layer [slip]; 0 the paper's sign function (eq. 31) always; None:
+    # the sign function, but lagging_boundary_layer behind valves or a lag actuator
+    boundary_layer: float | None = field(default=None, metadata={"flag": "--boundary-layer"})
     # both rear wheels get the lower (more releasing) demand
     select_low_rear: bool = field(default=False, metadata={"flag": "--select-low"})
     yaw_moment_limit: bool = True  # front axle: limit the torque difference (see controllers/axles.py)
@@ -51,12 +53,22 @@ class ControllerConfig:
     actuator: str = field(default="ideal", metadata={"flag": "--actuator"})
     valve_deadband_bar: float = 3.0  # valve output: hold while the pressure estimate is this close
     valve_min_mode_s: float = 0.004  # valve output: keep a mode at least this long (the valve's own minimum)
-    valve_boundary_layer: float = 0.2  # valve output: the SMC's boundary layer [slip] (see smc_brake_torque)
+    # the SMC's boundary layer [slip] behind an actuator that cannot follow the sign function's
+    # switching: the valves (valve output) and a slew-limited caliper (lag); see smc_brake_torque
+    lagging_boundary_layer: float = 0.2
     # rule-based: its YAML (default: the shipped rule_based.yaml)
     rule_params: str | None = field(default=None, metadata={"flag": "--rule-params"})
     nominal: NominalVehicle = field(default_factory=NominalVehicle)  # the ECU's own vehicle data
     # bench only: the plant's true speed, acceleration and loads instead of the estimates
     truth_inputs: bool = field(default=False, metadata={"flag": "--truth-inputs"})
+
+    def smc_boundary_layer(self, valves: bool = False) -> float:
+        """The boundary layer a sliding-mode law runs with [slip]: its own if given, else
+        ``lagging_boundary_layer`` behind ``valves`` or a lag actuator, which cannot follow the
+        sign function's switching, else 0 (the sign function)."""
+        if self.boundary_layer is not None:
+            return self.boundary_layer
+        return self.lagging_boundary_layer if valves or self.actuator == "lag" else 0.0
 
     @property
     def tire_model_scale(self) -> float:

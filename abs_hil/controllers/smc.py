@@ -187,7 +187,7 @@ class SlidingMode(Controller):
             r_eff=c.r_eff_m,
             period=c.control_period_s,
             tire_scale=c.tire_model_scale,
-            boundary_layer=c.boundary_layer,
+            boundary_layer=c.smc_boundary_layer(),
             observer_pole=pole if self.uses_observer else -1.0,
             max_torque=c.max_torque_nm,
             yaw_limit=float(c.yaw_moment_limit),

@@ -6,7 +6,7 @@ the valve modes it commanded and the master cylinder pressure implied by the dri
 demand. Each cycle the pressure demand T*/gain is compared with that estimate: apply above
 a deadband, dump below it, hold inside it; a mode is kept at least ``valve_min_mode_s``,
 which bounds the switching rate per wheel. A sliding-mode controller behind a valve output
-runs with a boundary layer (``valve_boundary_layer``): its sign function would ask for
+runs with a boundary layer (``lagging_boundary_layer``): its sign function would ask for
 full and zero pressure in turn, which no valve-driven caliper can follow.
 """
 

@@ -55,6 +55,7 @@ class RunConfig:
     control_period_s: float = 0.001
     plant_step_s: float = DEFAULT_PLANT_STEP_S
     tire_model_error: float = 0.0  # relative error of the controller's nominal tire, e.g. 0.15
+    boundary_layer: float | None = None  # SMC's; None: by the actuator (ControllerConfig.smc_boundary_layer)
     quantise: bool = False  # pass measurements and commands through the DBC's encoding, as the bus does
     output: str | None = None  # "torque" or "valve"; None: valve for the hydraulic actuator
     select_low_rear: bool = False
@@ -146,6 +147,7 @@ def controller_config(cfg: RunConfig, gains: tuple[float, float]) -> ControllerC
         gains=gains,
         control_period_s=cfg.control_period_s,
         tire_model_error=cfg.tire_model_error,
+        boundary_layer=cfg.boundary_layer,
         select_low_rear=cfg.select_low_rear,
         actuator=cfg.actuator,
         rule_params=cfg.rule_params,
