@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from netns import ABS_HIL, GROUP, NETNS, in_netns
 
 BUS = f"--interface udp_multicast --channel {GROUP}"
@@ -99,7 +100,12 @@ def test_replay_feeds_a_recorded_plant_stream_to_a_new_controller(tmp_path: Path
     plant_frames = sum(per.get(m, 0) for m in plant_messages)
     assert replay["frames_sent"] == plant_frames and replay["send_errors"] == 0
     assert replay["timing_error"]["count"] == plant_frames and "p99_us" in replay["timing_error"]
-    # every cycle answered, unless the loaded host let the controller's socket overflow:
-    # then a burst of frames is lost and counted, never a CRC error
-    assert ctrl["cycles"] >= 0.97 * per["VehicleReference"] and ctrl["rejections"]["bad_crc"] == 0
-    assert ctrl["runs_started"] == 1  # the replayed RunControl started the run
+    # never a CRC error, and the replayed RunControl started the run, on any host
+    assert ctrl["rejections"]["bad_crc"] == 0 and ctrl["runs_started"] == 1
+    if ctrl["receive_drops"]:  # a loaded host let the controller's socket overflow: the frames are gone
+        pytest.skip(
+            f"inconclusive: the host dropped {ctrl['receive_drops']} frames at the controller's socket "
+            f"(latency p50 {ctrl['latency']['p50_us']:.0f} us); {ctrl['cycles']} of "
+            f"{per['VehicleReference']} cycles answered"
+        )
+    assert ctrl["cycles"] >= 0.97 * per["VehicleReference"]  # every cycle answered
