@@ -85,10 +85,12 @@ def run_case(case: Case) -> dict:
 
 
 def reaches_exit(row: dict, locked: dict) -> list[str]:
+    """The stop reaches its exit speed (within the scenario's time)."""
     return [] if row["reached_exit"] else [f"the stop did not reach its exit speed (BD/BD_min {row['bd_ratio']:.3f})"]
 
 
 def no_worse_than_locked(row: dict, locked: dict) -> list[str]:
+    """No longer than locked wheels; where the scenario states a trade (``TRADES``), within it."""
     trade = TRADES.get(row["scenario"])
     if trade is None:
         if row["bd_ratio"] > locked["bd_ratio"] * (1.0 + DISTANCE_TOLERANCE):
@@ -105,12 +107,14 @@ def no_worse_than_locked(row: dict, locked: dict) -> list[str]:
 
 
 def no_long_lock(row: dict, locked: dict) -> list[str]:
+    """No wheel locked longer than ``LOCK_LIMIT_S`` above ``LOCK_SPEED_MPS`` (``LOCK_SCENARIOS``)."""
     if row["scenario"] in LOCK_SCENARIOS and row["lock_above_s"] > LOCK_LIMIT_S:
         return [f"a wheel locked {row['lock_above_s']:.3f} s above {LOCK_SPEED_MPS * 3.6:g} km/h"]
     return []
 
 
 def speed_estimate_within(row: dict, locked: dict) -> list[str]:
+    """The speed estimate's p99 relative error during ABS within ``SPEED_ERROR_P99``."""
     speed = (row.get("estimation") or {}).get("speed") or {}
     if speed.get("samples") and speed["rel_p99"] > SPEED_ERROR_P99:
         return [f"speed estimate p99 error {100 * speed['rel_p99']:.2f} % beyond {100 * SPEED_ERROR_P99:g} %"]
