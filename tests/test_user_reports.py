@@ -73,8 +73,12 @@ def test_the_controller_text_of_a_gainless_controller() -> None:
         "foreign_sender_on_command_ids": 0,
         "passive_episodes": 0,
         "latency": {"count": 0},
+        "supervisor": {"give_backs": 2, "given_back_wheel_s": 0.05, "base_braking_at_s": 1.5, "reason": "r"},
     }
-    assert controller_text(summary).startswith("controller rule-based: 10 cycles of 5 ms")
+    text = controller_text(summary)
+    assert text.startswith("controller rule-based: 10 cycles of 5 ms")
+    given = "braking given back 2x (0.050 wheel-s); base braking from 1.500 s: r"
+    assert f"supervisor        {given} (the last run)" in text
 
 
 # --- 4: replay ----------------------------------------------------------------------------

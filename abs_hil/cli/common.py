@@ -285,3 +285,13 @@ def add_format_argument(parser: argparse.ArgumentParser) -> None:
 def print_json(obj: object) -> None:
     json.dump(obj, sys.stdout, indent=2)
     sys.stdout.write("\n")
+
+
+def supervisor_text(supervisor: dict) -> str:
+    """What the safety supervisor did: nothing, braking given back, or the brakes handed to the driver."""
+    parts = []
+    if supervisor["give_backs"]:
+        parts.append(f"braking given back {supervisor['give_backs']}x ({supervisor['given_back_wheel_s']:.3f} wheel-s)")
+    if supervisor["reason"]:
+        parts.append(f"base braking from {supervisor['base_braking_at_s']:.3f} s: {supervisor['reason']}")
+    return "; ".join(parts) or "no intervention"

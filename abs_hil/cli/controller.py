@@ -11,6 +11,7 @@ from abs_hil.cli.common import (
     add_set_argument,
     print_json,
     scenario_from,
+    supervisor_text,
 )
 from abs_hil.cli.nodes import (
     add_controller_node_arguments,
@@ -69,6 +70,7 @@ def format_text(summary: dict) -> str:
         f"{summary['incomplete_cycles']}, held frames {summary['held_frames']}; "
         f"foreign senders on our IDs {summary['foreign_sender_on_command_ids']}",
         f"  passive episodes  {summary['passive_episodes']}",
+        f"  supervisor        {supervisor_text(summary['supervisor'])} (the last run)",
     ]
     if lat["count"]:
         lines.append(

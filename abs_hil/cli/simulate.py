@@ -13,6 +13,7 @@ from abs_hil.cli.common import (
     figure_file,
     print_json,
     scenario_from,
+    supervisor_text,
     writable_file,
 )
 from abs_hil.controllers import gains_label
@@ -80,7 +81,8 @@ def format_text(summary: dict) -> str:
     if summary.get("valve_switches_per_s") is not None:
         lines.insert(-1, f"  valves            {summary['valve_switches_per_s']:.1f} switches/s per wheel")
     lines.insert(1, "  inputs            " + inputs_text(summary))
-    lines.insert(-1, "  supervisor        " + supervisor_text(summary.get("supervisor")))
+    if summary.get("supervisor"):  # a node's summary has it in the controller's part
+        lines.insert(-1, "  supervisor        " + supervisor_text(summary["supervisor"]))
     if summary["bd_ratio"] < 1.0:
         lines.append(
             "  WARNING: the braking distance is below the physical bound (every tyre at its peak force): "
@@ -89,18 +91,6 @@ def format_text(summary: dict) -> str:
     if not summary["reached_exit"]:
         lines.append("  WARNING: the exit speed was not reached within the scenario's max_time_s")
     return "\n".join(lines)
-
-
-def supervisor_text(supervisor: dict | None) -> str:
-    """What the safety supervisor did: nothing, braking given back, or the brakes handed to the driver."""
-    if not supervisor:
-        return "not run"
-    parts = []
-    if supervisor["give_backs"]:
-        parts.append(f"braking given back {supervisor['give_backs']}x ({supervisor['given_back_wheel_s']:.3f} wheel-s)")
-    if supervisor["reason"]:
-        parts.append(f"base braking from {supervisor['base_braking_at_s']:.3f} s: {supervisor['reason']}")
-    return "; ".join(parts) or "no intervention"
 
 
 def inputs_text(summary: dict) -> str:
