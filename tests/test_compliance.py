@@ -16,6 +16,7 @@ from netns import ABS_HIL, GROUP, NETNS, in_netns
 from abs_hil.cli import main
 from abs_hil.controllers.valves import dump_priority
 from abs_hil.core import hydraulics as hy
+from abs_hil.core.kpi import longest_lock_above
 from abs_hil.tools.compliance import criteria as c
 from abs_hil.tools.compliance.vehicle import VehicleDataError, default_path, load_vehicle_data
 
@@ -89,7 +90,7 @@ def test_a_lock_counts_above_15_kmh_only() -> None:
     slip = np.zeros((t.size, 4))
     slip[20:30, 1] = -1.0  # 0.1 s locked at about 24 km/h
     slip[60:, 2] = -1.0  # locked below 12 km/h: allowed
-    assert c.longest_lock_above(t, speed, slip, 15.0) == pytest.approx(0.1)
+    assert longest_lock_above(t, speed, slip, 15.0) == pytest.approx(0.1)
 
 
 def test_the_locking_wheel_dumps_first_when_its_circuit_accumulator_is_full() -> None:

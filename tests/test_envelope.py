@@ -87,14 +87,14 @@ def test_the_claims_fail_a_made_up_stop_that_breaks_each() -> None:
         "reached_exit": True,
         "bd_ratio": 1.02,
         "heading_deviation_deg": 0.5,
-        "lock_above_s": 0.0,
+        "lock_above_15kmh_s": 0.0,
         "estimation": {"speed": {"samples": 100, "rel_p99": 0.005}},
     }
     assert env.judge(good, locked) == []
     broken = {
         "reaches_exit": good | {"reached_exit": False},
         "no_worse_than_locked": good | {"bd_ratio": 1.09},
-        "no_long_lock": good | {"lock_above_s": 0.2},
+        "no_long_lock": good | {"lock_above_15kmh_s": 0.2},
         "speed_estimate_within": good | {"estimation": {"speed": {"samples": 100, "rel_p99": 0.03}}},
     }
     for claim in env.CLAIMS:
@@ -111,16 +111,18 @@ def test_the_lock_claim_counts_only_the_time_above_its_speed() -> None:
     """A wheel locked below 15 km/h (where ABS hands over) is not judged; the same lock above it is."""
     import numpy as np
 
-    from abs_hil.nodes.loop import RunResult
+    from abs_hil.core.kpi import compute_kpis
 
     t = np.arange(0.0, 1.0, 0.001)
     slip = np.zeros((t.size, 4))
     slip[200:500, 0] = -1.0  # FL locked from 0.2 to 0.5 s
-    fast = RunResult.__new__(RunResult)
-    fast.series = {"t": t, "speed": np.full(t.size, 10.0), "slip": slip}
-    assert env.lock_above_s(fast) == pytest.approx(0.3, abs=0.002)
-    fast.series["speed"] = np.full(t.size, 3.0)
-    assert env.lock_above_s(fast) == 0.0
+
+    def lock_above(speed_mps: float) -> float:
+        speed = np.full(t.size, speed_mps)
+        return compute_kpis(t, speed, slip, np.zeros_like(slip), np.zeros_like(slip), 1.0).lock_above_15kmh_s
+
+    assert lock_above(10.0) == pytest.approx(0.3, abs=0.002)
+    assert lock_above(3.0) == 0.0
 
 
 def test_the_command_exits_1_on_a_stop_outside_and_0_when_all_are_inside(capsys) -> None:

@@ -39,12 +39,8 @@ def fingerprint(result: RunResult, locked: RunResult | None) -> dict:
     hashes = {
         k: hashlib.sha256(np.ascontiguousarray(v, dtype=float).tobytes()).hexdigest()[:16] for k, v in series.items()
     }
-    verdict = None if locked is None else env.judge(judged_row(result), judged_row(locked))
+    verdict = None if locked is None else env.judge(result.summary(), locked.summary())
     return {"kpis": {k: summary.get(k) for k in KPI_KEYS}, "series": hashes, "verdict": verdict}
-
-
-def judged_row(result: RunResult) -> dict:
-    return result.summary() | {"lock_above_s": env.lock_above_s(result)}
 
 
 def stop(name: str, controller: str, actuator: str) -> RunResult:

@@ -502,7 +502,7 @@ def test_a_drawn_controller_runs_beside_locked_wheels_on_the_same_road() -> None
     """The envelope's KPIs in a sweep: each run's controller drawn, its distance over the
     locked-wheel stop's on the same drawn road (a second stop, made only where a criterion
     asks for it), and its longest lock above 15 km/h."""
-    from abs_hil.core.kpi import lock_above_s
+    from abs_hil.core.kpi import LOCK_JUDGED_ABOVE_MPS, longest_lock_above
     from abs_hil.nodes.loop import RunConfig, simulate
 
     spec = parse_spec(
@@ -522,7 +522,9 @@ def test_a_drawn_controller_runs_beside_locked_wheels_on_the_same_road() -> None
         own = simulate(sc, RunConfig(controller=controller))
         locked = simulate(sc, RunConfig(controller="none"))
         assert row["bd_over_locked"] == own.kpis.bd_m / locked.kpis.bd_m
-        assert row["lock_above_15kmh_s"] == lock_above_s(own.series["t"], own.series["speed"], own.series["slip"])
+        s = own.series
+        lock = longest_lock_above(s["t"], s["speed"], s["slip"], LOCK_JUDGED_ABOVE_MPS)
+        assert row["lock_above_15kmh_s"] == round(lock, 4) == own.summary()["lock_above_15kmh_s"]
         assert row["pass.bd_over_locked"] == (row["bd_over_locked"] <= 1.0)
         assert f"--algo {controller}" in row["command"]
     assert "bd_over_locked" not in [k for k, _, _ in parse_spec({**SPEC}).criteria]

@@ -47,7 +47,7 @@ def format_text(judged: list[dict]) -> str:
         lines.append(
             f"{r['scenario']:17} {r['controller']:11} {r['actuator']:10} {r['inputs'].split()[0]:9} "
             f"{r['bd_ratio']:9.4f} {r['locked_bd_ratio']:7.4f} {r['heading_deviation_deg']:8.1f} "
-            f"{r['lock_above_s']:8.3f}  {verdict}"
+            f"{r['lock_above_15kmh_s']:8.3f}  {verdict}"
         )
     bad = [r for r in judged if r["violations"]]
     lines.append(f"\n{len(bad)} of {len(judged)} stops outside the envelope" + (":" if bad else ""))

@@ -27,6 +27,7 @@ class Kpis:
     wheel_lock: bool  # any wheel below LOCK_SLIP while above the exit speed
     reached_exit: bool  # False if the series ended before the exit speed
     max_lock_s: float = 0.0  # the longest time one wheel stayed locked above the exit speed
+    lock_above_15kmh_s: float = 0.0  # ... above 15 km/h (LOCK_JUDGED_ABOVE_MPS)
     heading_deviation_deg: float = 0.0  # max |heading| until the exit speed
     max_yaw_rate_dps: float = 0.0  # max |yaw rate| until the exit speed
 
@@ -91,13 +92,14 @@ def longest_lock(t: np.ndarray, locked: np.ndarray) -> float:
     return float(longest)
 
 
-#: The envelope judges locks above this speed [m/s] (15 km/h): below it ABS hands over.
+def longest_lock_above(t: np.ndarray, speed: np.ndarray, slip: np.ndarray, above: float) -> float:
+    """The longest time [s] one wheel stayed locked (slip below LOCK_SLIP) while the vehicle was
+    faster than ``above`` (in the unit of ``speed``)."""
+    return longest_lock(t, (slip < LOCK_SLIP) & (speed > above)[:, None])
+
+
+#: ``lock_above_15kmh_s`` judges locks above this speed [m/s]: below it ABS hands over.
 LOCK_JUDGED_ABOVE_MPS = 15.0 / 3.6
-
-
-def lock_above_s(t: np.ndarray, speed: np.ndarray, slip: np.ndarray, speed_mps: float = LOCK_JUDGED_ABOVE_MPS) -> float:
-    """The longest any wheel stayed locked [s] while the car was faster than ``speed_mps``."""
-    return longest_lock(t, (slip < LOCK_SLIP) & (speed > speed_mps)[:, None])
 
 
 def compute_kpis(
@@ -125,6 +127,7 @@ def compute_kpis(
         wheel_lock=bool((slip[: k + 1][moving] < LOCK_SLIP).any()),
         reached_exit=reached,
         max_lock_s=longest_lock(t[: k + 1], (slip[: k + 1] < LOCK_SLIP) & moving[:, None]),
+        lock_above_15kmh_s=longest_lock_above(t[: k + 1], speed[: k + 1], slip[: k + 1], LOCK_JUDGED_ABOVE_MPS),
         heading_deviation_deg=float(np.degrees(np.abs(psi[: k + 1]).max())) if psi is not None else 0.0,
         max_yaw_rate_dps=float(np.degrees(np.abs(yaw_rate[: k + 1]).max())) if yaw_rate is not None else 0.0,
     )

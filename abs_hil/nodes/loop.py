@@ -99,6 +99,7 @@ class RunResult:
             "wall_s": round(self.wall_s, 4),
             "wheel_lock": k.wheel_lock,
             "max_lock_s": round(k.max_lock_s, 4),
+            "lock_above_15kmh_s": round(k.lock_above_15kmh_s, 4),
             "heading_deviation_deg": round(k.heading_deviation_deg, 3),
             "max_yaw_rate_dps": round(k.max_yaw_rate_dps, 3),
             "reached_exit": k.reached_exit,

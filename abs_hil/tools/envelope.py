@@ -13,11 +13,9 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from abs_hil.core import kpi
 from abs_hil.core.actuators import ACTUATORS
-from abs_hil.nodes.loop import RunConfig, RunResult, simulate
+from abs_hil.nodes.loop import RunConfig, simulate
 from plant_emulator.scenario import load_scenario, shipped_scenarios
 
 #: The built-in controllers the envelope covers (``none`` is the reference).
@@ -35,9 +33,8 @@ TRADES: dict[str, tuple[float, float | None]] = {
     # the sides trade places every 10 m: locked wheels slide straight on average
     "checkerboard": (1.0, 1.10),
 }
-#: No wheel locked longer than this [s] above ``LOCK_SPEED_MPS`` on these scenarios.
+#: No wheel locked longer than this [s] above 15 km/h (the KPI ``lock_above_15kmh_s``) on these scenarios.
 LOCK_LIMIT_S = 0.1
-LOCK_SPEED_MPS = kpi.LOCK_JUDGED_ABOVE_MPS
 LOCK_SCENARIOS = frozenset({"high_mu", "low_mu", "wet", "downhill_low_mu", "uphill_high_mu", "spare_tyre"})
 #: The speed estimate's p99 relative error during ABS (above 10 km/h) at most.
 SPEED_ERROR_P99 = 0.02
@@ -66,22 +63,15 @@ class Case:
         )
 
 
-def lock_above_s(result: RunResult) -> float:
-    """The longest any wheel of a stop stayed locked [s] above ``LOCK_SPEED_MPS``."""
-    s = result.series
-    return kpi.lock_above_s(s["t"], s["speed"], s["slip"])
-
-
 def run_case(case: Case) -> dict:
-    """A stop's summary, with the lock time above ``LOCK_SPEED_MPS`` added."""
+    """A stop's summary, with the ``simulate`` line that reproduces it."""
     cfg = RunConfig(
         controller=case.controller,
         actuator=case.actuator,
         select_low_rear=case.scenario in SELECT_LOW and case.controller != "none",
         truth_inputs=case.truth_inputs,
     )
-    result = simulate(load_scenario(case.scenario), cfg)
-    return result.summary() | {"lock_above_s": round(lock_above_s(result), 4), "command": case.command()}
+    return simulate(load_scenario(case.scenario), cfg).summary() | {"command": case.command()}
 
 
 def reaches_exit(row: dict, locked: dict) -> list[str]:
@@ -107,9 +97,9 @@ def no_worse_than_locked(row: dict, locked: dict) -> list[str]:
 
 
 def no_long_lock(row: dict, locked: dict) -> list[str]:
-    """No wheel locked longer than ``LOCK_LIMIT_S`` above ``LOCK_SPEED_MPS`` (``LOCK_SCENARIOS``)."""
-    if row["scenario"] in LOCK_SCENARIOS and row["lock_above_s"] > LOCK_LIMIT_S:
-        return [f"a wheel locked {row['lock_above_s']:.3f} s above {LOCK_SPEED_MPS * 3.6:g} km/h"]
+    """No wheel locked longer than ``LOCK_LIMIT_S`` above 15 km/h (``LOCK_SCENARIOS``)."""
+    if row["scenario"] in LOCK_SCENARIOS and row["lock_above_15kmh_s"] > LOCK_LIMIT_S:
+        return [f"a wheel locked {row['lock_above_15kmh_s']:.3f} s above {kpi.LOCK_JUDGED_ABOVE_MPS * 3.6:g} km/h"]
     return []
 
 
@@ -177,9 +167,5 @@ def write_envelope(judged: list[dict], out_dir: str | Path) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "envelope.json"
-    path.write_text(json.dumps(judged, indent=1, default=_plain) + "\n", encoding="utf-8")
+    path.write_text(json.dumps(judged, indent=1) + "\n", encoding="utf-8")
     return path
-
-
-def _plain(value: object) -> object:
-    return value.item() if isinstance(value, np.generic) else str(value)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from abs_hil.core.kpi import LOCK_SLIP, exit_time, longest_lock
+from abs_hil.core.kpi import exit_time
 
 #: R13-H's braking rate from 40 to 20 km/h: z = 0.566 / t (Annex 6, App. 2, 1.2.3).
 K_TEST_CONSTANT = 0.566
@@ -101,13 +101,6 @@ def fmvss_stopping_distance_limit(speed_kmh: float, quadratic: float) -> float:
     """FMVSS 135's stopping distance S <= 0.10 V + c V^2 [m], V in km/h: c = 0.0060 for the cold
     effectiveness test (S7.5: 70 m from 100 km/h), 0.0075 with the ABS failed (S7.8: 85 m)."""
     return 0.10 * speed_kmh + quadratic * speed_kmh**2
-
-
-def longest_lock_above(t: np.ndarray, speed_kmh: np.ndarray, slip: np.ndarray, v_kmh: float) -> float:
-    """The longest time [s] one wheel stayed locked (slip below LOCK_SLIP) while the vehicle was
-    faster than ``v_kmh``."""
-    moving = speed_kmh > v_kmh
-    return longest_lock(t, (slip < LOCK_SLIP) & moving[:, None])
 
 
 def first_time_reaching(t: np.ndarray, values: np.ndarray, level: float, after_s: float) -> float | None:

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from abs_hil.core.kpi import longest_lock_above
 from abs_hil.nodes.loop import RunConfig, RunResult, simulate
 from abs_hil.tools.compliance import criteria as c
 from abs_hil.tools.compliance.vehicle import VehicleData
@@ -149,7 +150,7 @@ def _figure(result: RunResult, r_eff_m: float) -> dict[str, list]:
 def _lock_s(result: RunResult, after_s: float = -1.0) -> float:
     s = result.series
     window = s["t"] >= after_s
-    return c.longest_lock_above(s["t"][window], c.kmh(s["speed"][window]), s["slip"][window], c.LOCK_ALLOWED_BELOW_KMH)
+    return longest_lock_above(s["t"][window], c.kmh(s["speed"][window]), s["slip"][window], c.LOCK_ALLOWED_BELOW_KMH)
 
 
 @dataclass
@@ -243,7 +244,7 @@ def _k_test(unit: Unit, data: VehicleData, go: Callable, out: UnitResult, r_eff:
         result = go(replace(stop, overrides=stop.overrides | torque))
         s = result.series
         speed = c.kmh(s["speed"])
-        locked = c.longest_lock_above(s["t"], speed, s["slip"], c.K_TEST_SPEEDS_KMH[1]) > 0.0
+        locked = longest_lock_above(s["t"], speed, s["slip"], c.K_TEST_SPEEDS_KMH[1]) > 0.0
         t = c.time_between(s["t"], speed, *c.K_TEST_SPEEDS_KMH)
         if not locked and t is not None and (not best or t < best["t"]):
             best.update(t=t, figure=_figure(result, r_eff))

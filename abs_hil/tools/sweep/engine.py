@@ -28,7 +28,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import yaml
 
-from abs_hil.core.kpi import lock_above_s
 from abs_hil.nodes.loop import RunConfig, simulate
 from abs_hil.tools.sweep.spec import FLAG_COLUMNS, KPI_COLUMNS, Run, SweepSpec, excess
 from plant_emulator.scenario import ScenarioError, load_scenario
@@ -133,9 +132,7 @@ def run_one(spec: SweepSpec, index: int, gains: tuple[float, float] | None = Non
     try:
         scenario, cfg = load_scenario(run.scenario, run.overrides), run_config(spec, run.values)
         result = simulate(scenario, cfg)
-        s = result.series
         row |= kpis_of(result.summary()) | {"error": None}
-        row["lock_above_15kmh_s"] = lock_above_s(s["t"], s["speed"], s["slip"])
         if any(kpi == "bd_over_locked" for kpi, _, _ in spec.criteria):  # a second stop: only where judged
             locked = simulate(scenario, dataclasses.replace(cfg, controller="none", gains=None, select_low_rear=False))
             row["bd_over_locked"] = result.kpis.bd_m / locked.kpis.bd_m
