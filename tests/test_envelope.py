@@ -125,15 +125,16 @@ def test_the_lock_claim_counts_only_the_time_above_its_speed() -> None:
     assert lock_above(3.0) == 0.0
 
 
-def test_the_command_exits_1_on_a_stop_outside_and_0_when_all_are_inside(capsys) -> None:
+def test_the_command_exits_1_on_a_stop_outside_and_0_when_all_are_inside(capsys, tmp_path) -> None:
     import json
 
     from abs_hil.cli import main
 
     argv = ["envelope", "--scenario", "low_mu", "--actuator", "ideal", "--inputs", "estimated", "--workers", "0"]
-    assert main([*argv, "--controller", "smc-ndob", "--format", "json"]) == 0
+    assert main([*argv, "--controller", "smc-ndob", "--format", "json", "--out", str(tmp_path / "env")]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["outside"] == 0 and [r["controller"] for r in out["stops"]] == ["smc-ndob"]
+    assert json.loads((tmp_path / "env" / "envelope.json").read_text()) == out["stops"]  # the same rows
     assert main([*argv, "--controller", "smc"]) == 1  # the paper's SMC locks on low mu (KNOWN)
     text = capsys.readouterr().out
     assert "1 of 1 stops outside the envelope" in text and "abs-hil simulate --scenario low_mu --controller smc" in text

@@ -91,18 +91,26 @@ class TorqueEstimate:
         # a command waits delay_steps: at most that many periods' commands are pending at once
         self._pending = np.zeros((self._delay_steps // self._steps + 2, 5))
 
+    def _clip(self, brake_torque: tuple[float, ...]) -> tuple[float, ...]:
+        """The torques as the caliper takes them: in [0, T_max], floats (the compiled step is typed on them)."""
+        return tuple(float(min(max(t, 0.0), self._max_torque)) for t in brake_torque)
+
     def advance(self, brake_torque: tuple[float, ...]) -> tuple[float, ...]:
         """Command this cycle's torques and run the model over one control period."""
-        command = tuple(float(min(max(t, 0.0), self._max_torque)) for t in brake_torque)  # as the caliper clips
         return lag_model_period(
-            self._state, self._pending, command, self._steps, self._delay_steps, self._decay, self._max_step
+            self._state,
+            self._pending,
+            self._clip(brake_torque),
+            self._steps,
+            self._delay_steps,
+            self._decay,
+            self._max_step,
         )
 
     def settle(self, brake_torque: tuple[float, ...]) -> None:
         """The driver brakes, not the controller (the modulator's failsafe): the caliper
         follows the driver's torque, so the model starts from it when control resumes."""
-        s = self._state
-        held = [min(max(t, 0.0), self._max_torque) for t in brake_torque]
+        s, held = self._state, self._clip(brake_torque)
         s[STATE.torque : STATE.torque + 4] = held
         s[STATE.target : STATE.target + 4] = held
         s[STATE.count] = 0.0
