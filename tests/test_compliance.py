@@ -84,6 +84,18 @@ def test_t_m_is_the_mean_of_the_fastest_three_within_five_percent() -> None:
     assert c.mean_of_fastest([1.0, 1.2]) == 1.0
 
 
+def test_modulations_count_releases_and_reapplies_with_hysteresis() -> None:
+    demand = 1000.0
+    flat = np.full(100, demand)
+    assert c.modulations(flat, demand) == 0 and c.abs_control_share(flat, demand) == 0.0
+    t = np.linspace(0.0, 1.0, 1001)
+    cycles = 500.0 + 300.0 * np.sin(2 * np.pi * 7 * t)  # 7 cycles of 600 N m peak to peak
+    assert c.modulations(cycles, demand) == 7 and c.abs_control_share(cycles, demand) == 1.0
+    chatter = 800.0 + 40.0 * np.sign(np.sin(2 * np.pi * 50 * t))  # below 10 % of the demand: no modulation
+    assert c.modulations(chatter, demand) == 0 and c.abs_control_share(chatter, demand) == 1.0
+    assert c.modulations(np.array([]), demand) == 0 and c.abs_control_share(np.array([]), demand) == 0.0
+
+
 def test_a_lock_counts_above_15_kmh_only() -> None:
     t = np.arange(0.0, 1.0, 0.01)
     speed = np.linspace(30.0, 0.0, t.size)
@@ -214,6 +226,12 @@ def test_the_shipped_controllers_pass_every_applicable_criterion_laden_and_unlad
     ]
     assert code == 0 and out["passed"], failed
     assert out["setup"]["inputs"] == "estimated"
+    preconditions = {r["criterion"].split(":")[0] for r in out["rows"] if r["precondition"]}
+    assert preconditions == {
+        "k_M of the low surface",
+        "k_H >= 0.5 and k_H / k_L >= 2 (the test surfaces)",
+        "ABS failed (base braking)",
+    }
     applicable = {(r["procedure"], r["load"]) for r in out["rows"] if r["verdict"] == "pass"}
     assert applicable == {
         (p, load) for p in ("adhesion", "lock", "transitions", "split", "fmvss") for load in ("unladen", "laden")
@@ -225,10 +243,23 @@ def test_the_shipped_controllers_pass_every_applicable_criterion_laden_and_unlad
 
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["smc", "none"])
-def test_epsilon_is_reported_for_every_controller(tmp_path: Path, capsys, algo: str) -> None:
+def test_epsilon_is_reported_for_every_controller_and_judged_only_where_the_abs_cycled(
+    tmp_path: Path, capsys, algo: str
+) -> None:
+    """R13-H measures z_AL "with full cycling of the anti-lock braking system": without ABS
+    (``none``: the tyre keeps about 0.9 of its peak force locked) epsilon is measured, shown
+    with the cycling evidence, and not applicable; with SMC it is judged."""
     _, out = run_json(tmp_path, capsys, "--algo", algo, "--procedure", "adhesion", "--vehicle", "unladen")
     eps = [r for r in out["rows"] if r["criterion"].startswith("epsilon")]
     assert len(eps) == 2 and all(r["measured"] is not None and 0.3 < r["measured"] < 1.2 for r in eps)
+    assert all("ABS modulations FL FR RL RR" in r["note"] for r in eps)
+    if algo == "none":
+        assert all(r["verdict"] == "not applicable" and "did not cycle" in r["note"] for r in eps)
+        assert all("[0, 0, 0, 0]" in r["note"] for r in eps)
+    else:
+        assert all(r["verdict"] in ("pass", "fail") for r in eps)
+    low = next(r for r in out["rows"] if r["criterion"] == "k_M of the low surface")
+    assert low["precondition"] and not any(r["precondition"] for r in eps)
 
 
 def slow_car(tmp_path: Path) -> str:

@@ -182,15 +182,19 @@ def format_text(suite: SuiteResult, files: dict[str, str], report_s: float) -> s
         if r.verdict == "info":
             continue
         measured = "-" if r.measured is None else f"{r.measured:.3f}"
+        kind = " (precondition)" if r.precondition else ""
+        why = f" [{r.note}]" if r.verdict == "not applicable" and r.note else ""
         lines.append(
-            f"  {r.verdict.upper():<14} {r.load:<8} {r.clause:<22} {r.criterion}: {measured} {r.unit} ({r.limit})"
+            f"  {r.verdict.upper():<14} {r.load:<8} {r.clause:<22} {r.criterion}{kind}: {measured} {r.unit} "
+            f"({r.limit}){why}"
         )
-    applicable = [r for r in suite.rows if r.verdict in ("pass", "fail")]
-    failed = sum(r.verdict == "fail" for r in applicable)
+    failed, applicable = suite.judged()
+    pre_failed, preconditions = suite.judged(precondition=True)
     stops = sum(u.stops for u in suite.units)
     lines.append(
-        f"  {'PASS' if suite.passed else 'FAIL'}: {len(applicable) - failed} of {len(applicable)} applicable "
-        f"criteria passed; {stops} stops in {suite.wall_s:.1f} s, the report in {report_s:.1f} s"
+        f"  {'PASS' if suite.passed else 'FAIL'}: {applicable - failed} of the controller's {applicable} applicable "
+        f"criteria passed, {preconditions - pre_failed} of {preconditions} preconditions of the test met; "
+        f"{stops} stops in {suite.wall_s:.1f} s, the report in {report_s:.1f} s"
     )
     lines.append(f"  report: {files['markdown']}")
     return "\n".join(lines)

@@ -22,6 +22,15 @@ ROLLING_RESISTANCE = {"driven": 0.015, "non-driven": 0.010}
 LOCK_ALLOWED_BELOW_KMH = 15.0
 #: The longest lock FMVSS 135 allows above 15 km/h [s]; R13-H's "brief periods" read the same.
 MAX_LOCK_S = 0.1
+#: A modulation: the brake torque falls this share of the driver's demand below its last peak
+#: (and rises as much again before the next one counts).
+MODULATION_SHARE = 0.1
+#: "With full cycling of the anti-lock braking system" (App. 2, 1.3), our test: on every
+#: directly controlled wheel the ABS held the torque at most this share of the driver's demand ...
+ABS_CONTROL_BELOW = 0.9
+#: ... for at least this share of the z_AL window (a cycling ABS modulates the torque, a
+#: continuous one holds it below the demand; a brake that follows the demand does neither).
+ABS_CONTROL_SHARE = 0.8
 
 
 def crossing_time(t: np.ndarray, speed_kmh: np.ndarray, v_kmh: float) -> float | None:
@@ -37,6 +46,35 @@ def time_between(t: np.ndarray, speed_kmh: np.ndarray, v_from_kmh: float, v_to_k
     """The time [s] the speed takes to fall from ``v_from_kmh`` to ``v_to_kmh`` (None: it did not)."""
     start, end = crossing_time(t, speed_kmh, v_from_kmh), crossing_time(t, speed_kmh, v_to_kmh)
     return None if start is None or end is None else end - start
+
+
+def modulations(torque_nm: np.ndarray, demand_nm: float) -> int:
+    """How many times one wheel's brake torque was released and reapplied: falls of at least
+    ``MODULATION_SHARE`` of the driver's demand below the running peak, each counted once the
+    torque has risen as much above the trough since the last (a hysteresis count of ABS
+    cycles; 0 for a torque that follows the demand)."""
+    step = MODULATION_SHARE * demand_nm
+    if step <= 0.0 or torque_nm.size == 0:
+        return 0
+    count, peak, trough, falling = 0, float(torque_nm[0]), float(torque_nm[0]), False
+    for x in torque_nm.tolist():
+        if falling:
+            trough = min(trough, x)
+            if x >= trough + step:
+                falling, peak = False, x
+        else:
+            peak = max(peak, x)
+            if x <= peak - step:
+                falling, trough, count = True, x, count + 1
+    return count
+
+
+def abs_control_share(torque_nm: np.ndarray, demand_nm: float) -> float:
+    """The share of samples in which one wheel's brake torque was at most ``ABS_CONTROL_BELOW``
+    of the driver's demand: the ABS, not the driver, set it."""
+    if torque_nm.size == 0:
+        return 0.0
+    return float(np.mean(torque_nm <= ABS_CONTROL_BELOW * demand_nm))
 
 
 def braking_rate(constant: float, time_s: float) -> float:

@@ -147,6 +147,23 @@ def _figure(result: RunResult, r_eff_m: float) -> dict[str, list]:
     }
 
 
+def _abs_cycling(result: RunResult, data: VehicleData) -> dict[str, Any]:
+    """The evidence that the ABS cycled in the z_AL window (45 to 15 km/h): per wheel its
+    modulations and the share of the window its torque was the ABS's, not the driver's
+    (criteria.abs_control_share); ``abs_cycled`` if that share was enough on every wheel."""
+    s = result.series
+    speed_kmh = c.kmh(s["speed"])
+    start, end = (c.crossing_time(s["t"], speed_kmh, v) for v in c.Z_AL_SPEEDS_KMH)
+    if start is None or end is None:
+        return {"modulations": None, "abs_share": None, "abs_cycled": False}
+    window = (s["t"] >= start) & (s["t"] <= end)
+    demand = (data.full_force[0],) * 2 + (data.full_force[1],) * 2
+    torque = s["brake_torque"][window]
+    modulations = [c.modulations(torque[:, i], demand[i]) for i in range(4)]
+    share = [round(c.abs_control_share(torque[:, i], demand[i]), 3) for i in range(4)]
+    return {"modulations": modulations, "abs_share": share, "abs_cycled": min(share) >= c.ABS_CONTROL_SHARE}
+
+
 def _lock_s(result: RunResult, after_s: float = -1.0) -> float:
     s = result.series
     window = s["t"] >= after_s
@@ -182,6 +199,7 @@ def run_unit(unit: Unit, data: VehicleData, run: StopRunner) -> UnitResult:
         result = go(_stop(data, unit, "z_al", 55.0, 10.0, {"mu": mu[unit.surface]}))
         t = c.time_between(result.series["t"], c.kmh(result.series["speed"]), *c.Z_AL_SPEEDS_KMH)
         out.values = {"t_s": t, "z_al": None if t is None else c.braking_rate(c.Z_AL_CONSTANT, t)}
+        out.values |= _abs_cycling(result, data)
         out.figure = _figure(result, r_eff)
     elif unit.kind == "lock":
         result = go(_stop(data, unit, "full", unit.speed_kmh, 5.0, {"mu": mu[unit.surface]}))

@@ -52,6 +52,8 @@ class Row:
     unit: str
     verdict: str
     note: str = ""
+    #: a precondition of the test (the track's surfaces, the base brakes), not the controller's
+    precondition: bool = False
 
 
 @dataclass
@@ -65,7 +67,13 @@ class SuiteResult:
 
     @property
     def passed(self) -> bool:
+        """No criterion failed: the controller's, or a precondition (then no valid test)."""
         return not any(r.verdict == "fail" for r in self.rows)
+
+    def judged(self, precondition: bool = False) -> tuple[int, int]:
+        """(failed, applicable) among the controller's criteria, or among the preconditions."""
+        rows = [r for r in self.rows if r.verdict in ("pass", "fail") and r.precondition == precondition]
+        return sum(r.verdict == "fail" for r in rows), len(rows)
 
 
 def _judge(ok: bool | None) -> str:
@@ -105,11 +113,17 @@ class _Judge:
         ok: bool | None,
         note: str = "",
         key: str = "",
+        precondition: bool = False,
+        applicable: str = "",
     ) -> None:
+        """A judged row; ``applicable``, if given, is why the row does not apply (its verdict
+        then "not applicable" whatever ``ok`` says)."""
         verdict = _applicable(key, load, _judge(ok))
         if verdict == "not applicable":
             note = (note + "; " if note else "") + f"the regulation asks it of the {APPLIES_TO[key]} vehicle"
-        self.rows.append(Row(procedure, load, clause, criterion, measured, limit, unit, verdict, note))
+        elif applicable and verdict in ("pass", "fail"):
+            verdict, note = "not applicable", (note + "; " if note else "") + applicable
+        self.rows.append(Row(procedure, load, clause, criterion, measured, limit, unit, verdict, note, precondition))
 
     def info(
         self, procedure: str, load: str, clause: str, criterion: str, measured: Any, unit: str, note: str = ""
@@ -178,6 +192,7 @@ class _Judge:
                     "-",
                     None if km is None else km <= 0.3,
                     "a test surface outside this is no valid test",
+                    precondition=True,
                 )
             else:
                 self.info(
@@ -194,6 +209,14 @@ class _Judge:
             if eps is not None and eps > 1.0:
                 note = "above 1.00 the regulation has the k tests repeated and accepts a 10 % tolerance (App. 2, 1.4)"
             ok = None if eps is None else 0.75 <= eps <= 1.10
+            cycling = self.results.get(Unit("z_al", load, surface).key)
+            evidence = cycling.values if cycling is not None else {}
+            if evidence.get("modulations") is not None:
+                note = (note + "; " if note else "") + (
+                    f"ABS modulations FL FR RL RR {evidence['modulations']}, "
+                    f"share of the window the ABS set the torque {evidence['abs_share']}"
+                )
+            cycled = evidence.get("abs_cycled", False)
             self.add(
                 "adhesion",
                 load,
@@ -204,6 +227,13 @@ class _Judge:
                 "-",
                 ok,
                 note,
+                applicable=""
+                if cycled
+                else (
+                    f"the ABS did not cycle on every wheel in the z_AL window (its torque at most "
+                    f"{c.ABS_CONTROL_BELOW:.0%} of the demand for {c.ABS_CONTROL_SHARE:.0%} of it): "
+                    "epsilon is measured with full cycling (App. 2, 1.3)"
+                ),
             )
         return k_m
 
@@ -249,6 +279,7 @@ class _Judge:
                 "-",
                 high >= 0.5 and high / low >= 2.0,
                 f"k_H {high:.3f}, k_L {low:.3f}",
+                precondition=True,
             )
         for v in (40.0, self.data.high_speed_kmh):
             lock = self.value(Unit("high_to_low", load, speed_kmh=v), "max_lock_after_s")
@@ -390,6 +421,7 @@ class _Judge:
             None if distance is None else distance <= limit,
             "" if distance is None else f"{failed['fraction']:.1%} of full force",
             key="abs-failure distance",
+            precondition=True,  # the base brakes with the ABS off: no controller runs
         )
 
     def fmvss_lock_over_stops(self, load: str) -> None:
@@ -467,6 +499,16 @@ def run_suite(
     return SuiteResult(rows, results, time.perf_counter() - start, setup)
 
 
+def _tally(suite: SuiteResult) -> str:
+    """How many of the controller's criteria failed, and of the test's preconditions."""
+    failed, applicable = suite.judged()
+    pre_failed, preconditions = suite.judged(precondition=True)
+    return (
+        f"{failed} of the controller's {applicable} applicable criteria failed; "
+        f"{pre_failed} of {preconditions} preconditions of the test (its surfaces, the base brakes) failed"
+    )
+
+
 def _fmt(value: float | None) -> str:
     if value is None:
         return "-"
@@ -484,8 +526,7 @@ def write_report(suite: SuiteResult, out_dir: str | Path, client=None) -> dict[s
         "",
         f"Vehicle data `{setup.get('vehicle_data', '?')}`; controller inputs: {setup.get('inputs', '?')}; "
         f"run {setup.get('where', 'offline')}. Verdict: **{'PASS' if suite.passed else 'FAIL'}** "
-        f"({sum(r.verdict == 'fail' for r in suite.rows)} of "
-        f"{sum(r.verdict in ('pass', 'fail') for r in suite.rows)} applicable criteria failed).",
+        f"({_tally(suite)}).",
         "",
         "Clauses are UN R13-H Annex 6 unless marked FMVSS 135. Where the simulation approximates a "
         "procedure, docs/compliance.md says how.",
@@ -495,6 +536,7 @@ def write_report(suite: SuiteResult, out_dir: str | Path, client=None) -> dict[s
     ]
     for r in suite.rows:
         verdict = f"**{r.verdict.upper()}**" if r.verdict == "fail" else r.verdict
+        verdict += " (precondition)" if r.precondition else ""
         lines.append(
             f"| {r.procedure} | {r.load} | {r.clause} | {r.criterion} | {_fmt(r.measured)} | {r.limit} | {r.unit} "
             f"| {verdict} | {r.note} |"
