@@ -81,7 +81,8 @@ class Harness:
             data = bytearray(frames[corrupt].data)
             data[4] ^= 0xFF
             frames[corrupt].data = data
-        for f in frames:
+        # the driver's demand with it: the plant's comes every 20 ms, and one older than 0.1 s is stale
+        for f in (c.driver_demand_frame(self.codec, (2500.0, 2500.0, 1500.0, 1500.0)), *frames):
             self.peer.send(f)
 
     def commands_and_status(self, timeout: float) -> list[can.Message]:
@@ -184,7 +185,9 @@ def test_a_rejection_sets_its_fault_flag_and_the_lamp_until_the_next_status(caus
 
 def test_a_backlog_after_a_stall_is_not_a_silent_plant() -> None:
     """The watchdog judges the bus's silence by arrival times: a controller stalled past its
-    watchdog (descheduled; here one slow step) that finds the next cycle waiting stays active."""
+    watchdog (descheduled; here one slow step) that finds the next cycle waiting stays active;
+    it does not answer that cycle, which waited past the counter's span (its answer could carry
+    the counter of the plant's newest cycle), and says so."""
     with Harness(watchdog_cycles=200) as h:  # 0.2 s
         step = h.service.controller.step
 
@@ -197,8 +200,9 @@ def test_a_backlog_after_a_stall_is_not_a_silent_plant() -> None:
         h.cycle(0)
         time.sleep(0.01)
         h.cycle(1)  # arrives 10 ms after cycle 0, while the controller is still on it
-        assert len(h.commands(0.35)) == 2  # both answered, the second about 0.3 s after it came
-        assert h.service.summary()["passive_episodes"] == 0
+        assert len(h.commands(0.35)) == 1  # the first answered; the second waited 0.29 s
+        summary = h.service.summary()
+        assert summary["passive_episodes"] == 0 and summary["too_old_to_answer"] == 1
 
 
 def test_waiting_for_the_first_cycle_is_not_a_fault_until_the_watchdog_says_so() -> None:
@@ -311,7 +315,13 @@ def _cycle(node: PlantNode, codec: c.Codec, answered: bool) -> bool:
 
 #: The hand-driven realtime node: a command timeout and no deadline that a descheduled test
 #: process cannot run into (a busy host must not decide these tests); silence is made by hand.
-HAND_DRIVEN = {"mode": "realtime", "rate_hz": 200.0, "command_timeout_s": 1.0, "command_deadline": None}
+HAND_DRIVEN = {
+    "mode": "realtime",
+    "rate_hz": 200.0,
+    "command_timeout_s": 1.0,
+    "command_deadline": None,
+    "max_command_age": None,
+}
 
 
 def _fall_back(node: PlantNode, codec: c.Codec) -> None:
@@ -408,10 +418,13 @@ def test_a_command_older_than_max_command_age_is_not_applied(max_age: int | None
     node, bus = _hand_driven(max_command_age=max_age)
     codec = c.Codec()
     try:
-        node._counter = 5
+        node._counter, now = 5, time.time()
+        node._published_at = now
+        node._published_by_counter.update({5 - age: now - age * node.period for age in range(3)})
         got = []
         for age in range(3):
             frame = c.torque_command_frame(codec, (5 - age) % 16, BrakeCommand((900.0 + age,) * 4))
+            frame.timestamp = now + 0.0001  # as the bus stamps it: at once (a stalled test is no late one)
             got.append(node._handle(frame, None))
         assert got == accepted and node.stale_commands == accepted.count(False)
     finally:

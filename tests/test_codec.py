@@ -36,7 +36,7 @@ def test_every_message_is_e2e_protected_with_cycle_times() -> None:
         assert names[:2] == ["CRC", "Counter"]
         assert msg.get_signal_by_name("CRC").start == 0 and msg.get_signal_by_name("Counter").start == 8
         assert msg.length == 8
-        assert msg.cycle_time or msg.name == "RunControl"
+        assert msg.cycle_time or msg.name in ("RunControl", "RunControlAuth")  # events
 
 
 def test_bus_load_at_1khz_fits_and_the_ecu_traffic_leaves_30_percent() -> None:
@@ -45,6 +45,7 @@ def test_bus_load_at_1khz_fits_and_the_ecu_traffic_leaves_30_percent() -> None:
     report = bus_load(c.load_database(DBC), 1000.0, 1e6)
     assert report["total_worst_pct"] < 100.0
     assert report["without_truth_worst_pct"] <= 70.0
+    assert report["total_with_secoc_worst_pct"] < 100.0  # with the commands' authenticators too
     assert {r["message"] for r in report["messages"] if r["bench_truth"]} == set(c.TRUTH_MESSAGES)
     assert frame_bits(8, worst_case=True) == 135 and frame_bits(8, worst_case=False) == 111
 
@@ -898,3 +899,76 @@ def test_a_saturating_encode_holds_every_value_to_its_range_on_the_codecs_own_pa
         65.534,
         0.5,
     )
+
+
+# --- staleness by time: what a 4-bit counter cannot span ---------------------------------------
+
+
+def _timed(
+    lost: dict[int, Collection[int]], steps: range, timed: bool, **options: object
+) -> tuple[dict, c.SensorAssembler]:
+    """As :func:`_assembled`, each cycle's frames received 1 ms after the last's (cycle k at
+    1000 s + k ms), by a realtime node's codec and assembler (``timed``) or a lockstep one's."""
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    rx.time_checked(0.001 if timed else None)
+    assembler = c.SensorAssembler(0.001, timed=timed, **options)  # type: ignore[arg-type]
+    outs = {}
+    for step in steps:
+        demand = c.driver_demand_frame(tx, (1.0,) * 4)
+        demand.timestamp = 1000.0 + step * 0.001
+        assembler.feed(rx.decode(demand))
+        out = None
+        for k, frame in enumerate(cycle(tx, step, (50.0 + step,) * 4, 17.0 + step, -9.0, (3000.0,) * 4)):
+            frame.timestamp = 1000.0 + step * 0.001
+            if k not in lost.get(step, ()) and (d := rx.decode(frame)) is not None:
+                out = assembler.feed(d)
+        outs[step] = out
+    return outs, assembler
+
+
+ALL_FRAMES = range(len(c.SENSOR_MESSAGES))
+
+
+def test_after_a_silence_past_the_counters_span_a_frame_resynchronises_by_its_timestamp() -> None:
+    """12 frames lost: the 13th's counter reads 3 behind (stale) by the counter alone; 12 ms
+    after the last by its timestamp, past the 8 cycles the counter spans, it resynchronises."""
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    rx.time_checked(0.001)
+    assert rx.resync_after_s["WheelSpeedsFront"] == 0.008 and rx.resync_after_s["PlantStatus"] == 0.4
+    frames = [fresh_frame(tx) for _ in range(16)]
+    for k, frame in enumerate(frames):
+        frame.timestamp = 1000.0 + k * 0.001
+    assert rx.decode(frames[0]) is not None
+    assert rx.decode(frames[13]) is not None and rx.resynced == 1 and rx.rejected == 0
+    assert rx.decode(frames[13]) is None and rx.rejections[c.REPEATED] == 1  # a repeat is still one
+    assert rx.decode(frames[14]) is not None and rx.resynced == 1
+
+
+def test_a_sensor_outage_of_20_cycles_advances_the_ecus_clock_by_the_gap_it_measured() -> None:
+    """20 cycles without a frame: the counter's delta says 4 (20 mod 16), the timestamps 21."""
+    lost = dict.fromkeys(range(5, 25), ALL_FRAMES)
+    outs, assembler = _timed(lost, range(30), timed=True)
+    assert outs[4][0].t == pytest.approx(0.004) and outs[25][0].t == pytest.approx(0.025)
+    assert outs[29][0].t == pytest.approx(0.029) and assembler.resynced == 1
+    lockstep, _ = _timed(lost, range(30), timed=False)  # a lockstep plant's cadence is not the period
+    assert lockstep[25] is None  # its E2E check rejects the stream's return until the counter comes round
+
+
+def test_a_held_frame_older_in_time_than_its_hold_limit_is_not_used_whatever_its_counter() -> None:
+    """Cycles 2-17 lost, and cycle 18's front wheels: their last frame (cycle 1) has a counter
+    one behind cycle 18's, but it is 17 ms old: not held."""
+    lost = {**dict.fromkeys(range(2, 18), ALL_FRAMES), 18: (FRONT,)}
+    outs, assembler = _timed(lost, range(1, 20), timed=True, hold_cycles=1)
+    assert outs[18] is None and assembler.held == 0 and outs[19] is not None
+    young, assembler = _timed({5: (FRONT,)}, range(1, 8), timed=True, hold_cycles=1)
+    assert young[5][0].held == 0b0011 and assembler.held == 1  # one cycle old in time too: held
+
+
+def test_the_driver_demand_is_cleared_at_every_reset() -> None:
+    tx, rx = c.Codec(DBC), c.Codec(DBC)
+    assembler = c.SensorAssembler(0.001)
+    assembler.feed(rx.decode(c.driver_demand_frame(tx, (1.0,) * 4)))
+    assembler.reset()
+    assert assembler.driver_torque is None and assembler.driver_demand_at == 0.0
+    out = [assembler.feed(d) for f in cycle(tx, 0, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4) if (d := rx.decode(f))]
+    assert out[-1] is None and assembler.incomplete == 1  # no demand since the reset: no cycle

@@ -8,6 +8,7 @@ import functools
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -38,10 +39,14 @@ from abs_hil.tools.faults.checks import (
     clean_bd,
     clean_run,
     controller_kill_handled,
+    forgery_exposure,
     kill_premise_broken,
     no_long_lock,
+    outage_resynchronised,
     restart_premise_broken,
+    run_control_ignored,
     sensor_faults_found,
+    stale_demand_handled,
     third_node_rejected,
 )
 from abs_hil.tools.faults.summaries import Latency
@@ -62,6 +67,17 @@ def campaign(out: str) -> tuple[subprocess.CompletedProcess, dict[str, dict]]:
     return p, full
 
 
+@functools.cache
+def secoc_campaign(out: str) -> tuple[subprocess.CompletedProcess, dict[str, dict]]:
+    """The attacks again, the nodes authenticating their commands and RunControl (a throw-away key)."""
+    key = Path(out) / "campaign.key"
+    key.write_text("000102030405060708090a0b0c0d0e0f\n")
+    cases = "run_control_replayed,run_control_spoofed,forged_commands,stale_replay"
+    p = abs_hil("faults", "--secoc", "--secoc-key", str(key), "--only", cases, "--format", "json", "--out", out)
+    full = {row["fault"]: row for row in json.loads((Path(out) / "faults.json").read_text())} if p.stdout else {}
+    return p, full
+
+
 @pytest.fixture(scope="module")
 def matrix(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[dict], dict[str, dict], int]:
     p, full = campaign(str(tmp_path_factory.mktemp("faults")))
@@ -73,7 +89,8 @@ def matrix(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[dict], dict[s
 def test_the_matrix_is_a_list_of_rows_every_case_holds_and_the_logger_lost_nothing(matrix) -> None:
     rows, _, returncode = matrix
     assert [row["fault"] for row in rows] == list(CASE_NAMES)
-    assert returncode == (0 if all(row["holds"] and not row["timing_misses"] for row in rows) else 1)
+    broken = not all(row["holds"] and not row["timing_misses"] for row in rows)
+    assert returncode == (1 if broken else 3 if any(row["exposed"] for row in rows) else 0)
     for row in rows:
         assert set(row) >= FIELDS, row["fault"]
         assert row["holds"], (row["fault"], row["violations"])
@@ -595,3 +612,122 @@ def test_kill_cases_over_real_vcan(tmp_path: Path) -> None:
     killed = lost["kill_episode"]
     assert killed is not None and killed["detected_after_kill_ms"] > 0.0
     assert killed["regained_at_s"] is not None and lost["failures"] == []  # the new controller took over
+
+
+# --- the contract against a broken or malicious node (issue: the contract holds) -----------------
+
+
+@needs_netns
+@pytest.mark.parametrize(
+    ("name", "cause"), [("run_control_replayed", "start_mid_run"), ("run_control_spoofed", "reset_mid_run")]
+)
+def test_a_run_control_frame_mid_stop_is_turned_away_and_the_stop_is_the_clean_one(
+    matrix, name: str, cause: str
+) -> None:
+    row = matrix[1][name]
+    ctrl, third = row["nodes"]["controller"], row["nodes"]["third_node"]
+    assert row["holds"], row["violations"]
+    assert third["sent"].get("RunControl", 0) > 0 and ctrl["runs_started"] == 1
+    assert ctrl["run_control_rejected"][cause] + (ctrl["receive_drops"] or 0) >= third["sent"]["RunControl"]
+    assert ctrl["control_period_s"] == 0.005
+
+
+@needs_netns
+def test_a_forged_command_stream_is_reported_exposed_never_passed(matrix) -> None:
+    """Without authentication a forger with the DBC is the controller to every check: the row
+    says so and what it did, and the campaign's exit says so (3, unless a claim broke: 1)."""
+    _, full, returncode = matrix
+    row = full["forged_commands"]
+    assert row["exposed"] and "E2E is not authentication" in row["exposed"][0]
+    assert returncode in (1, 3)
+
+
+@needs_netns
+def test_a_sensor_outage_past_the_counters_span_resynchronises_the_clock_by_time(matrix) -> None:
+    row = matrix[1]["sensor_outage_20"]
+    ctrl = row["nodes"]["controller"]
+    assert row["holds"], row["violations"]
+    assert ctrl["resynchronised_after_silence"]["cycles"] >= 1
+
+
+@needs_netns
+def test_a_lost_driver_demand_makes_the_controller_passive_and_the_plant_brake_on_the_drivers_own(matrix) -> None:
+    row = matrix[1]["driver_demand_lost"]
+    assert row["holds"], row["violations"]
+    assert row["nodes"]["controller"]["driver_demand"]["stale_episodes"] >= 1
+    assert row["nodes"]["plant"]["abs_lost_at_s"] is not None
+
+
+def _contract_row(**ctrl: object) -> CaseEvidence:
+    plant = PlantReport(rate_hz=200.0, steps=748, valid_commands=749)
+    third = ThirdNodeReport("replay-start", {"RunControl": 40}, 40)
+    controller = {
+        "run_control_rejected": {"start_mid_run": 40},
+        "runs_started": 1,
+        "control_period_s": 0.005,
+        "commands_sent": 749,
+        "resynchronised_cycles": 1,
+        "clock_s": 3.74,
+        "driver_demand_stale_episodes": 1,
+    }
+    return CaseEvidence(
+        rate_hz=200.0,
+        timeout_cycles=3,
+        plant=plant,
+        controller=ControllerReport(**{**controller, **ctrl}),  # type: ignore[arg-type]
+        third_node=third,
+        warning_lamp_frames=10,
+        bd_ratio=1.0075,
+        bd_ratio_base_braking=1.074,
+    )
+
+
+def test_run_control_mid_stop_is_judged_by_what_the_controller_turned_away() -> None:
+    assert run_control_ignored(_contract_row()) == []
+    (acted,) = run_control_ignored(_contract_row(run_control_rejected={"start_mid_run": 39}, runs_started=1))
+    assert "39 of 40" in acted
+    assert any("2 runs" in v for v in run_control_ignored(_contract_row(runs_started=2)))  # today's code: restarted
+    assert any("2 ms" in v for v in run_control_ignored(_contract_row(control_period_s=0.002)))
+
+
+def test_an_outage_is_judged_by_the_controllers_clock_against_the_plants() -> None:
+    assert outage_resynchronised(_contract_row()) == []
+    # the counter alone: 20 cycles read as 4, the clock 16 cycles (80 ms) short
+    (short,) = outage_resynchronised(_contract_row(clock_s=3.66))
+    assert "3.6600 s, the plant's at 3.7400 s" in short
+    assert len(outage_resynchronised(_contract_row(resynchronised_cycles=0))) == 1
+
+
+def test_a_stale_demand_is_judged_by_the_controllers_verdict_and_the_plants_fallback() -> None:
+    fell_back = replace(_contract_row(), plant=PlantReport(rate_hz=200.0, steps=748, abs_lost_at_s=1.25))
+    assert stale_demand_handled(fell_back) == []
+    (never,) = stale_demand_handled(replace(fell_back, controller=ControllerReport(driver_demand_stale_episodes=0)))
+    assert "never found" in never  # today's code: the last demand kept, however old
+    (no_fallback,) = stale_demand_handled(_contract_row())
+    assert "never fell back" in no_fallback
+
+
+def test_a_forger_is_always_an_exposure_and_its_effect_is_stated() -> None:
+    forged = replace(_contract_row(), third_node=ThirdNodeReport("forge", {"BrakeTorqueCommand": 400}, 400))
+    (exposed,) = forgery_exposure(forged)
+    assert "400 forged commands" in exposed and "BD/BD_min 1.0075" in exposed
+    worse = replace(forged, bd_ratio=1.93)
+    assert "worse than locked wheels" in forgery_exposure(worse)[0]
+    assert forgery_exposure(_contract_row()) == []  # no forged command sent
+
+
+@needs_netns
+def test_with_secoc_every_forged_or_replayed_frame_is_turned_away_and_the_stop_is_the_clean_one(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    p, full = secoc_campaign(str(tmp_path_factory.mktemp("faults-secoc")))
+    assert p.stdout, p.stderr[-3000:]
+    assert p.returncode == 0 or any(row["timing_misses"] for row in full.values()), p.stdout[-2000:]
+    forged = full["forged_commands"]
+    assert forged["holds"] and not forged["exposed"], forged["violations"]
+    plant = forged["nodes"]["plant"]
+    turned_away = sum(plant["secoc"]["rejections"].values()) + plant["secoc"]["pending"]
+    assert turned_away + (plant["receive_drops"] or 0) >= forged["nodes"]["third_node"]["sent_total"] > 0
+    for name in ("run_control_replayed", "run_control_spoofed", "stale_replay"):
+        assert full[name]["holds"], (name, full[name]["violations"])
+    assert "secret" not in p.stderr and "0001020304" not in p.stdout + p.stderr  # the key is never shown

@@ -48,8 +48,10 @@ def test_every_plant_option_reaches_the_plant_process() -> None:
         command_deadline=None,
         wait_controller_s=2.5,
         dbc=str(DEFAULT_DBC),
+        secoc=True,
+        secoc_key="/keys/abs-hil.key",
     )
-    assert len(flagged(cfg)) == 12
+    assert len(flagged(cfg)) == 14
     args = build_parser().parse_args(["plant", *plant_args(BUS, "high_mu", cfg)])
     assert plant_config(args) == cfg
     assert args.scenario == "high_mu" and args.interface == "udp_multicast" and args.format == "json"
@@ -78,8 +80,10 @@ def test_every_controller_option_reaches_the_controller_process(algo: str) -> No
         spin_us=55.0,
         dbc=str(DEFAULT_DBC),
         send_estimates=True,
+        secoc=True,
+        secoc_key="/keys/abs-hil.key",
     )
-    assert len(flagged(cfg)) == 7 and len(flagged(cfg.controller)) == 8
+    assert len(flagged(cfg)) == 9 and len(flagged(cfg.controller)) == 8
     args = build_parser().parse_args(["controller", *controller_args(BUS, "low_mu", cfg)])
     assert service_config(args, sc) == cfg
 

@@ -49,11 +49,16 @@ class Plant:
     def publish(self) -> int:
         """A new cycle is published now; its counter."""
         self.node._counter = (self.node._counter + 1) % 16
-        self.node._published_at = time.time()
+        self.node._published_at = self.node._published_by_counter[self.node._counter] = time.time()
         return self.node._counter
 
     def torque(self, answers: int, nm: float = 900.0) -> can.Message:
-        return c.torque_command_frame(self.ecu, answers, BrakeCommand((nm,) * 4))
+        """A command answering cycle ``answers``, stamped as arriving 0.1 ms after that cycle's
+        publication (a test descheduled between the two is no late command)."""
+        frame = c.torque_command_frame(self.ecu, answers, BrakeCommand((nm,) * 4))
+        published = self.node._published_by_counter.get(answers)
+        frame.timestamp = (time.time() if published is None else published) + 0.0001
+        return frame
 
     def silent_for(self, seconds: float) -> None:
         self.node._last_valid = time.monotonic() - seconds
@@ -133,11 +138,13 @@ def test_the_controllers_status_and_estimates_are_no_command(plant: Plant) -> No
 def test_a_command_answering_the_cycle_before_is_applied_only_if_allowed(plant: Plant) -> None:
     """The default max_command_age is 0: only the cycle just published; the age is counted
     across the counter wrap."""
-    plant.node._counter = 0
+    for _ in range(16):
+        plant.publish()
     assert not plant.node._handle(plant.torque(15), None) and not plant.node._handle(plant.torque(14), None)
     assert plant.node.stale_commands == 2
     with Plant(max_command_age=1) as wrap:
-        wrap.node._counter = 0
+        for _ in range(16):
+            wrap.publish()
         assert wrap.node._handle(wrap.torque(15), None)
         assert not wrap.node._handle(wrap.torque(14), None) and wrap.node.stale_commands == 1
 
@@ -166,11 +173,31 @@ def test_a_late_command_is_refused_only_past_the_deadline(plant: Plant) -> None:
         other_clock.node._published_at -= 1.5  # published 1.5 s ago, and stamped then: not this clock
         frame = other_clock.torque(counter)
         frame.timestamp = other_clock.node._published_at + 0.001
-        assert not other_clock.node._handle(frame, None) and other_clock.node.late_commands == 2
+        # 1.5 s is three periods: too old by the clock, before any deadline is judged
+        assert not other_clock.node._handle(frame, None) and other_clock.node.stale_commands == 2
+    with Plant(max_command_age=None) as no_age:
+        counter = no_age.publish()
+        frame = no_age.torque(counter)
+        frame.timestamp = no_age.node._published_at + 1.0
+        assert no_age.node._handle(frame, None)  # --command-deadline none --max-command-age none
+
+
+def test_a_command_is_never_applied_for_a_cycle_older_in_time_than_its_age_allows(plant: Plant) -> None:
+    """The counter's age is taken modulo 16; the clock's is not. With --max-command-age 1 a
+    command answering the cycle before is applied within 2 periods of that cycle's
+    publication, not after the plant stalled 5 periods between the two (counted stale); with
+    the default 0, an answer to the newest cycle a second after it (200 cycles at 200 Hz)."""
+    with Plant(max_command_age=1) as node:
+        before = node.publish()
+        node.publish()
+        assert node.node._handle(node.torque(before), None)
+        late = node.torque(before)  # arriving now, and its cycle published 5 periods earlier than thought
+        node.node._published_by_counter[before] -= 5 * node.node.period
+        assert not node.node._handle(late, None) and node.node.stale_commands == 1
     counter = plant.publish()
     frame = plant.torque(counter)
     frame.timestamp = plant.node._published_at + 1.0
-    assert plant.node._handle(frame, None)  # --command-deadline none
+    assert not plant.node._handle(frame, None) and plant.node.stale_commands == 1
 
 
 def test_in_lockstep_no_deadline_applies() -> None:

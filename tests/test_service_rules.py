@@ -12,6 +12,7 @@ import uuid
 from collections.abc import Iterator
 
 import can
+import numpy as np
 import pytest
 
 from abs_hil.contract import codec as c
@@ -449,9 +450,24 @@ def test_a_failed_send_is_counted_and_the_service_goes_on(ecu: Ecu, monkeypatch:
 
 def test_latency_is_from_the_cycles_arrival_on_the_bus(ecu: Ecu) -> None:
     ecu.start()
-    ecu.cycle(0, timestamp=time.time() - 0.02)
+    ecu.cycle(0, timestamp=time.time() - 0.005)
     ecu.cycle(1)  # no timestamp (a bus that stamps none): not measured
-    assert ecu.service.latency.count == 1 and 0.02 <= ecu.service.latency.max_s < 10.0
+    assert ecu.service.latency.count == 1 and 0.005 <= ecu.service.latency.max_s < 10.0
+
+
+def test_a_realtime_cycle_that_waited_past_the_counters_span_is_not_answered(ecu: Ecu) -> None:
+    """A cycle queued 16 periods (the controller descheduled) carries the counter of the plant's
+    newest cycle: its answer would be applied as fresh. It is not answered (counted); one
+    that waited 5 periods is, and in lockstep, whose cadence is not the period, so is any."""
+    ecu.start()
+    ecu.cycle(0, timestamp=time.time() - 0.016)
+    assert ecu.sent() == [] and ecu.service.too_old_to_answer == 1
+    ecu.cycle(1, timestamp=time.time() - 0.005)
+    assert [d.name for d in ecu.sent()] == ["BrakeTorqueCommand"]
+    lockstep = {"PlantState": 0, "PlantMode": c.PLANT_MODES["lockstep"], "SimTime": 0.0, "StepCounter": 0}
+    ecu.feed(ecu.plant.encode("PlantStatus", lockstep))
+    ecu.cycle(2, timestamp=time.time() - 0.016)
+    assert [d.name for d in ecu.sent()] == ["BrakeTorqueCommand"] and ecu.service.too_old_to_answer == 1
 
 
 def test_silence_is_judged_by_the_bus_arrival_times(ecu: Ecu) -> None:
@@ -542,8 +558,11 @@ class Watched:
         demand = c.driver_demand_frame(self.plant, (2500.0,) * 4)
         self.bus.at(after_s, [self.plant.encode("RunControl", signals), demand])
 
-    def cycles(self, steps: range, every_s: float = 0.001, after_s: float = 0.0) -> float:
-        """Sensor cycles from ``after_s``; the arrival time of the last one's InertialSensor."""
+    def cycles(self, steps: range, every_s: float = 0.001, after_s: float = 0.0, demand: bool = True) -> float:
+        """Sensor cycles from ``after_s``, the driver's demand before them (the plant's comes every
+        20 ms); the arrival time of the last one's InertialSensor."""
+        if demand:
+            self.bus.at(after_s, [c.driver_demand_frame(self.plant, (2500.0,) * 4)])
         for k, step in enumerate(steps):
             self.bus.at(after_s + k * every_s, c.sensor_frames(self.plant, step, (100.0,) * 4, (-9.0, 0.0), 0.0, TRUTH))
         return self.t0 + after_s + (len(steps) - 1) * every_s
@@ -623,7 +642,7 @@ def test_the_status_goes_out_every_status_period(monkeypatch: pytest.MonkeyPatch
     w = Watched(monkeypatch, end_s=0.2, watchdog_cycles=1000)
     if in_run:
         w.start()
-    w.cycles(range(20), after_s=0.0005)  # then silence
+    w.cycles(range(20), after_s=0.0005, demand=in_run)  # then silence
     s = w.serve()
     times = [t for t, _ in w.statuses()]
     assert len(times) == 10 and all(0.02 - 1e-5 < b - a < 0.02 + 2e-5 for a, b in itertools.pairwise(times))
@@ -710,3 +729,121 @@ def test_without_spin_it_never_polls(monkeypatch: pytest.MonkeyPatch, mode: str)
     assert s.cycles == 5 and s.plant_mode == mode and s.passive_episodes == (mode == "realtime")
     polls = [t for t, wait in w.bus.waits if wait == 0.0]
     assert len(w.bus.waits) > 10 and len(polls) == s.passive_episodes
+
+
+# --- RunControl, a protected and stateful message -------------------------------------------------
+
+
+def _running(ecu: Ecu, cycles: int = 3) -> None:
+    ecu.start()
+    for step in range(cycles):
+        ecu.cycle(step)
+    ecu.sent()
+    assert ecu.service.run_active
+
+
+@pytest.mark.parametrize("command", ["start", "reset"])
+def test_a_start_or_reset_mid_run_is_ignored_and_counted(ecu: Ecu, command: str) -> None:
+    """A replayed or spoofed start would wipe the estimate, the state and every alive counter
+    mid-stop (the next replayed sensor frame accepted too): while the run's cycles come, it
+    changes nothing, and the next cycle is answered as if it never came."""
+    _running(ecu)
+    s = ecu.service
+    estimator, codec_rx = s.controller.estimator._memory.copy(), dict(s.codec._rx)
+    ecu.run_control(command, run_id=7, period_us=2000)
+    assert s.run_control_rejected[f"{command}_mid_run"] == 1 and s.runs_started == 1
+    assert s.control_period_s == 0.001 and np.array_equal(s.controller.estimator._memory, estimator, equal_nan=True)
+    assert s.codec._rx.keys() == codec_rx.keys() and ecu.status()["FaultFlags"] & c.FAULT_FOREIGN
+    ecu.cycle(3)
+    assert [d.name for d in ecu.sent()] == ["BrakeTorqueCommand"] and s.summary()["run_control_rejected"][
+        f"{command}_mid_run"
+    ] == 1
+
+
+def test_a_stop_mid_run_must_be_of_the_run_and_in_its_sequence(ecu: Ecu) -> None:
+    _running(ecu)
+    s = ecu.service
+    stop = {"Command": c.RUN_COMMANDS["stop"], "RunId": 7, "CyclePeriod": 1000}
+    ecu.feed(ecu.plant.encode("RunControl", stop, counter=0))  # the start's counter (0) again: a replayed frame
+    ecu.feed(ecu.plant.encode("RunControl", {"Command": c.RUN_COMMANDS["stop"], "RunId": 8}, counter=1))
+    ecu.feed(ecu.plant.encode("RunControl", {"Command": c.RUN_COMMANDS["stop"], "RunId": 7}, counter=12))
+    assert s.run_active and dict(s.run_control_rejected) == {
+        "repeated_counter": 1,
+        "other_run_id": 1,
+        "stale_counter": 1,
+    }
+    ecu.run_control("stop")  # the plant's own: the run's, one ahead
+    assert not s.in_run and s.state == "passive"
+
+
+def test_a_controller_started_mid_stop_takes_the_runs_stop_whatever_its_id(ecu: Ecu) -> None:
+    """It never heard the run's start (a restarted controller): the stop ends the run all the same."""
+    ecu.feed(c.driver_demand_frame(ecu.plant, (2500.0,) * 4))
+    for step in range(3):
+        ecu.cycle(step)
+    assert ecu.service.run_active
+    ecu.run_control("stop", run_id=42)
+    assert not ecu.service.in_run and not ecu.service.run_control_rejected
+
+
+def test_between_runs_a_start_opens_a_new_sequence(ecu: Ecu) -> None:
+    """A restarted plant begins at any counter and run id: its start is served once the old
+    run's cycles have been silent 0.25 s (the run lapsed); a watchdog trip alone (a host's
+    stall) does not end the run, so a start replayed in it changes nothing."""
+    _running(ecu)
+    s = ecu.service
+    s._go_passive(0.004)
+    ecu.run_control("start", run_id=7, period_us=1000)
+    assert s.run_control_rejected["start_mid_run"] == 1 and s.runs_started == 1
+    assert s.run_lapse_s == 0.25
+    s._last_sensor -= 0.26
+    ecu.plant = c.Codec()
+    ecu.run_control("start", run_id=3)
+    assert s.runs_started == 2 and s.run_id == 3 and s.run_control_rejected.total() == 1
+
+
+@pytest.mark.parametrize("period_us", [100, 60_000, 1_000_000])
+def test_a_cycle_period_out_of_bounds_refuses_the_start(ecu: Ecu, period_us: int) -> None:
+    """A 1 s period would make the watchdog 3 s and the estimator integrate 1 s a cycle."""
+    ecu.run_control("start", period_us=period_us)
+    s = ecu.service
+    assert s.runs_started == 0 and not s.in_run and s.control_period_s == 0.001 and s.watchdog_s == pytest.approx(0.003)
+    assert s.run_control_rejected["period_out_of_bounds"] == 1 and ecu.status()["FaultFlags"] & c.FAULT_RANGE
+
+
+def test_a_realtime_run_whose_frames_disagree_with_its_stated_period_is_refused(ecu: Ecu) -> None:
+    """A start stating 1 ms over frames 5 ms apart: the run is refused after 16 intervals
+    (passive, counted, the lamp on); frames 1.1 ms apart (within 25 %) are the period's."""
+    for every_s, refused in ((0.005, True), (0.0011, False)):
+        with Ecu() as e:
+            e.start()
+            t0 = time.time()  # the frames' stamps from now on (none waited: each answered)
+            for step in range(20):
+                e.cycle(step, timestamp=t0 + step * every_s)
+            s = e.service
+            answered = sum(d.name == "BrakeTorqueCommand" for d in e.sent())
+            assert (s.run_control_rejected["period_mismatch"] == 1) == refused and (s.state == "passive") == refused
+            assert answered == (16 if refused else 20)
+            assert bool(e.status()["WarningLamp"]) == refused
+
+
+def test_a_stale_driver_demand_makes_the_controller_passive_until_a_fresh_one(ecu: Ecu) -> None:
+    """The torque laws clamp to the driver's demand: one 5 of its 20 ms cycles old is stale,
+    and the controller stops commanding (the plant brakes on the driver's own), says why and
+    lights the lamp; a fresh demand brings it back."""
+    ecu.start()  # the demand, unstamped: judged from its first stamped frame
+    now = time.time()
+    demand = c.driver_demand_frame(ecu.plant, (2500.0, 2500.0, 1500.0, 1500.0))
+    demand.timestamp = now - 0.2
+    ecu.feed(demand)
+    ecu.cycle(0, timestamp=now - 0.05)
+    s = ecu.service
+    assert ecu.sent() == [] and s.state == "passive" and s.driver_demand_stale_cycles == 1
+    assert all(ecu.status()["FaultFlags"] == c.FAULT_SENSOR_TIMEOUT for _ in range(2))  # while it lasts
+    demand = c.driver_demand_frame(ecu.plant, (2500.0, 2500.0, 1500.0, 1500.0))
+    demand.timestamp = now - 0.0005
+    ecu.feed(demand)
+    ecu.cycle(1, timestamp=now)
+    assert [d.name for d in ecu.sent()] == ["BrakeTorqueCommand"] and s.state == "active"
+    assert s.summary()["driver_demand"] == {"stale_after_s": 0.1, "stale_episodes": 1, "unanswered_cycles": 1}
+    assert ecu.status()["FaultFlags"] == 0

@@ -35,15 +35,19 @@ def run(args: argparse.Namespace) -> int:
         print_json(report)
         return 0
     print(f"bus load at {args.rate:g} Hz control rate, {args.bitrate / 1e6:g} Mbit/s classic CAN")
-    print(f"{'message':20} {'id':>5} {'cycle ms':>8} {'frames/s':>9} {'worst %':>8} {'nominal %':>9}")
+    print(f"{'message':24} {'id':>5} {'cycle ms':>8} {'frames/s':>9} {'worst %':>8} {'nominal %':>9}")
     for r in report["messages"]:
+        note = "  (bench truth)" if r["bench_truth"] else ("  (--secoc only)" if r["secoc"] else "")
         print(
-            f"{r['message']:20} {r['id']:>5} {r['cycle_ms']:8g} {r['frames_per_s']:9g} "
-            f"{r['load_worst_pct']:8.2f} {r['load_nominal_pct']:9.2f}" + ("  (bench truth)" if r["bench_truth"] else "")
+            f"{r['message']:24} {r['id']:>5} {r['cycle_ms']:8g} {r['frames_per_s']:9g} "
+            f"{r['load_worst_pct']:8.2f} {r['load_nominal_pct']:9.2f}{note}"
         )
-    print(f"{'total':20} {'':>5} {'':>8} {'':>9} {report['total_worst_pct']:8.2f} {report['total_nominal_pct']:9.2f}")
-    print(
-        f"{'without the truth':20} {'':>5} {'':>8} {'':>9} {report['without_truth_worst_pct']:8.2f} "
-        f"{report['without_truth_nominal_pct']:9.2f}"
-    )
+    for label, key in (
+        ("total", "total"),
+        ("without the truth", "without_truth"),
+        ("total, --secoc", "total_with_secoc"),
+        ("without truth, --secoc", "without_truth_with_secoc"),
+    ):
+        worst, nominal = report[key + "_worst_pct"], report[key + "_nominal_pct"]
+        print(f"{label:24} {'':>5} {'':>8} {'':>9} {worst:8.2f} {nominal:9.2f}")
     return 0

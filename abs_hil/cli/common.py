@@ -295,3 +295,11 @@ def supervisor_text(supervisor: dict) -> str:
     if supervisor["reason"]:
         parts.append(f"base braking from {supervisor['base_braking_at_s']:.3f} s: {supervisor['reason']}")
     return "; ".join(parts) or "no intervention"
+
+
+def secoc_lines(secoc: dict | None) -> list[str]:
+    """A node's SecOC line: frames authenticated, and those rejected by cause (none without --secoc)."""
+    if secoc is None:
+        return []
+    rejected = ", ".join(f"{k} {v}" for k, v in secoc["rejections"].items() if v) or "none"
+    return [f"  secoc             {secoc['authenticated']} frames authenticated; rejected: {rejected}"]

@@ -11,14 +11,17 @@ from abs_hil.cli.common import (
     add_set_argument,
     print_json,
     scenario_from,
+    secoc_lines,
     supervisor_text,
 )
 from abs_hil.cli.nodes import (
     add_controller_node_arguments,
     add_dbc_argument,
     add_realtime_arguments,
+    add_secoc_arguments,
     apply_realtime,
     bus_spec,
+    check_secoc,
     load_codec,
     open_node_bus,
     service_config,
@@ -55,6 +58,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_controller_node_arguments(parser)
     add_realtime_arguments(parser)
     add_dbc_argument(parser)
+    add_secoc_arguments(parser)
     add_format_argument(parser)
     parser.set_defaults(func=run)
 
@@ -70,6 +74,7 @@ def format_text(summary: dict) -> str:
         f"{summary['incomplete_cycles']}, held frames {summary['held_frames']}; "
         f"foreign senders on our IDs {summary['foreign_sender_on_command_ids']}",
         f"  passive episodes  {summary['passive_episodes']}",
+        *secoc_lines(summary.get("secoc")),
         f"  supervisor        {supervisor_text(summary['supervisor'])} (the last run)",
     ]
     if lat["count"]:
@@ -84,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = service_config(args, scenario_from(args))
     spec = bus_spec(args)
     codec = load_codec(args.dbc)
+    check_secoc(args, codec)
     apply_realtime(args, "controller")
     bus = open_node_bus(spec, codec, controller_listens(cfg))
     # to the end: a second stop request (the run's, as this one ends) costs no summary

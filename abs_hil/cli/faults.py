@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
 from abs_hil.cli.common import CliError, add_format_argument, cycle_rate, print_json, writable_dir
-from abs_hil.cli.nodes import bus_side, command_age, load_codec
+from abs_hil.cli.nodes import add_dbc_argument, add_secoc_arguments, bus_side, check_secoc, command_age, load_codec
+from abs_hil.contract.secoc import KEY_ENV
 from abs_hil.nodes.bus import BusSpec, add_bus_arguments
 from abs_hil.tools.faults import CASE_NAMES, CASES, CampaignConfig, CampaignError, run_case
 from abs_hil.tools.netns import NetnsError, run_in_netns
@@ -44,8 +46,11 @@ ROW_FIELDS = (
     "holds",
     "violations",
     "timing_misses",
+    "exposed",
     "not_judged",
 )
+#: The exit status when every claim held but an attack succeeded that E2E cannot stop.
+EXPOSED = 3
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -57,7 +62,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "with every node as its own process, and print what detected each fault and how "
         "fast, the reaction and recovery, BD/BD_min, frames rejected and frames lost by "
         "the logger. Without a bus A, it runs over udp_multicast in a private network "
-        "namespace of its own (needs unshare). Exit 1 if any case breaks what must hold.",
+        "namespace of its own (needs unshare). Exit 1 if any case breaks what must hold; 3 if all "
+        "hold but an attack succeeded that the contract cannot stop (E2E is not authentication).",
     )
     add_bus_arguments(parser, "a", "the plant's bus (--a-iface vcan0, or --a-interface/--a-channel)")
     add_bus_arguments(parser, "b", "the controller's bus behind the gateway (the gateway cases need it)")
@@ -83,7 +89,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--seed", type=int, default=0, help="the gateway's random seed, so a campaign repeats (default 0)"
     )
-    parser.add_argument("--dbc", metavar="PATH", help="bus contract (default: the shipped dbc/abs_hil.dbc)")
+    add_dbc_argument(parser)
+    add_secoc_arguments(parser)
     add_format_argument(parser)
     parser.set_defaults(func=run)
 
@@ -106,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         load_scenario(args.scenario)
     except ScenarioError as exc:
         raise CliError(str(exc)) from None
-    load_codec(args.dbc)
+    check_secoc(args, load_codec(args.dbc))
     names = tuple(n for n in (args.only or "").split(",") if n) or CASE_NAMES
     unknown = [n for n in names if n not in CASE_NAMES]
     if unknown:
@@ -122,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         max_command_age=args.max_command_age,
         seed=args.seed,
         dbc=args.dbc,
+        secoc_key=str(Path(args.secoc_key or os.environ[KEY_ENV]).resolve()) if args.secoc else None,
     )
     rows = []
     for case in (c for c in CASES if c.name in names):
@@ -140,7 +148,9 @@ def run(args: argparse.Namespace) -> int:
         print_json(table)
     else:
         print(format_text(table, cfg))
-    return 0 if all(row["holds"] and not row["timing_misses"] for row in rows) else 1
+    if not all(row["holds"] and not row["timing_misses"] for row in rows):
+        return 1
+    return EXPOSED if any(row["exposed"] for row in rows) else 0
 
 
 def format_text(rows: list[dict], cfg: CampaignConfig) -> str:
@@ -156,6 +166,7 @@ def format_text(rows: list[dict], cfg: CampaignConfig) -> str:
             f"{row['logger_frames_lost']:>9} {row['controller_latency_us']['p99_us'] or 0:>7.0f} "
             f"{row['missed_commands_pct']:>6.1f}% {_pct(row['host_steal_pct']):>6}  "
             f"{('yes' if row['holds'] else 'NO') + (', timing missed' if row['timing_misses'] else '')}"
+            f"{', EXPOSED' if row['exposed'] else ''}"
         )
     for row in rows:
         lines += [
@@ -165,6 +176,7 @@ def format_text(rows: list[dict], cfg: CampaignConfig) -> str:
             f"  recovery   {row['recovery']}",
         ]
         lines += [f"  VIOLATED   {v}" for v in row["violations"]]
+        lines += [f"  EXPOSED    {v}" for v in row["exposed"]]
         lines += [f"  TIMING     {v}" for v in row["timing_misses"]]
     return "\n".join(lines)
 

@@ -60,7 +60,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "--messages",
         default="",
         metavar="NAMES",
-        help="third-node mode: the contract's messages to use, comma-separated (not for foreign)",
+        help="third-node mode: the contract's messages to use, comma-separated (not for foreign); "
+        "gateway mode: the faults hit only these messages, the rest pass clean",
     )
     parser.add_argument(
         "--rate", type=positive_float, default=1000.0, metavar="HZ", help="third-node mode: frames per second"
@@ -89,7 +90,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def fault_spec(args: argparse.Namespace, seed_offset: int) -> FaultSpec:
+def fault_spec(args: argparse.Namespace, seed_offset: int, only_ids: frozenset[int] = frozenset()) -> FaultSpec:
     return FaultSpec(
         drop=args.drop,
         burst_s=args.burst / 1000.0,
@@ -100,7 +101,21 @@ def fault_spec(args: argparse.Namespace, seed_offset: int) -> FaultSpec:
         reorder=args.reorder,
         corrupt=args.corrupt,
         seed=args.seed + seed_offset,
+        only_ids=only_ids,
     )
+
+
+def message_ids(args: argparse.Namespace) -> frozenset[int]:
+    """The IDs of ``--messages`` (empty: none named), by the contract's names."""
+    names = [n for n in args.messages.split(",") if n]
+    if not names:
+        return frozenset()
+    codec = load_codec(args.dbc)
+    known = {m.name: m.frame_id for m in codec.db.messages}
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise CliError(f"--messages: no message {unknown[0]!r} in the DBC")
+    return frozenset(known[n] for n in names)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -113,13 +128,14 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("give both sides, --a-... and --b-... (a gateway), or --on-... and --send (a third node)")
     if args.at is not None:
         raise CliError("--at is for a third node (--on-... --send KIND)")
-    faulty, clean = fault_spec(args, 0), FaultSpec()
+    only = message_ids(args)
+    faulty, clean = fault_spec(args, 0, only), FaultSpec()
     try:
         faulty.check()
     except ValueError as exc:
         raise CliError(str(exc)) from None
     a2b = faulty if args.direction in ("both", "a2b") else clean
-    b2a = fault_spec(args, 1) if args.direction in ("both", "b2a") else clean
+    b2a = fault_spec(args, 1, only) if args.direction in ("both", "b2a") else clean
     try:
         bus_a = open_bus(args.a)
         try:

@@ -11,6 +11,7 @@ from contextlib import contextmanager
 import can
 
 from abs_hil.cli.common import CliError
+from abs_hil.contract import secoc
 from abs_hil.contract.codec import Codec, DbcError
 from abs_hil.nodes.bus import BusError, BusSpec, open_bus
 from abs_hil.nodes.controller_node import ServiceConfig
@@ -84,6 +85,8 @@ def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfi
         output=cfg.resolved_output,
         dbc=args.dbc,
         send_estimates=getattr(args, "send_estimates", False) or args.command == "run",
+        secoc=args.secoc,
+        secoc_key=args.secoc_key,
     )
 
 
@@ -105,6 +108,8 @@ def plant_config(
         spin_us=args.spin,
         wait_controller_s=args.wait_controller,
         dbc=args.dbc,
+        secoc=args.secoc,
+        secoc_key=args.secoc_key,
         controller_label=controller_label,
         gains_label=gains,
     )
@@ -112,6 +117,32 @@ def plant_config(
 
 def add_dbc_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dbc", metavar="PATH", help="bus contract (default: the shipped dbc/abs_hil.dbc)")
+
+
+def add_secoc_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--secoc",
+        action="store_true",
+        help="authenticated commands and RunControl (AES-CMAC, a freshness value; docs/bus.md): both nodes need it",
+    )
+    parser.add_argument(
+        "--secoc-key",
+        metavar="PATH",
+        help=f"the SecOC key file: one 128-bit AES key as 32 hex digits (default: ${secoc.KEY_ENV})",
+    )
+
+
+def check_secoc(args: argparse.Namespace, codec: Codec) -> None:
+    """With --secoc: a readable key and a contract with the authenticators, else one line (exit 2)."""
+    if not getattr(args, "secoc", False):
+        if getattr(args, "secoc_key", None):
+            raise CliError("--secoc-key is for --secoc")
+        return
+    try:
+        secoc.check_contract(codec)
+        secoc.load_key(args.secoc_key)
+    except secoc.SecOcError as exc:
+        raise CliError(str(exc)) from None
 
 
 def command_age(text: str) -> int | None:

@@ -16,14 +16,17 @@ from abs_hil.cli.common import (
     positive_int,
     print_json,
     scenario_from,
+    secoc_lines,
     writable_file,
 )
 from abs_hil.cli.nodes import (
     add_dbc_argument,
     add_plant_node_arguments,
     add_realtime_arguments,
+    add_secoc_arguments,
     apply_realtime,
     bus_spec,
+    check_secoc,
     load_codec,
     open_node_bus,
     plant_config,
@@ -32,7 +35,7 @@ from abs_hil.cli.nodes import (
 from abs_hil.cli.simulate import format_text
 from abs_hil.nodes.bus import add_bus_arguments
 from abs_hil.nodes.loop import RunResult
-from abs_hil.nodes.plant_node import LISTEN, PlantNode
+from abs_hil.nodes.plant_node import PlantNode
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -47,6 +50,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_plant_node_arguments(parser)
     add_realtime_arguments(parser)
     add_dbc_argument(parser)
+    add_secoc_arguments(parser)
     parser.add_argument(
         "--out", type=writable_file, metavar="CSV", help="write the time series (one row per cycle; one stop)"
     )
@@ -98,7 +102,7 @@ def plant_text(plant: dict) -> str:
         )
     if (warning := missed_warning(plant)) is not None:
         lines.append(warning)
-    return "\n".join(lines)
+    return "\n".join([*lines, *secoc_lines(plant.get("secoc"))])
 
 
 def series_summary(stops: list[dict]) -> dict:
@@ -144,8 +148,9 @@ def run(args: argparse.Namespace) -> int:
     spec = bus_spec(args)
     cfg = plant_config(args)
     codec = load_codec(args.dbc)
+    check_secoc(args, codec)
     apply_realtime(args, "plant")
-    bus = open_node_bus(spec, codec, LISTEN)
+    bus = open_node_bus(spec, codec, cfg.listens)
     # to the end: a stop asked as the stop ends (a run forwarding Ctrl-C) costs no summary
     with stop_on_signals() as stop:
         stops: list[dict] = []

@@ -21,8 +21,10 @@ from abs_hil.cli.nodes import (
     add_controller_node_arguments,
     add_dbc_argument,
     add_plant_node_arguments,
+    add_secoc_arguments,
     add_spin_argument,
     bus_spec,
+    check_secoc,
     load_codec,
     plant_config,
     service_config,
@@ -50,6 +52,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_plant_node_arguments(parser)
     add_controller_node_arguments(parser)
     add_dbc_argument(parser)
+    add_secoc_arguments(parser)
     parser.add_argument(
         "--log",
         type=writable_file,
@@ -103,7 +106,7 @@ def realtime_args(args: argparse.Namespace) -> tuple[list[str], list[str]]:
 
 def run(args: argparse.Namespace) -> int:
     scenario = scenario_from(args)
-    load_codec(args.dbc)  # a DBC that does not match fails here, before any node starts
+    check_secoc(args, load_codec(args.dbc))  # a DBC that does not match, or no key, fails here, before any node starts
     if args.actuator == "hydraulic" and args.output == "torque" and args.controller != "rule-based":
         raise CliError("the hydraulic actuator is driven by valve modes: use --output valve (the default for it)")
     service_cfg = service_config(args, scenario)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from abs_hil.contract.codec import COMMAND_MESSAGES, TRUTH_MESSAGES
+from abs_hil.contract.secoc import SECURED_BY
 
 #: The control-cycle messages carry GenMsgCycleTime = this; they follow --rate.
 CONTROL_CYCLE_MS = 1
@@ -17,13 +18,14 @@ def frame_bits(dlc: int, worst_case: bool) -> int:
 
 def bus_load(db, rate_hz: float, bitrate: float) -> dict:
     """Per-message and total load [%] of the DBC's cyclic messages, and the share without
-    the bench's truth (what a vehicle bus would carry of the ECU's traffic). The command
-    messages are alternatives (a controller outputs torque or valve modes): only the first
-    counts."""
+    the bench's truth (what a vehicle bus would carry of the ECU's traffic), each without and
+    with SecOC's authenticator frames (``--secoc``). The command messages are alternatives (a
+    controller outputs torque or valve modes): only the first counts, and its authenticator."""
     rows = []
     for msg in sorted(db.messages, key=lambda m: m.frame_id):
         cycle = msg.cycle_time
-        if not cycle or (msg.name in COMMAND_MESSAGES and msg.name != COMMAND_MESSAGES[0]):
+        command = SECURED_BY.get(msg.name, msg.name)
+        if not cycle or (command in COMMAND_MESSAGES and command != COMMAND_MESSAGES[0]):
             continue
         per_s = rate_hz if cycle == CONTROL_CYCLE_MS else 1000.0 / cycle
         rows.append(
@@ -35,15 +37,16 @@ def bus_load(db, rate_hz: float, bitrate: float) -> dict:
                 "load_worst_pct": round(100.0 * per_s * frame_bits(msg.length, True) / bitrate, 2),
                 "load_nominal_pct": round(100.0 * per_s * frame_bits(msg.length, False) / bitrate, 2),
                 "bench_truth": msg.name in TRUTH_MESSAGES,
+                "secoc": msg.name in SECURED_BY,
             }
         )
-    ecu = [r for r in rows if not r["bench_truth"]]
-    return {
-        "rate_hz": rate_hz,
-        "bitrate": bitrate,
-        "messages": rows,
-        "total_worst_pct": round(sum(r["load_worst_pct"] for r in rows), 2),
-        "total_nominal_pct": round(sum(r["load_nominal_pct"] for r in rows), 2),
-        "without_truth_worst_pct": round(sum(r["load_worst_pct"] for r in ecu), 2),
-        "without_truth_nominal_pct": round(sum(r["load_nominal_pct"] for r in ecu), 2),
-    }
+
+    def total(key: str, truth: bool, secoc: bool) -> float:
+        return round(sum(r[key] for r in rows if (truth or not r["bench_truth"]) and (secoc or not r["secoc"])), 2)
+
+    out = {"rate_hz": rate_hz, "bitrate": bitrate, "messages": rows}
+    for label, truth in (("total", True), ("without_truth", False)):
+        for load in ("worst", "nominal"):
+            out[f"{label}_{load}_pct"] = total(f"load_{load}_pct", truth, False)
+            out[f"{label}_with_secoc_{load}_pct"] = total(f"load_{load}_pct", truth, True)
+    return out

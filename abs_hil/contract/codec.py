@@ -238,6 +238,7 @@ def _send_type(msg: cantools.database.can.Message) -> str:
 @dataclass
 class _RxState:
     last_counter: int | None = None
+    last_timestamp: float = 0.0  # the last accepted frame's receive time (0: none stated)
 
 
 class _Layout(NamedTuple):
@@ -357,6 +358,12 @@ class Codec:
     frame, rejected without resynchronising, so that it cannot cost the genuine next frame.
     The price, chosen for safety: after a loss of 9-15 frames the genuine stream reads as
     stale until its counter comes round, up to 8 more frames; a replay is never followed.
+
+    Staleness by time (the extension of profile 2 a 4-bit counter needs): once
+    :meth:`time_checked` (a realtime node), a frame that comes longer than ``STALE_DELTA`` of
+    its message's cycles after the message's last accepted one, by the frames' receive
+    timestamps, is past what the counter can span: its counter delta says nothing, so it is
+    taken as a resynchronisation (counted in ``resynced``), not judged stale or skipped.
     """
 
     def __init__(self, path: str | Path | None = None, max_delta_counter: int = 2) -> None:
@@ -394,6 +401,23 @@ class Codec:
         # equivalent mutant: "" for None (it is read only after a rejection has set it)
         self.last_rejection: str | None = None  # pragma: no mutate
         self.lost = 0  # frames missing between two accepted ones (counter gaps within MaxDeltaCounter)
+        #: per message, a silence longer than this (s, by receive timestamps) resynchronises
+        #: (a message not named: never); :meth:`time_checked` sets it
+        self.resync_after_s: dict[str, float] = {}
+        self.resynced = 0  # frames accepted as a resynchronisation after such a silence
+
+    def time_checked(self, control_period_s: float | None) -> None:
+        """Judge silences by time at this control period (None: not, as for a lockstep plant,
+        whose frames come at the loop's pace): a cycle's messages (sensors and commands) span
+        ``STALE_DELTA`` periods, the others ``STALE_DELTA`` of their DBC cycle times."""
+        self.resync_after_s = {}
+        if control_period_s is None:
+            return
+        per_cycle = {*SENSOR_MESSAGES, *COMMAND_MESSAGES}
+        for msg in self.db.messages:
+            if msg.name in self._sequenced:
+                cycle_s = control_period_s if msg.name in per_cycle else (msg.cycle_time or 0) / 1000.0
+                self.resync_after_s[msg.name] = STALE_DELTA * max(cycle_s, control_period_s)
 
     def warm_up(self) -> None:
         """Encode, protect, check and decode one frame of every message cantools serves, so
@@ -512,6 +536,11 @@ class Codec:
             if state is None:
                 state = self._rx[name] = _RxState()
             last = state.last_counter
+            span_s = self.resync_after_s.get(name)
+            silent_s = frame.timestamp - state.last_timestamp if frame.timestamp and state.last_timestamp else 0.0
+            if last is not None and span_s is not None and silent_s > span_s:
+                self.resynced += 1  # past the counter's span: its delta says nothing
+                last = None
             if last is not None:
                 delta = (counter - last) % 16
                 if delta == 0:
@@ -520,12 +549,12 @@ class Codec:
                 if delta > STALE_DELTA:  # behind the last one: a late, reordered or replayed frame
                     self.reject(name, STALE)
                     return None
-                state.last_counter = counter
+                state.last_counter, state.last_timestamp = counter, frame.timestamp
                 if delta > self.max_delta_counter:  # too far ahead: rejected, and resynchronised
                     self.reject(name, SKIPPED)
                     return None
                 self.lost += delta - 1
-            state.last_counter = counter
+            state.last_counter, state.last_timestamp = counter, frame.timestamp
         self.accepted += 1
         return Decoded(name, signals, counter, frame.timestamp)
 
@@ -665,13 +694,23 @@ class SensorAssembler:
     cycles old (counted in ``held``), as an ECU substitutes a last valid value; otherwise the
     cycle is incomplete (counted) and no command follows. Time is the ECU's own: the cycles
     since the run began, counted on InertialSensor's alive counter.
+
+    With ``timed`` (a realtime plant, whose frames come a period apart on the wall clock) the
+    receive timestamps are checked as well: a held frame older in time than ``hold_cycles``
+    periods (and half a period's jitter) is not used, whatever its counter says; and after a
+    silence longer than the counter can span (``STALE_DELTA`` periods) the clock advances by
+    the gap the timestamps measure, not by the counter's delta (counted in ``resynced``).
     """
 
-    def __init__(self, control_period_s: float, hold_cycles: int = 0, need_truth: bool = False) -> None:
+    def __init__(
+        self, control_period_s: float, hold_cycles: int = 0, need_truth: bool = False, timed: bool = False
+    ) -> None:
         self.control_period_s = control_period_s
         self.hold_cycles = hold_cycles
         self.need_truth = need_truth
+        self.timed = timed
         self.driver_torque: tuple[float, float, float, float] | None = None
+        self.driver_demand_at = 0.0  # the last DriverBrakeDemand's receive time (0: none stated)
         self._parts: dict[str, Decoded] = {}
         self._last: dict[str, Decoded] = {}
         self.incomplete = 0
@@ -681,36 +720,54 @@ class SensorAssembler:
         self.plant_step: int | None = None  # pragma: no mutate
         self._cycle = -1  # cycles since the run began
         self._last_counter: int | None = None
+        self._last_end_at = 0.0  # the last InertialSensor's receive time (0: none stated)
+        self.resynced = 0  # cycles whose clock the timestamps set, past the counter's span
 
     def reset(self) -> None:
+        """A new run: no half cycle, no held frame, no driver demand, the clock from zero."""
         self._parts.clear()
         self._last.clear()
-        self._cycle, self._last_counter = -1, None
+        self._cycle, self._last_counter, self._last_end_at = -1, None, 0.0
+        self.driver_torque, self.driver_demand_at = None, 0.0
 
-    def _part(self, name: str, counter: int) -> Decoded | None:
-        """This cycle's frame of ``name``, or its held last value, or None."""
+    def _cycles_since_last(self, d: Decoded) -> int:
+        """Cycles from the last InertialSensor to this one: the counter's delta, or, past the
+        counter's span in time (``timed``), the gap the timestamps measure."""
+        if self._last_counter is None:
+            return 1
+        gap_s = d.timestamp - self._last_end_at if self.timed and d.timestamp and self._last_end_at else 0.0
+        if gap_s > STALE_DELTA * self.control_period_s:
+            self.resynced += 1
+            return round(gap_s / self.control_period_s)
+        return (d.counter - self._last_counter) % 16
+
+    def _part(self, name: str, counter: int, at: float) -> Decoded | None:
+        """This cycle's frame of ``name`` (its InertialSensor came at ``at``), or its held last
+        value if young enough by counter and by time, or None."""
         part = self._parts.get(name)
         if part is not None and part.counter == counter:
             return part
         last = self._last.get(name)
-        if last is not None and 0 < (counter - last.counter) % 16 <= self.hold_cycles:
-            return last
-        return None
+        if last is None or not 0 < (counter - last.counter) % 16 <= self.hold_cycles:
+            return None
+        age_s = at - last.timestamp if self.timed and at and last.timestamp else 0.0
+        return last if age_s <= (self.hold_cycles + 0.5) * self.control_period_s else None
 
     def feed(self, d: Decoded) -> tuple[Measurement, int, float] | None:
         """Take a decoded frame; return (measurement, sensor counter, rx timestamp) once a cycle is complete."""
         if d.name == "DriverBrakeDemand":
-            self.driver_torque = driver_torque_from(d)
+            self.driver_torque, self.driver_demand_at = driver_torque_from(d), d.timestamp
             return None
         if d.name not in SENSOR_MESSAGES:
             return None
         if d.name != CYCLE_END:
             self._parts[d.name] = self._last[d.name] = d
             return None
-        self._cycle += 1 if self._last_counter is None else (d.counter - self._last_counter) % 16
-        self._last_counter = d.counter
-        front, rear = self._part("WheelSpeedsFront", d.counter), self._part("WheelSpeedsRear", d.counter)
-        loads, reference = self._part("WheelLoads", d.counter), self._part("VehicleReference", d.counter)
+        self._cycle += self._cycles_since_last(d)
+        self._last_counter, self._last_end_at = d.counter, d.timestamp
+        at = d.timestamp
+        front, rear = self._part("WheelSpeedsFront", d.counter, at), self._part("WheelSpeedsRear", d.counter, at)
+        loads, reference = self._part("WheelLoads", d.counter, at), self._part("VehicleReference", d.counter, at)
         self._parts = {}
         has_truth = loads is not None and reference is not None
         if front is None or rear is None or self.driver_torque is None or (self.need_truth and not has_truth):

@@ -3,8 +3,16 @@
 It runs the same controller code as the offline loop on each complete sensor cycle and
 sends the command at once; sends its status frame at its own cycle; goes passive (stops
 commanding, flags the fault) after ``watchdog_cycles`` control periods without a valid
-sensor cycle and active again when they return; resets for each run on RunControl
+sensor cycle, or ``DRIVER_DEMAND_STALE_CYCLES`` of DriverBrakeDemand's cycles without a
+fresh driver demand, and active again when they return; resets for each run on RunControl
 start; and never acts on a rejected frame.
+
+RunControl is a protected, stateful message (docs/bus.md): while a run is active (its
+sensor cycles come) a ``start`` or ``reset`` is ignored and counted, and a ``stop`` must carry
+the run's RunId and a counter ahead of the run's last RunControl; between runs a ``start``
+opens a new sequence (a restarted plant may begin at any counter). Its CyclePeriod is
+taken only within ``CYCLE_PERIOD_US`` and, from a realtime plant, only while the sensor
+frames' own cadence agrees with it (``CADENCE_TOLERANCE``); otherwise the run is refused.
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ from dataclasses import dataclass, field
 import can
 
 from abs_hil.contract import codec as c
+from abs_hil.contract import secoc
 from abs_hil.contract.messages import VehicleEstimate
 from abs_hil.controllers import Controller, ControllerConfig, gains_for, make_controller
 from abs_hil.nodes.bus import OTHER_CLOCK_S, receive_drops
@@ -36,6 +45,27 @@ BUS_WAIT_S = 0.05
 
 #: How many of its own recent command payloads the controller remembers.
 OWN_PAYLOADS = 512
+#: After this many of DriverBrakeDemand's cycles (its DBC cycle time) without one, the driver's
+#: demand is stale: the controller goes passive and the plant brakes on the driver's own.
+DRIVER_DEMAND_STALE_CYCLES = 5
+#: A run with no stop is over after this many watchdog times of sensor silence, at least RUN_LAPSE_S.
+RUN_LAPSE_WATCHDOGS, RUN_LAPSE_S = 10, 0.25
+#: The cycle periods a RunControl may state [us]: 4 kHz to 20 Hz.
+CYCLE_PERIOD_US = (250, 50_000)
+#: The sensor cycles whose intervals judge a realtime run's stated period, and how far their
+#: median may lie from it (a fraction of the period).
+CADENCE_CYCLES, CADENCE_TOLERANCE = 16, 0.25
+#: How RunControl frames are turned away, as counted in the summary.
+RUN_CONTROL_CAUSES = (
+    "start_mid_run",
+    "reset_mid_run",
+    "other_run_id",
+    "repeated_counter",
+    "stale_counter",
+    "period_out_of_bounds",
+    "period_mismatch",
+)
+
 #: IDs the controller listens to (its own command IDs too: to catch a third node using them).
 LISTEN = ("RunControl", *c.SENSOR_MESSAGES, "DriverBrakeDemand", "PlantStatus", *c.COMMAND_MESSAGES)
 
@@ -57,6 +87,9 @@ class ServiceConfig:
     dbc: str | None = field(default=None, metadata={"flag": "--dbc"})
     # send its estimate to the bench (AbsVehicleEstimate, AbsLoadEstimate) with its status
     send_estimates: bool = field(default=False, metadata={"flag": "--send-estimates"})
+    # authenticated commands and RunControl (contract/secoc.py), the key from this file or $ABS_HIL_SECOC_KEY
+    secoc: bool = field(default=False, metadata={"flag": "--secoc"})
+    secoc_key: str | None = field(default=None, metadata={"flag": "--secoc-key"})
 
     @property
     def spin_s(self) -> float:
@@ -66,7 +99,8 @@ class ServiceConfig:
 def controller_listens(cfg: ServiceConfig) -> tuple[str, ...]:
     """The messages the service takes (its bus's receive filters): ``LISTEN``, less the
     bench's truth frames unless it runs on truth inputs. An ECU never wakes for them."""
-    return tuple(name for name in LISTEN if cfg.controller.truth_inputs or name not in c.TRUTH_MESSAGES)
+    listen = tuple(name for name in LISTEN if cfg.controller.truth_inputs or name not in c.TRUTH_MESSAGES)
+    return (*listen, secoc.AUTHENTICATOR["RunControl"]) if cfg.secoc else listen
 
 
 class ControllerService:
@@ -76,6 +110,9 @@ class ControllerService:
         self.bus = bus
         self.cfg = cfg
         self.codec = codec or c.Codec(cfg.dbc)
+        key = secoc.load_key(cfg.secoc_key) if cfg.secoc else None  # SecOcError: one line, never the key
+        self.signer = secoc.Authenticator(self.codec, key) if key else None
+        self.verifier = secoc.Verifier(self.codec, key) if key else None
         self.control_period_s = cfg.controller.control_period_s  # until a RunControl states the plant's
         self.controller: Controller = make_controller(cfg.algo, cfg.controller, cfg.output)
         self.controller.estimator.run_start_seen = False  # until a RunControl start says a stop begins
@@ -108,6 +145,21 @@ class ControllerService:
         self.plant_mode = "realtime"  # as the plant announces it in PlantStatus
         self._estimate_counter: int | None = None  # the sensor cycle the last estimate is of
         self._next_status = time.monotonic()  # when ControllerStatus is next due (monotonic s)
+        self.run_control_rejected: Counter[str] = Counter()  # by cause (RUN_CONTROL_CAUSES)
+        self._run_control_counter: int | None = None  # the run's last accepted RunControl counter
+        self._cadence: list[float] = []  # a realtime run's first sensor-cycle intervals [s]
+        self._cycle_end = (0.0, 0)  # the last InertialSensor's receive time and counter
+        self._period_refused = False  # the run's stated period disagreed with the cadence
+        self._served_in_run = False  # a sensor cycle came since the run's start
+        self._run_known = False  # a start or reset said the run's id (not so for a node started mid-stop)
+        demand = self.codec.db.get_message_by_name("DriverBrakeDemand").cycle_time or 20
+        self.driver_demand_stale_s = DRIVER_DEMAND_STALE_CYCLES * demand / 1000.0
+        self.driver_demand_stale_cycles = 0  # sensor cycles not answered: the driver's demand stale
+        self.driver_demand_stale_episodes = 0
+        self.too_old_to_answer = 0  # sensor cycles that had waited too long to answer
+        self.clock_s = 0.0  # the ECU's clock at its last complete sensor cycle
+        self._demand_stale = False
+        self._sync_timing()
 
     # --- the loop -------------------------------------------------------------------
     def serve(self, stop: threading.Event, ready: Callable[[], None] | None = None) -> None:
@@ -205,6 +257,13 @@ class ControllerService:
             self.faults_seen["foreign_sender"] += 1
             self._flags_since_status |= c.FAULT_FOREIGN
             return
+        if self.verifier is not None:
+            refused = self.verifier.rejections.total()
+            frame = self.verifier.accept(frame)  # RunControl held until its authenticator proves it
+            if self.verifier.rejections.total() > refused:
+                self._flags_since_status |= c.FAULT_FOREIGN  # a forged or replayed RunControl
+            if frame is None:
+                return
         before = self.codec.rejected
         d = self.codec.decode(frame)
         if d is None:
@@ -212,25 +271,39 @@ class ControllerService:
                 self._flags_since_status |= c.FAULT_BY_CAUSE[self.codec.last_rejection]
             return
         if d.name == "RunControl":
-            self._run_control(int(d.signals["Command"]), int(d.signals["RunId"]), int(d.signals["CyclePeriod"]))
+            self._run_control(d)
             return
         if d.name == "PlantStatus":
             self.plant_mode = "lockstep" if int(d.signals["PlantMode"]) == c.PLANT_MODES["lockstep"] else "realtime"
+            self._sync_timing()
             # the plant's modulator in its failsafe: our commands do not brake, the driver does
             self.controller.actuator_bypassed = int(d.signals["PlantState"]) == c.PLANT_STATES["base_braking"]
+            return
+        if d.name == c.CYCLE_END:
+            self._judge_cadence(d)
+        if self._period_refused:
             return
         complete = self.assembler.feed(d)
         if complete is None:
             return
         measurement, sensor_counter, rx_timestamp = complete
+        self.clock_s = measurement.t
         self._last_sensor = time.monotonic()
+        self._served_in_run = self.in_run
         self._last_sensor_rx = frame.timestamp
         queued = time.time() - frame.timestamp  # how long it waited for us (the bus's timestamp)
         # equivalent mutants: <= for < (a wait of exactly 0 subtracts nothing; one of exactly
         # OTHER_CLOCK_S, to the bit, is no real stamp); with them 1.0 for 0.0 is not made
         on_this_clock = 0.0 < queued < OTHER_CLOCK_S  # pragma: no mutate
         self._last_arrival = self._last_sensor - (queued if on_this_clock else 0.0)
-        self.state, self.in_run = "active", True
+        if self._driver_demand_stale(rx_timestamp):
+            return
+        # a realtime cycle that waited past the counter's span: an answer to it would carry a
+        # counter the plant reads as its newest cycle's (k - 16 as k)
+        if on_this_clock and self.plant_mode == "realtime" and queued > c.STALE_DELTA * self.control_period_s:
+            self.too_old_to_answer += 1
+            return
+        self.state, self.in_run, self._served_in_run = "active", True, True
         # equivalent mutant: None for False (_timed_out is only ever tested for truth)
         self._timed_out = False  # pragma: no mutate
         command = self.controller.step(measurement)
@@ -240,6 +313,9 @@ class ControllerService:
             out = c.torque_command_frame(self.codec, sensor_counter, command)
         try:
             self.bus.send(out)
+            if self.signer is not None:
+                self.bus.send(self.signer.authenticator(c.COMMAND_MESSAGES[self.cfg.output == "valve"], out))
+                self.frames_sent += 1
         except can.CanError:
             self.send_errors += 1
             return
@@ -275,15 +351,54 @@ class ControllerService:
             period = max(period, LOCKSTEP_WATCHDOG_PERIOD_S)
         return self.cfg.watchdog_cycles * period
 
-    def _run_control(self, command: int, run_id: int, period_us: int) -> None:
-        if command in (c.RUN_COMMANDS["start"], c.RUN_COMMANDS["reset"]):
+    @property
+    def run_lapse_s(self) -> float:
+        """Sensor silence after which a run is over though no stop came (its plant is gone, and
+        a restarted one's start must be served): ``RUN_LAPSE_WATCHDOGS`` watchdog times, at
+        least ``RUN_LAPSE_S`` (longer than a lockstep plant's wait for a lost command)."""
+        return max(RUN_LAPSE_S, RUN_LAPSE_WATCHDOGS * self.watchdog_s)
+
+    @property
+    def run_active(self) -> bool:
+        """A run is in progress: started (or met mid-stop), a sensor cycle served, and none
+        silent for ``run_lapse_s`` (a watchdog trip alone does not end it: a replayed start
+        in a host's stall must not reset the stop)."""
+        return self.in_run and self._served_in_run and time.monotonic() - self._last_sensor < self.run_lapse_s
+
+    def _refuse_run_control(self, cause: str, flag: int) -> None:
+        self.run_control_rejected[cause] += 1
+        self._flags_since_status |= flag
+
+    def _run_control(self, d: c.Decoded) -> None:
+        """A RunControl frame, by the rules of the module's docstring."""
+        command, run_id, period_us = (int(d.signals[k]) for k in ("Command", "RunId", "CyclePeriod"))
+        starts = command in (c.RUN_COMMANDS["start"], c.RUN_COMMANDS["reset"])
+        if self.run_active:
+            if starts:
+                name = "start" if command == c.RUN_COMMANDS["start"] else "reset"
+                return self._refuse_run_control(f"{name}_mid_run", c.FAULT_FOREIGN)
+            if self._run_known and run_id != self.run_id:  # met mid-stop, it never heard the run's id
+                return self._refuse_run_control("other_run_id", c.FAULT_FOREIGN)
+            delta = (d.counter - self._run_control_counter) % 16 if self._run_control_counter is not None else 1
+            if delta == 0:
+                return self._refuse_run_control("repeated_counter", c.FAULT_COUNTER)
+            if delta > c.STALE_DELTA:
+                return self._refuse_run_control("stale_counter", c.FAULT_COUNTER)
+        low_us, high_us = CYCLE_PERIOD_US
+        if starts and period_us and not low_us <= period_us <= high_us:
+            return self._refuse_run_control("period_out_of_bounds", c.FAULT_RANGE)
+        self._run_control_counter = d.counter
+        if starts:
             if period_us and period_us / 1e6 != self.control_period_s:
                 self._adopt_period(period_us / 1e6)
             self.controller.reset()
             self.controller.estimator.run_start_seen = command == c.RUN_COMMANDS["start"]
             self.assembler.reset()
             self.codec.resync()
-            self.run_id = run_id
+            self.run_id, self._run_known = run_id, True
+            self._cadence, self._cycle_end, self._period_refused = [], (0.0, 0), False
+            self._served_in_run = False
+            self._demand_stale = False
             if command == c.RUN_COMMANDS["start"]:
                 self.runs_started += 1
                 self.in_run = True
@@ -291,7 +406,7 @@ class ControllerService:
                 self._last_sensor, self._last_sensor_rx, self._timed_out = time.monotonic(), 0.0, False
         elif command == c.RUN_COMMANDS["stop"]:
             # equivalent mutant: None for False (in_run is only ever tested for truth)
-            self.in_run = False  # pragma: no mutate
+            self.in_run = self._served_in_run = False  # pragma: no mutate
             self.state = "passive"  # the run is over: idle, not a fault
             self.assembler.reset()
             gc.collect()  # between runs: the only time a GC pause cannot cost a cycle
@@ -303,6 +418,47 @@ class ControllerService:
         config = dataclasses.replace(self.cfg.controller, control_period_s=period_s)
         self.controller = make_controller(self.cfg.algo, config, self.cfg.output)
         self.assembler = c.SensorAssembler(period_s, self.cfg.hold_cycles, self.cfg.controller.truth_inputs)
+        self._sync_timing()
+
+    def _sync_timing(self) -> None:
+        """Time checks as the plant's mode allows: a realtime plant's frames come a period apart
+        on the wall clock, so their timestamps judge staleness (the codec's resynchronisation
+        after a silence past the counter's span, the assembler's held frames and clock); a
+        lockstep plant's cadence is the loop's, not the period's, so there the counters do."""
+        realtime = self.plant_mode == "realtime"
+        self.assembler.timed = realtime
+        self.codec.time_checked(self.control_period_s if realtime else None)
+
+    def _judge_cadence(self, d: c.Decoded) -> None:
+        """A realtime run's first ``CADENCE_CYCLES`` InertialSensor intervals (consecutive
+        counters) against the period its RunControl stated: a median off by more than
+        ``CADENCE_TOLERANCE`` refuses the run (passive, counted, the lamp on)."""
+        (last, last_counter), self._cycle_end = self._cycle_end, (d.timestamp, d.counter)
+        if self.plant_mode != "realtime" or not (last and d.timestamp) or len(self._cadence) >= CADENCE_CYCLES:
+            return
+        if (d.counter - last_counter) % 16 != 1:  # a lost cycle between: no interval of one period
+            return
+        self._cadence.append(d.timestamp - last)
+        if len(self._cadence) == CADENCE_CYCLES:
+            median = sorted(self._cadence)[CADENCE_CYCLES // 2]
+            if abs(median - self.control_period_s) > CADENCE_TOLERANCE * self.control_period_s:
+                self._period_refused = True
+                self.state = "passive"
+                self._refuse_run_control("period_mismatch", c.FAULT_RANGE)
+
+    def _driver_demand_stale(self, at: float) -> bool:
+        """True (and passive, counted, the lamp on) if the driver's last demand is older than
+        ``driver_demand_stale_s`` at this cycle's arrival: the torque laws clamp to it, so a
+        demand that stopped coming must not be braked on."""
+        since = self.assembler.driver_demand_at
+        stale = bool(at and since) and at - since > self.driver_demand_stale_s
+        if stale:
+            if not self._demand_stale:
+                self.driver_demand_stale_episodes += 1
+            self.driver_demand_stale_cycles += 1
+            self.state = "passive"
+        self._demand_stale = stale
+        return stale
 
     def _go_passive(self, silence_s: float) -> None:
         self.detection_delays.add(silence_s)
@@ -313,8 +469,8 @@ class ControllerService:
 
     def _send_status(self) -> None:
         flags = self._flags_since_status
-        if self._timed_out and self.in_run:
-            flags |= c.FAULT_SENSOR_TIMEOUT
+        if (self._timed_out or self._demand_stale) and self.in_run:
+            flags |= c.FAULT_SENSOR_TIMEOUT  # the sensor cycles, or the driver's demand, stopped
         estimate = self.controller.estimate
         handed_back = self.controller.supervisor.base_braking  # the supervisor gave the brakes to the driver
         if estimate is not None and estimate.wheel_faults:
@@ -367,6 +523,16 @@ class ControllerService:
             "passive_episodes": self.passive_episodes,
             "watchdog_detection": self.detection_delays.summary_us((50.0,)),
             "watchdog_detection_own": self.detection_own.summary_us((50.0,)),
+            "run_control_rejected": {cause: self.run_control_rejected[cause] for cause in RUN_CONTROL_CAUSES},
+            "driver_demand": {
+                "stale_after_s": self.driver_demand_stale_s,
+                "stale_episodes": self.driver_demand_stale_episodes,
+                "unanswered_cycles": self.driver_demand_stale_cycles,
+            },
+            "resynchronised_after_silence": {"frames": self.codec.resynced, "cycles": self.assembler.resynced},
+            "too_old_to_answer": self.too_old_to_answer,
+            "secoc": self.verifier.summary() if self.verifier is not None else None,
+            "clock_s": round(self.clock_s, 6),
             "incomplete_cycles": self.assembler.incomplete,
             "held_frames": self.assembler.held,
             "rejections": {cause: self.codec.rejections.get(cause, 0) for cause in c.REJECTION_CAUSES},

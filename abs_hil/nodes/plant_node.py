@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import can
 
 from abs_hil.contract import codec as c
+from abs_hil.contract import secoc
 from abs_hil.contract.messages import TRUTH_INPUTS, BrakeCommand, Truth
 from abs_hil.nodes.bus import OTHER_CLOCK_S, receive_drops
 from abs_hil.nodes.loop import Recorder, RunConfig, RunResult, apply_and_advance, result_from, valve_switch_rate
@@ -43,6 +44,8 @@ from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
 from plant_emulator.scenario import Scenario
 
 LISTEN = ("RunControl", "BrakeTorqueCommand", "ValveModeCommand", "ControllerStatus", *c.ESTIMATE_MESSAGES)
+#: With --secoc, the commands' authenticators too.
+SECURED_LISTEN = tuple(secoc.AUTHENTICATOR[name] for name in c.COMMAND_MESSAGES)
 #: A step this much past its deadline counts as late.
 LATE_S = 0.0002
 #: Fallback episodes listed one by one in the summary (the rest are only counted).
@@ -83,6 +86,9 @@ class PlantNodeConfig:
     driver_period_s: float = 0.02
     run_id: int = 1
     dbc: str | None = field(default=None, metadata={"flag": "--dbc"})
+    # authenticated commands and RunControl (contract/secoc.py), the key from this file or $ABS_HIL_SECOC_KEY
+    secoc: bool = field(default=False, metadata={"flag": "--secoc"})
+    secoc_key: str | None = field(default=None, metadata={"flag": "--secoc-key"})
     controller_label: str = "external"
     gains_label: tuple[float, float] | None = None
 
@@ -98,6 +104,11 @@ class PlantNodeConfig:
             return self.command_timeout_s
         return max(DEFAULT_COMMAND_TIMEOUT_S, DEFAULT_TIMEOUT_CYCLES / self.rate_hz)
 
+    @property
+    def listens(self) -> tuple[str, ...]:
+        """The messages the plant takes (its bus's receive filters)."""
+        return (*LISTEN, *SECURED_LISTEN) if self.secoc else LISTEN
+
 
 class PlantNode:
     """One plant emulator on one bus, one stop per ``run``."""
@@ -109,7 +120,12 @@ class PlantNode:
         self.scenario = scenario
         self.cfg = cfg
         self.codec = codec or c.Codec(cfg.dbc)
+        key = secoc.load_key(cfg.secoc_key) if cfg.secoc else None  # SecOcError: one line, never the key
+        self.signer = secoc.Authenticator(self.codec, key) if key else None
+        self.verifier = secoc.Verifier(self.codec, key) if key else None
         self.period = 1.0 / cfg.rate_hz
+        if cfg.mode == "realtime":  # a silence past the counter's span resynchronises (docs/bus.md)
+            self.codec.time_checked(self.period)
         # no spin (one CPU, threads): sleep to the deadline, not poll the CPU from the controller
         self._final_spin_s = SPIN_S if cfg.spin_s > 0.0 else 0.0
         self.plant = Plant(scenario, cfg.actuator, cfg.plant_step_s)
@@ -136,6 +152,7 @@ class PlantNode:
         self.stale_commands = 0  # valid commands not applied: for another cycle (lockstep), too old (realtime)
         self.late_commands = 0  # of those, realtime ones for the right cycle that came after the deadline
         self._published_at = 0.0
+        self._published_by_counter: dict[int, float] = {}  # each counter's latest publication (bus clock)
         self._counter = 0  # the InertialSensor counter of the cycle last published
         self._rows_by_counter: dict[int, int] = {}  # the recorder's row of each recent cycle, by counter
         self._estimate_row: int | None = None  # the row the last AbsVehicleEstimate was for
@@ -167,7 +184,10 @@ class PlantNode:
     def _run_control(self, command: str) -> None:
         period_us = round(1e6 / self.cfg.rate_hz)  # the controller runs at the plant's cycle
         signals = {"Command": c.RUN_COMMANDS[command], "RunId": self.cfg.run_id, "CyclePeriod": period_us}
-        self._send(self.codec.encode("RunControl", signals))
+        frame = self.codec.encode("RunControl", signals)
+        self._send(frame)
+        if self.signer is not None:
+            self._send(self.signer.authenticator("RunControl", frame))
 
     def _status(self, now: float, final: bool = False) -> None:
         if not final and now < self._next_status:
@@ -200,6 +220,7 @@ class PlantNode:
             self._send(frame)
         self._published_at = time.time()  # the bus's clock: received frames carry its timestamps
         counter = self.codec.last_tx_counter(c.CYCLE_END)
+        self._published_by_counter[counter] = self._published_at
         self._rows_by_counter[counter] = self.recorder.rows  # the row this cycle will be recorded in
         return counter
 
@@ -220,6 +241,10 @@ class PlantNode:
 
     def _handle(self, frame: can.Message, expected_counter: int | None) -> bool:
         """Take one received frame; True if it is a valid command for the expected cycle."""
+        if self.verifier is not None:
+            frame = self.verifier.accept(frame)  # a command held until its authenticator proves it
+            if frame is None:
+                return False
         d = self.codec.decode(frame)
         if d is None:
             return False
@@ -244,6 +269,9 @@ class PlantNode:
         if self.cfg.max_command_age is not None and age > self.cfg.max_command_age:
             self.stale_commands += 1  # the loop is slower than the controller was designed for
             return False
+        if expected_counter is None and self._too_old(frame, answers):
+            self.stale_commands += 1
+            return False
         if expected_counter is None and age == 0 and self._too_late(frame):
             self.stale_commands += 1
             self.late_commands += 1
@@ -256,6 +284,24 @@ class PlantNode:
         self._last_valid = time.monotonic()
         return True
 
+    def _too_old(self, frame: can.Message, answers: int) -> bool:
+        """Realtime: True if, by the clock, the cycle the command answers was published more
+        than ``max_command_age`` + 1 periods before it arrived (the counter's age, modulo 16,
+        cannot tell a cycle from one 16 older)."""
+        if self.cfg.max_command_age is None:
+            return False
+        published = self._published_at if answers == self._counter else self._published_by_counter.get(answers)
+        arrived = self._arrival(frame)
+        return published is None or arrived - published > (self.cfg.max_command_age + 1) * self.period
+
+    def _arrival(self, frame: can.Message) -> float:
+        """When a frame arrived, on the clock ``_published_at`` is read on: its bus timestamp,
+        or now for a bus on another clock."""
+        now = time.time()
+        # equivalent mutant: <= for < (a stamp exactly OTHER_CLOCK_S off the clock read here)
+        same_clock = abs(frame.timestamp - now) < OTHER_CLOCK_S  # pragma: no mutate
+        return frame.timestamp if same_clock else now
+
     def _too_late(self, frame: can.Message) -> bool:
         """True if a command for the cycle just published arrived after ``command_deadline`` of
         the cycle: a loop at the edge of its cycle alternates fresh and held commands, which
@@ -263,12 +309,7 @@ class PlantNode:
         with 2 ms each way at 200 Hz), so it is a fault, not a command."""
         if self.cfg.command_deadline is None:
             return False
-        now = time.time()
-        skew_s = abs(frame.timestamp - now)
-        # equivalent mutant: <= for < (a stamp exactly OTHER_CLOCK_S off the clock read here)
-        same_clock = skew_s < OTHER_CLOCK_S  # pragma: no mutate
-        arrived = frame.timestamp if same_clock else now  # a bus on another clock: now
-        delay_s, deadline_s = arrived - self._published_at, self.cfg.command_deadline * self.period
+        delay_s, deadline_s = self._arrival(frame) - self._published_at, self.cfg.command_deadline * self.period
         # equivalent mutant: >= for > (an arrival exactly at the deadline, to the last bit)
         return delay_s > deadline_s  # pragma: no mutate
 
@@ -486,6 +527,7 @@ class PlantNode:
             "rejections": {cause: self.codec.rejections.get(cause, 0) for cause in c.REJECTION_CAUSES},
             "rejected_total": self.codec.rejected,
             "rejections_by_message": {f"{m}: {cause}": n for (m, cause), n in self.codec.rejections_by_message.items()},
+            "secoc": self.verifier.summary() if self.verifier is not None else None,
             "foreign_frames": self.codec.foreign,
             "frames_sent": self.frames_sent,
             "receive_drops": None if (drops := receive_drops(self.bus)) is None else drops - self._drops_before,

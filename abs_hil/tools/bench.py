@@ -26,6 +26,7 @@ from pathlib import Path
 import can
 
 from abs_hil.contract import codec as c
+from abs_hil.contract import secoc
 from abs_hil.contract.messages import Truth
 from abs_hil.controllers import CONTROLLERS
 from abs_hil.controllers.base import BrakeCommand
@@ -284,6 +285,50 @@ def codec_throughput(cfg: BenchConfig) -> dict:
         "command_encode_per_s": round(command_rate),
         "rejected": rx.rejected,
         "us_per_cycle_both_nodes": round(1e6 * (per_cycle + 1) * (1 / encode_rate + 1 / decode_rate), 1),
+    }
+
+
+def secoc_cost(cfg: BenchConfig, folder: Path) -> dict:
+    """What --secoc costs: per cycle, the command's authenticator made (the controller) and
+    the pair verified (the plant), in microseconds; and the realtime loop at 1 kHz over
+    udp_multicast without and with it, side by side (the controller's receive-to-send
+    latency p50 and p99, and the missed cycles)."""
+    n = 500 if cfg.quick else 5000
+    key = bytes(range(16))  # a throw-away key for the measurement only
+    tx = c.Codec()
+    signer, verifier = secoc.Authenticator(tx, key), secoc.Verifier(c.Codec(), key)
+    command = BrakeCommand((1200.0, 1200.0, 500.0, 500.0))
+    frames = [c.torque_command_frame(tx, k % 16, command) for k in range(n)]
+    start = time.perf_counter()
+    auths = [signer.authenticator("BrakeTorqueCommand", f) for f in frames]
+    sign_us = 1e6 * (time.perf_counter() - start) / n
+    start = time.perf_counter()
+    for frame, auth in zip(frames, auths, strict=True):
+        verifier.accept(frame)
+        verifier.accept(auth)
+    verify_us = 1e6 * (time.perf_counter() - start) / n
+    key_file = folder / "bench-secoc.key"
+    key_file.write_text(key.hex())
+    scenario = _long_stop(folder, cfg.loop_seconds)
+    loops = {}
+    for label, extra in (("without", ""), ("with", f" --secoc --secoc-key {key_file}")):
+        inner = (
+            f"{sys.executable} -m abs_hil run --interface udp_multicast --channel 239.74.163.9 --mode realtime "
+            f"--rate 1000 --control-period 0.001 --scenario {scenario} --no-log --format json "
+            f"--timeout {cfg.loop_seconds + 60:g}{extra} | tr -d '\\n'; echo"
+        )
+        figures = _loop_figures(_run_loop(in_netns(inner), cfg.loop_seconds + 120), 1000.0, "udp_multicast")
+        loops[label] = {k: figures[k] for k in ("latency_p50_us", "latency_p99_us", "missed_pct")}
+    with_, without = loops["with"], loops["without"]
+    return {
+        "sign_us_per_cycle": round(sign_us, 1),
+        "verify_us_per_cycle": round(verify_us, 1),
+        "authenticated": verifier.authenticated,
+        "loop_without": without,
+        "loop_with": with_,
+        "latency_p99_ratio": round(with_["latency_p99_us"] / without["latency_p99_us"], 2)
+        if with_["latency_p99_us"] and without["latency_p99_us"]
+        else None,
     }
 
 

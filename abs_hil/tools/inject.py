@@ -34,6 +34,7 @@ class FaultSpec:
     reorder: float = 0.0  # swap the frame with the next one in the same direction
     corrupt: float = 0.0  # flip one random bit of the payload
     seed: int = 0
+    only_ids: frozenset[int] = frozenset()  # faults for these IDs only, the rest forwarded clean (empty: all)
 
     def check(self) -> None:
         for name in ("drop", "duplicate", "reorder", "corrupt"):
@@ -62,6 +63,8 @@ class FaultModel:
         (negative before it)."""
         s, rng = self.spec, self.rng
         self.counts["received"] += 1
+        if s.only_ids and frame.arbitration_id not in s.only_ids:
+            return [(0.0, frame)]
         if s.burst_s and s.burst_at_s <= t < s.burst_at_s + s.burst_s:
             self.counts["dropped_burst"] += 1
             return []

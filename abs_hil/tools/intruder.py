@@ -9,7 +9,13 @@ Kinds, each sent at a steady rate over the chosen messages in turn:
 - ``wrong-dlc``: well-formed frames cut to 6 bytes;
 - ``out-of-range``: a valid E2E frame with one signal above its DBC maximum;
 - ``replay``: every frame of the messages heard on the bus, sent again ``replay_delay_s``
-  later with its valid CRC and its now stale alive counter.
+  later with its valid CRC and its now stale alive counter;
+- ``replay-start``: the run's RunControl start, as heard, sent again mid-run;
+- ``forge``: a node that has the DBC and so computes valid E2E: RunControl ``reset`` frames
+  of the run's RunId, numbered on from the run's start, stating a ``FORGED_PERIOD_US`` cycle;
+  and for each genuine command heard, at once a forged one that answers the same cycle with
+  no braking (zero torque, or every valve dumping), its alive counter the genuine one's plus
+  one (so that the genuine stream's next frame reads as a repeat).
 
 It never sends faster than a CAN wire of its bitrate could carry: a node that fell behind
 its rate (descheduled on a loaded host) catches up at wire speed, not in one burst that no
@@ -28,7 +34,13 @@ import can
 from abs_hil.contract.busload import frame_bits
 from abs_hil.contract.codec import RUN_COMMANDS, Codec
 
-KINDS = ("foreign", "bad-crc", "wrong-dlc", "out-of-range", "replay")
+KINDS = ("foreign", "bad-crc", "wrong-dlc", "out-of-range", "replay", "replay-start", "forge")
+#: The kinds that act on the run they heard start.
+RUN_KINDS = ("replay-start", "forge")
+#: The cycle period a forged RunControl states [us] (a plausible one, within the bounds).
+FORGED_PERIOD_US = 2000
+#: What a forged command brakes with: nothing.
+NO_BRAKING = {"BrakeTorqueCommand": 0.0, "ValveModeCommand": 2}  # ValveMode 2: dump
 #: Foreign IDs are taken from this range, skipping the contract's own.
 FOREIGN_IDS = range(0x300, 0x400)
 #: An idle wire lets the node send at most this much wire time of frames back to back [s]
@@ -70,8 +82,11 @@ class Intruder:
         unknown = [n for n in messages if n not in {m.name for m in codec.db.messages}]
         if unknown:
             raise ValueError(f"no message {unknown[0]!r} in the DBC")
-        if kind != "foreign" and not messages:
+        if kind not in ("foreign", "replay-start") and not messages:
             raise ValueError(f"{kind} needs the messages to send (--messages)")
+        forgeable = ("RunControl", *NO_BRAKING)
+        if kind == "forge" and any(n not in forgeable for n in messages):
+            raise ValueError(f"forge sends {', '.join(forgeable)}, not {', '.join(messages)}")
         self.bus, self.codec, self.kind = bus, codec, kind
         self.messages = messages
         self.rate_hz = rate_hz
@@ -90,6 +105,8 @@ class Intruder:
         self._heard: deque[tuple[float, can.Message]] = deque()
         self._own: dict[bytes, float] = {}  # payload -> when we sent it (to skip our own looped-back frames)
         self._numbered: dict[str, list[can.Message]] = {}  # per message, its frame for each counter value
+        self._start: can.Message | None = None  # the run's RunControl start, as heard
+        self.forged_answers = 0  # forged commands sent, one per genuine command heard
 
     # --- frames ---------------------------------------------------------------------
     def _valid(self, name: str, **override: float) -> can.Message:
@@ -108,6 +125,11 @@ class Intruder:
     def next_frame(self) -> tuple[str, can.Message]:
         """The next frame to send (not for ``replay``, which sends what it heard)."""
         self._k += 1
+        if self.kind == "replay-start":
+            start = self._start
+            return "RunControl", can.Message(arbitration_id=start.arbitration_id, data=start.data, is_extended_id=False)
+        if self.kind == "forge":
+            return "RunControl", self._forged_reset()
         if self.kind == "foreign":
             frame_id = self._foreign_ids[self._k % len(self._foreign_ids)]
             data = bytes(self.rng.getrandbits(8) for _ in range(8))
@@ -124,25 +146,46 @@ class Intruder:
             del data[6:]
         return name, can.Message(arbitration_id=frame.arbitration_id, data=bytes(data), is_extended_id=False)
 
+    def _forged_reset(self) -> can.Message:
+        """A RunControl reset of the heard run, with valid E2E, numbered on from its start."""
+        heard = self.codec.decode(self._start, verify=False)
+        signals = {"Command": RUN_COMMANDS["reset"], "RunId": heard.signals["RunId"], "CyclePeriod": FORGED_PERIOD_US}
+        return self.codec.encode("RunControl", signals, counter=(heard.counter + self._k) % 16)
+
+    def _forged_answer(self, frame: can.Message) -> can.Message | None:
+        """The forged twin of a genuine command: the same cycle answered, no braking, valid
+        E2E one counter on (None for a frame that is not a command)."""
+        heard = self.codec.decode(frame, verify=False)
+        if heard is None or heard.name not in NO_BRAKING:
+            return None
+        value = NO_BRAKING[heard.name]
+        signals = {
+            k: (v if k == "SensorCounter" else value) for k, v in heard.signals.items() if k not in ("CRC", "Counter")
+        }
+        return self.codec.encode(heard.name, signals, counter=(heard.counter + 1) % 16)
+
     # --- the loop -------------------------------------------------------------------
     def run(self, stop: threading.Event, duration_s: float | None = None, at_s: float | None = None) -> None:
         """Send until ``stop`` is set or for ``duration_s``; with ``at_s``, from that long after
         the next run's start heard on the bus (a campaign's attack then falls within the stop,
         however long this node itself took to start)."""
+        if self.kind in RUN_KINDS and at_s is None:
+            at_s = 0.0  # it needs the run's start
         if at_s is not None and not self._wait_for_run(stop, at_s):
             return
         start = time.perf_counter()
         listener, done = None, threading.Event()  # done: the listener ends with the sending
-        if self.kind == "replay":
+        if self.kind == "replay" or (self.kind == "forge" and set(self.messages) & set(NO_BRAKING)):
             listener = threading.Thread(target=self._listen, args=(done,), daemon=True)
             listener.start()
+        paced = self.kind != "forge" or "RunControl" in self.messages
         while not stop.is_set():
             now = time.perf_counter()
             if duration_s is not None and now - start >= duration_s:
                 break
             if self.kind == "replay":
                 self._replay_due(now)
-            else:
+            elif paced:
                 due = int((now - start) * self.rate_hz) - sum(self.sent.values()) - self.send_errors
                 self._send_paced(due, now)
             time.sleep(0.001)
@@ -166,6 +209,7 @@ class Intruder:
                 continue
             d = self.codec.decode(frame)
             if d is not None and int(d.signals["Command"]) == start:
+                self._start = frame
                 heard_s = time.time() - frame.timestamp if frame.timestamp else 0.0
                 deadline = time.perf_counter() + max(0.0, at_s - heard_s)
         return False
@@ -187,8 +231,13 @@ class Intruder:
                 continue
             now = time.perf_counter()
             # the same bytes sent by us within one replay delay: our own frame, looped back
-            if now - self._own.get(bytes(frame.data), -1e9) > self.replay_delay_s:
+            if now - self._own.get(bytes(frame.data), -1e9) <= self.replay_delay_s:
+                continue
+            if self.kind == "replay":
                 self._heard.append((now, frame))
+            elif (forged := self._forged_answer(frame)) is not None:
+                self.forged_answers += 1
+                self._send(self.codec.name_of(frame.arbitration_id) or "foreign", forged)
 
     def _replay_due(self, now: float) -> None:
         while self._heard and self._heard[0][0] + self.replay_delay_s <= now:
@@ -199,7 +248,7 @@ class Intruder:
             self._send(name, can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False))
 
     def _send(self, name: str, frame: can.Message) -> None:
-        if self.kind == "replay":  # noted before sending: the echo may be heard before send returns
+        if self.kind in ("replay", "forge"):  # noted before sending: the echo may be heard before send returns
             now = time.perf_counter()
             if len(self._own) > 1024:  # keep only the recent ones: memory must not grow
                 self._own = {k: t for k, t in self._own.items() if now - t <= self.replay_delay_s}

@@ -27,7 +27,6 @@ from abs_hil.nodes.controller_node import ControllerService, ServiceConfig, cont
 from abs_hil.nodes.logs import RecordStats, open_writer, record
 from abs_hil.nodes.loop import RunResult
 from abs_hil.nodes.options import node_args
-from abs_hil.nodes.plant_node import LISTEN as PLANT_LISTEN
 from abs_hil.nodes.plant_node import PlantNode, PlantNodeConfig
 from plant_emulator.scenario import Scenario
 
@@ -125,7 +124,7 @@ def run_in_process(
     recording = Recording(spec, log_path, plant_cfg.dbc)
     codec_c, codec_p = Codec(service_cfg.dbc), Codec(plant_cfg.dbc)
     bus_c = open_bus(spec, [codec_c.frame_id(n) for n in controller_listens(service_cfg)])
-    bus_p = open_bus(spec, [codec_p.frame_id(n) for n in PLANT_LISTEN])
+    bus_p = open_bus(spec, [codec_p.frame_id(n) for n in plant_cfg.listens])
     service = ControllerService(bus_c, service_cfg, codec_c)
     failures: list[str] = []
     try:

@@ -124,6 +124,8 @@ def campaign_service(cfg: CampaignConfig) -> ServiceConfig:
         spin_us=default_spin_us(),
         dbc=cfg.dbc,
         send_estimates=True,
+        secoc=cfg.secoc_key is not None,
+        secoc_key=cfg.secoc_key,
     )
 
 
@@ -136,6 +138,8 @@ def campaign_plant(cfg: CampaignConfig) -> PlantNodeConfig:
         max_command_age=cfg.max_command_age,
         spin_us=default_spin_us(),
         dbc=cfg.dbc,
+        secoc=cfg.secoc_key is not None,
+        secoc_key=cfg.secoc_key,
     )
 
 

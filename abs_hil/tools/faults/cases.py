@@ -15,9 +15,14 @@ from abs_hil.tools.faults.checks import (
     clean_run,
     controller_kill_handled,
     corruption_rejected,
+    forgery_exposure,
+    forgery_rejected,
     no_long_lock,
+    outage_resynchronised,
     plant_kill_handled,
+    run_control_ignored,
     sensor_faults_found,
+    stale_demand_handled,
     third_node_rejected,
 )
 from abs_hil.tools.faults.summaries import CaseEvidence
@@ -38,6 +43,8 @@ class FaultCase:
     kill: str | None = None  # "plant" or "controller", SIGKILLed mid-stop, then started again
     checks: tuple[Check, ...] = ()  # what must hold beyond what every case must show (checks.always)
     sensor_faults: tuple[SensorFault, ...] = ()  # the plant's sensors fail (its scenario's faults:)
+    # what an attack achieved that the contract cannot stop (empty: nothing); reported, not a pass
+    exposure: Check | None = None
 
 
 SENSOR_IDS = ",".join(SENSOR_MESSAGES)
@@ -94,6 +101,40 @@ CASES = (
         (),
         ("bad-crc", SENSOR_IDS + ",BrakeTorqueCommand", 5000.0),
         checks=(third_node_rejected,),
+    ),
+    FaultCase(
+        "run_control_replayed",
+        "third node: the run's RunControl start, as heard, replayed mid-stop 20/s",
+        (),
+        ("replay-start", "", 20.0),
+        checks=(run_control_ignored,),
+    ),
+    FaultCase(
+        "run_control_spoofed",
+        "third node with the DBC: RunControl reset of the run (valid E2E) stating a 2 ms cycle, mid-stop 20/s",
+        (),
+        ("forge", "RunControl", 20.0),
+        checks=(run_control_ignored,),
+    ),
+    FaultCase(
+        "forged_commands",
+        "third node with the DBC: a no-braking twin of every command (valid CRC, counter one on)",
+        (),
+        ("forge", "BrakeTorqueCommand", 0.0),
+        checks=(forgery_rejected,),
+        exposure=forgery_exposure,
+    ),
+    FaultCase(
+        "sensor_outage_20",
+        "every sensor frame lost for 100 ms (20 cycles, past the counter's span), then back",
+        ("--burst", "100", "--burst-at", "1.2", "--messages", SENSOR_IDS, "--direction", "a2b"),
+        checks=(outage_resynchronised,),
+    ),
+    FaultCase(
+        "driver_demand_lost",
+        "DriverBrakeDemand lost from 1.2 s into the stop to its end",
+        ("--burst", "60000", "--burst-at", "1.2", "--messages", "DriverBrakeDemand", "--direction", "a2b"),
+        checks=(stale_demand_handled,),
     ),
     FaultCase(
         "plant_killed",
@@ -161,3 +202,4 @@ class CampaignConfig:
     seed: int = 0
     dbc: str | None = None
     cases: tuple[str, ...] = CASE_NAMES
+    secoc_key: str | None = None  # the nodes authenticate commands and RunControl with this key file (None: no SecOC)

@@ -5,7 +5,8 @@ names its own checks in the case list, and every case is held to :func:`always`.
 from __future__ import annotations
 
 from abs_hil.contract.codec import COMMAND_MESSAGES, SENSOR_MESSAGES, STALE_DELTA, WHEEL_SUFFIX
-from abs_hil.tools.faults.summaries import CaseEvidence
+from abs_hil.nodes.controller_node import RUN_LAPSE_S
+from abs_hil.tools.faults.summaries import CaseEvidence, secoc_turned_away
 from plant_emulator.sensors import INERTIAL
 
 #: A third node sending this many frames per second or more floods the bus.
@@ -104,14 +105,15 @@ def clean_bd(ev: CaseEvidence, what: str) -> list[str]:
     return []
 
 
-def always(ev: CaseEvidence) -> list[str]:
+def always(ev: CaseEvidence, bound: bool = True) -> list[str]:
     """What every case must show: every node reported, the logger lost nothing and wrote its
     log, and the stop was no worse than base braking (locked wheels), judged where no node
     was held up longer than a cycle and ABS and base braking did not swap (:func:`swapped`;
     else a figure in :func:`timing_misses`). A case that fails a
     sensor is not held to that bound: with a wheel braked blind (its partner's command, cut)
     or ABS off the distance may be a locked stop's or longer, as a car's with that fault is;
-    what it must show is in its own checks (the fault found, ABS on or off, no long lock)."""
+    what it must show is in its own checks (the fault found, ABS on or off, no long lock).
+    Nor is a case whose attack succeeds (``bound=False``): its effect is its exposure."""
     out = list(ev.failures)
     if ev.plant is None:
         return [*out, "the plant printed no summary"]
@@ -121,7 +123,7 @@ def always(ev: CaseEvidence) -> list[str]:
         out.append(f"the logger lost {ev.logger_frames_lost} frames")
     if ev.logger_error:
         out.append(f"the logger failed: {ev.logger_error}")
-    if worse_than_base_braking(ev) and base_braking_bound_judged(ev):
+    if bound and worse_than_base_braking(ev) and base_braking_bound_judged(ev):
         out.append(f"BD/BD_min {ev.bd_ratio} is worse than base braking ({ev.bd_ratio_base_braking})")
     return out
 
@@ -232,7 +234,8 @@ def third_node_rejected(ev: CaseEvidence) -> list[str]:
                 f"controller {cause} {c_rej.get(cause, 0)} against {sensor_sent} bad sensor frames sent "
                 f"(the kernel dropped {c_drops} of its frames)"
             )
-        if not _all_rejected(p_rej.get(cause, 0), command_sent, p_drops):
+        # with --secoc the plant's verifier turns bad commands away before E2E can name the cause
+        if not _all_rejected(p_rej.get(cause, 0) + secoc_turned_away(plant.secoc), command_sent, p_drops):
             out.append(
                 f"plant {cause} {p_rej.get(cause, 0)} against {command_sent} bad command frames sent "
                 f"(the kernel dropped {p_drops} of its frames)"
@@ -247,7 +250,8 @@ def third_node_rejected(ev: CaseEvidence) -> list[str]:
     if replay_judged:
         if c_rej.get("stale_counter", 0) + c_rej.get("repeated_counter", 0) + c_drops < sensor_sent:
             out.append("a replayed sensor frame was not rejected")
-        if p_rej.get("stale_counter", 0) + p_rej.get("repeated_counter", 0) + p_drops < command_sent:
+        secoc_p = secoc_turned_away(plant.secoc)  # with --secoc a replay is stopped before E2E judges it
+        if p_rej.get("stale_counter", 0) + p_rej.get("repeated_counter", 0) + p_drops + secoc_p < command_sent:
             out.append("a replayed command was not rejected")
     if third.kind != "foreign" and not ev.warning_lamp_frames:
         out.append("the controller never lit its warning lamp")
@@ -472,3 +476,101 @@ def abs_switched_off(ev: CaseEvidence) -> list[str]:
     if not ev.abs_off_frames and not sensor_faults_unjudged(ev):
         out.append("ABS did not switch off with two wheel sensors lost")
     return out
+
+
+def run_control_ignored(ev: CaseEvidence) -> list[str]:
+    """RunControl start or reset frames mid-stop (replayed, or forged with valid E2E and a
+    cycle period of their own): every one the controller received turned away and counted,
+    the run neither restarted nor reset, its period the plant's, the lamp lit, and the stop
+    the clean one (where the host kept the loop fresh)."""
+    third, ctrl = ev.third_node, ev.controller
+    if third is None:
+        return ["the third node printed no summary"]
+    out = []
+    ignored = ctrl.run_control_rejected.get("start_mid_run", 0) + ctrl.run_control_rejected.get("reset_mid_run", 0)
+    ignored += secoc_turned_away(ctrl.secoc)  # with --secoc: never authenticated, never reaching the rules
+    sent = third.sent_of(("RunControl",))
+    if not sent or not _all_rejected(ignored, sent, ctrl.receive_drops or 0):
+        out.append(f"the controller turned away {ignored} of {sent} RunControl frames sent mid-stop")
+    # a plant silent past the run's lapse (a host's stall) ended the run: a start then is served
+    if ctrl.runs_started != 1 and ev.sensor_silence_max_ms < RUN_LAPSE_S * 1000.0:
+        out.append(f"the controller started {ctrl.runs_started} runs in one stop")
+    if abs(ctrl.control_period_s - ev.cycle_ms / 1000.0) > 1e-9:
+        out.append(f"the controller runs at {ctrl.control_period_s * 1000:g} ms, not the plant's {ev.cycle_ms:g} ms")
+    if not ev.warning_lamp_frames:
+        out.append("the controller never lit its warning lamp")
+    return out + clean_bd(ev, "under RunControl frames mid-stop (one was acted on?)")
+
+
+def outage_resynchronised(ev: CaseEvidence) -> list[str]:
+    """A sensor outage longer than the counter spans (20 cycles, the counter's 16 and more):
+    the controller resynchronised by the frames' timestamps, and its clock at the stop's end
+    is the plant's within 2 cycles (and what the plant's own schedule slipped)."""
+    ctrl, plant = ev.controller, ev.plant
+    out = []
+    if ctrl.resynchronised_cycles < 1:
+        out.append("the controller did not resynchronise its clock after the outage")
+    plant_s = plant.steps / ev.rate_hz
+    allowed_s = 2 * ev.cycle_ms / 1000.0 + plant.slipped_s
+    if abs(ctrl.clock_s - plant_s) > allowed_s:
+        out.append(
+            f"the controller's clock ends at {ctrl.clock_s:.4f} s, the plant's at {plant_s:.4f} s "
+            f"(allowed {allowed_s * 1000:.1f} ms apart)"
+        )
+    return out
+
+
+def stale_demand_handled(ev: CaseEvidence) -> list[str]:
+    """The driver's demand lost mid-stop: the controller finds it stale and goes passive
+    (no command is braked on a demand the driver may have released), says so in its
+    summary and with its lamp, and the plant brakes on the driver's own demand."""
+    ctrl, plant = ev.controller, ev.plant
+    out = []
+    if ctrl.driver_demand_stale_episodes < 1:
+        out.append("the controller never found the driver's demand stale")
+    if not plant.fell_back:
+        out.append("the plant never fell back to base braking (the driver's own demand)")
+    if not ev.warning_lamp_frames:
+        out.append("the controller never lit its warning lamp")
+    return out
+
+
+def forgery_rejected(ev: CaseEvidence) -> list[str]:
+    """With --secoc, a DBC-aware forger's commands: every one turned away by the plant's
+    SecOC (counted, or still held unproven; less what the kernel dropped), and the stop the
+    clean one where the host kept the loop fresh. Without SecOC nothing is claimed: the
+    case's exposure says what the forger did."""
+    third, plant = ev.third_node, ev.plant
+    if third is None or plant.secoc is None:
+        return []
+    forged = third.sent_of(COMMAND_MESSAGES)
+    turned_away = secoc_turned_away(plant.secoc) + (plant.receive_drops or 0)
+    out = []
+    if turned_away < forged:
+        out.append(f"the plant's SecOC turned away {turned_away} of {forged} forged commands")
+    return out + clean_bd(ev, "under forged commands with --secoc (one was applied?)")
+
+
+def forgery_exposure(ev: CaseEvidence) -> list[str]:
+    """What a DBC-aware forger achieved (E2E is integrity, not authentication): with no
+    authentication on the contract its frames are the controller's to every check, so the
+    case is exposed whenever it sent one; the row states the effect measured. The plant
+    cannot tell its frames from the controller's, so the effect is the stop's: worse than
+    locked wheels with nothing else between the nodes, only applied forged commands explain it."""
+    third, ctrl, plant = ev.third_node, ev.controller, ev.plant
+    forged = third.sent_of(COMMAND_MESSAGES) if third is not None else 0
+    if not forged or plant is None or plant.secoc is not None:  # with SecOC: forgery_rejected judges
+        return []
+    effect = (
+        f"the stop ended at BD/BD_min {ev.bd_ratio}, worse than locked wheels ({ev.bd_ratio_base_braking}): "
+        "forged commands were applied"
+        if worse_than_base_braking(ev)
+        else f"the stop ended at BD/BD_min {ev.bd_ratio} (locked wheels {ev.bd_ratio_base_braking})"
+    )
+    return [
+        f"E2E is not authentication: {forged} forged commands with valid CRC and counter; the plant rejected "
+        f"{sum(plant.rejections.values())} command frames (genuine ones pushed out as repeats among them) and "
+        f"took {plant.valid_commands}, the controller sent {ctrl.commands_sent}; {effect}; the controller saw "
+        f"{ctrl.foreign_sender_on_command_ids} foreign frames on its command IDs and lit its lamp, which cannot "
+        "stop them"
+    ]

@@ -118,6 +118,20 @@ def _accounts(
         causes = ", ".join(f"{k} {v}" for k, v in rej.items() if v)
         if causes:
             detections.append(f"{who} E2E/DBC check on receipt: {causes}")
+    for who, account in (("controller", ctrl.secoc), ("plant", plant.secoc)):
+        causes = ", ".join(f"{k} {v}" for k, v in (account or {}).get("rejections", {}).items() if v)
+        if causes:
+            detections.append(f"{who} SecOC: {causes}")
+            reaction.append(f"{who}: frames without a valid authenticator never used")
+    run_control = ", ".join(f"{k} {v}" for k, v in ctrl.run_control_rejected.items() if v)
+    if run_control:
+        detections.append(f"controller RunControl rules: {run_control}")
+        reaction.append("RunControl frames turned away: the run neither restarted nor reset")
+    if ctrl.driver_demand_stale_episodes:
+        detections.append(f"controller: the driver's demand stale ({ctrl.driver_demand_stale_episodes}x)")
+        reaction.append("controller passive while the driver's demand was stale (lamp on)")
+    if ctrl.resynchronised_cycles:
+        reaction.append("controller clock set by the frames' timestamps after a silence past the counter's span")
     if ctrl.frames_lost_by_counter:
         detections.append(f"controller alive counter: {ctrl.frames_lost_by_counter} frames lost")
     if ctrl.foreign_sender_on_command_ids:
@@ -181,7 +195,8 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
     """One row of the fault matrix (JSON-ready), with the case's verdicts."""
     lost, lost_by = _logger_lost(cfg, outcome, log)
     ev = evidence(cfg, case, outcome, log, lost)
-    violations = always(ev)
+    exposed = case.exposure(ev) if case.exposure is not None else []
+    violations = always(ev, bound=not exposed)
     if ev.plant is not None:
         for check in case.checks:
             violations += check(ev)
@@ -232,5 +247,7 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
         "not_judged": _not_judged(ev),
         "holds": not violations,
         "violations": violations,
+        # an attack that succeeded where the contract has no defence: reported, never a pass
+        "exposed": exposed,
         "timing_misses": timing_misses(ev),
     }

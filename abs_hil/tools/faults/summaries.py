@@ -50,6 +50,8 @@ class PlantReport:
     lateness_max_us: float = 0.0
     frames_sent: int = 0
     receive_drops: int | None = None  # the kernel's, its receive buffer full (None: not told)
+    slipped_s: float = 0.0  # how far its schedule slipped behind the wall clock (overruns)
+    secoc: dict | None = None  # its SecOC verifier's account (None: no SecOC)
 
     @classmethod
     def from_summary(cls, d: dict) -> PlantReport:
@@ -71,6 +73,8 @@ class PlantReport:
             lateness_max_us=_max_us(d.get("lateness")),
             frames_sent=d.get("frames_sent", 0),
             receive_drops=d.get("receive_drops"),
+            slipped_s=d.get("slipped_s", 0.0),
+            secoc=d.get("secoc"),
         )
 
     @property
@@ -100,6 +104,12 @@ class ControllerReport:
     wheel_sensor_lost_at_s: tuple[float | None, ...] = (None,) * 4  # its sensor monitoring's verdicts
     inertial_fault_at_s: float | None = None
     receives: dict[str, int] = field(default_factory=dict)  # the messages its receive filters take, by ID
+    run_control_rejected: dict[str, int] = field(default_factory=dict)  # RunControl frames turned away, by cause
+    control_period_s: float = 0.0
+    driver_demand_stale_episodes: int = 0
+    resynchronised_cycles: int = 0  # cycles whose clock the timestamps set, past the counter's span
+    clock_s: float = 0.0  # the ECU's clock at its last sensor cycle
+    secoc: dict | None = None  # its SecOC verifier's account (None: no SecOC)
 
     @classmethod
     def from_summary(cls, d: dict | None) -> ControllerReport:
@@ -125,6 +135,12 @@ class ControllerReport:
             ),
             inertial_fault_at_s=(d.get("sensor_monitoring") or {}).get("inertial_fault_at_s"),
             receives=dict(d.get("receives") or {}),
+            run_control_rejected=dict(d.get("run_control_rejected") or {}),
+            control_period_s=d.get("control_period_s", 0.0),
+            driver_demand_stale_episodes=(d.get("driver_demand") or {}).get("stale_episodes", 0),
+            resynchronised_cycles=(d.get("resynchronised_after_silence") or {}).get("cycles", 0),
+            clock_s=d.get("clock_s", 0.0),
+            secoc=d.get("secoc"),
         )
 
 
@@ -196,3 +212,10 @@ class CaseEvidence:
     @property
     def cycle_ms(self) -> float:
         return 1000.0 / self.rate_hz
+
+
+def secoc_turned_away(account: dict | None) -> int:
+    """Frames a node's SecOC verifier turned away or still holds unproven (0 without SecOC)."""
+    if account is None:
+        return 0
+    return sum(account["rejections"].values()) + account.get("pending", 0)
