@@ -173,13 +173,24 @@ def test_a_late_command_is_refused_only_past_the_deadline(plant: Plant) -> None:
         other_clock.node._published_at -= 1.5  # published 1.5 s ago, and stamped then: not this clock
         frame = other_clock.torque(counter)
         frame.timestamp = other_clock.node._published_at + 0.001
-        # 1.5 s is three periods: too old by the clock, before any deadline is judged
-        assert not other_clock.node._handle(frame, None) and other_clock.node.stale_commands == 2
+        assert not other_clock.node._handle(frame, None) and other_clock.node.late_commands == 2
     with Plant(max_command_age=None) as no_age:
         counter = no_age.publish()
         frame = no_age.torque(counter)
         frame.timestamp = no_age.node._published_at + 1.0
         assert no_age.node._handle(frame, None)  # --command-deadline none --max-command-age none
+
+
+def test_a_command_arriving_exactly_its_age_in_time_after_its_cycle_is_applied_and_later_not() -> None:
+    """The limit is (max_command_age + 1) periods of the cycle's publication (1/256 s here,
+    exact in binary): at it, applied; half a period past it, stale."""
+    with Plant(rate_hz=256.0) as node:
+        counter = node.publish()
+        published = node.node._published_by_counter[counter] = float(int(time.time()))
+        for after, applied in ((1.0, True), (1.5, False)):
+            frame = node.torque(counter)
+            frame.timestamp = published + after / 256.0
+            assert node.node._handle(frame, None) == applied
 
 
 def test_a_command_is_never_applied_for_a_cycle_older_in_time_than_its_age_allows(plant: Plant) -> None:

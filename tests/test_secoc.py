@@ -49,6 +49,13 @@ def test_aes_cmac_is_rfc_4493s(message: str, mac: str) -> None:
     assert secoc.aes_cmac(KEY, bytes.fromhex(message)).hex() == mac
 
 
+def test_the_mac_covers_the_frames_id_its_bytes_and_the_full_freshness_value_big_endian() -> None:
+    payload, freshness = bytes(range(8)), 0x0102030405060708
+    assert secoc.mac_input(0x80, payload, freshness).hex() == "0080" + payload.hex() + "0102030405060708"
+    full = secoc.aes_cmac(KEY, secoc.mac_input(0x80, payload, freshness))
+    assert secoc.truncated_mac(KEY, 0x80, payload, freshness) == int.from_bytes(full[:4], "big") == 0xB2722032
+
+
 @given(st.integers(1 << 30, 1 << 50), st.integers(-(1 << 19) + 1, (1 << 19) - 1))
 def test_the_full_freshness_value_is_rebuilt_from_its_low_bits_within_half_their_span(ref: int, delta: int) -> None:
     sent = ref + delta
@@ -86,7 +93,8 @@ def test_a_missing_key_is_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPat
 def test_neither_side_shows_its_key() -> None:
     codec = c.Codec()
     for side in (secoc.Authenticator(codec, KEY), secoc.Verifier(codec, KEY)):
-        assert KEY_HEX not in repr(side) and KEY_HEX not in repr(vars(side).get("summary", ""))
+        assert KEY_HEX not in repr(side) and repr(KEY) not in repr(side)
+    assert KEY_HEX not in repr(secoc.Verifier(codec, KEY).summary())
 
 
 class Clock:
@@ -163,13 +171,73 @@ def test_stale_freshness_and_an_authenticator_without_its_frame_are_counted() ->
     assert verifier.summary()["rejections"][secoc.ORPHAN] == 1
 
 
-def test_each_sender_s_freshness_rises_within_one_tick() -> None:
-    tx, signer, verifier = _pair()
+def test_each_sender_s_freshness_is_its_clock_and_rises_by_one_within_a_tick() -> None:
+    clock = Clock()
+    tx, signer, verifier = _pair(clock)
+    sent = []
     for _ in range(5):  # five frames in one 100 us tick: each fresher than the last
         frame = _command(tx)
-        assert verifier.accept(frame) is None
-        assert verifier.accept(signer.authenticator("BrakeTorqueCommand", frame)) is frame
-    assert verifier.authenticated == 5
+        auth = signer.authenticator("BrakeTorqueCommand", frame)
+        sent.append(int(c.Codec().decode(auth).signals["Freshness"]))
+        assert verifier.accept(frame) is None and verifier.accept(auth) is frame
+    now = secoc.freshness_now(clock) & ((1 << secoc.FRESHNESS_BITS) - 1)
+    assert sent == [now + k for k in range(5)] and verifier.authenticated == 5
+    clock.now += 1.0  # a second later: the clock's value again
+    auth = signer.authenticator("BrakeTorqueCommand", _command(tx))
+    assert int(c.Codec().decode(auth).signals["Freshness"]) == now + 10_000
+
+
+def test_every_rejection_is_counted_once_by_its_cause() -> None:
+    clock = Clock()
+    tx, signer, verifier = _pair(clock)
+    forger = c.Codec()
+    for _ in range(2):  # a forged frame held, then replaced by the genuine one of its counter
+        verifier.accept(forger.encode("BrakeTorqueCommand", dict.fromkeys(c.BRAKE_TORQUES, 0) | {"SensorCounter": 3}))
+        frame = _command(tx)
+        auth = signer.authenticator("BrakeTorqueCommand", frame)
+        assert verifier.accept(frame) is None and verifier.accept(auth) is frame
+        assert verifier.accept(frame) is None and verifier.accept(auth) is None  # replayed
+        assert verifier.accept(auth) is None  # its frame gone: an orphan
+    late = [(f, signer.authenticator("BrakeTorqueCommand", f)) for f in (_command(tx), _command(tx))]
+    clock.now += 1.0
+    for frame, auth in late:
+        assert verifier.accept(frame) is None and verifier.accept(auth) is None  # stale
+    counts = verifier.summary()["rejections"]
+    assert counts[secoc.UNAUTHENTICATED] == 2 and counts[secoc.REPLAYED] == 2 and counts[secoc.ORPHAN] == 2
+    assert counts[secoc.STALE] == 2
+
+
+def test_the_acceptance_window_is_half_a_second_to_the_tick() -> None:
+    for ticks, accepted in ((secoc.WINDOW_TICKS, True), (secoc.WINDOW_TICKS + 1, False)):
+        clock = Clock()
+        tx, signer, verifier = _pair(clock)
+        frame = _command(tx)
+        auth = signer.authenticator("BrakeTorqueCommand", frame)
+        clock.now += ticks * secoc.FRESHNESS_TICK_S + secoc.FRESHNESS_TICK_S / 2  # mid-tick: no rounding at issue
+        assert verifier.accept(frame) is None and (verifier.accept(auth) is frame) == accepted
+    assert secoc.WINDOW_TICKS == 5000
+
+
+def test_two_forged_macs_are_two_bad_macs() -> None:
+    clock = Clock()
+    tx, signer, verifier = _pair(clock)
+    for k in range(2):
+        frame = _command(tx)
+        genuine = c.Codec().decode(signer.authenticator("BrakeTorqueCommand", frame)).signals
+        forged = c.Codec().encode(
+            "BrakeTorqueCommandAuth", {"Freshness": genuine["Freshness"], "Mac": genuine["Mac"] ^ 1}, counter=k
+        )
+        assert verifier.accept(frame) is None and verifier.accept(forged) is None
+    assert verifier.rejections[secoc.BAD_MAC] == 2 and verifier.authenticated == 0
+
+
+@pytest.mark.parametrize("length", [0, 1, 6])
+def test_a_secured_frame_of_another_length_is_left_to_the_codec(length: int) -> None:
+    """It cannot be authenticated; the codec rejects it as a wrong DLC, counted by cause."""
+    _, _, verifier = _pair()
+    short = can.Message(arbitration_id=0x80, data=bytes(length), is_extended_id=False)
+    assert verifier.accept(short) is short and not verifier.rejections
+    assert verifier.codec.decode(short) is None and verifier.codec.rejections[c.DLC] == 1
 
 
 def test_a_contract_without_the_authenticators_is_refused(tmp_path: Path) -> None:

@@ -742,6 +742,30 @@ def _running(ecu: Ecu, cycles: int = 3) -> None:
     assert ecu.service.run_active
 
 
+def test_each_refused_run_control_is_counted_and_lights_its_flag_beside_the_others(ecu: Ecu) -> None:
+    _running(ecu)
+    bad = ecu.plant.encode("WheelSpeedsFront", {"WheelSpeed_FL": 1.0, "WheelSpeed_FR": 1.0})
+    bad.data = bytes([bad.data[0] ^ 1, *bad.data[1:]])
+    ecu.feed(bad)  # a bad CRC in the same status period
+    ecu.run_control("start")
+    ecu.run_control("start")
+    assert ecu.service.run_control_rejected["start_mid_run"] == 2
+    assert ecu.status()["FaultFlags"] == c.FAULT_CRC | c.FAULT_FOREIGN
+
+
+def test_a_driver_demand_exactly_its_limit_old_is_not_stale_yet(ecu: Ecu) -> None:
+    ecu.start()
+    s = ecu.service
+    s.driver_demand_stale_s = 0.125  # exact in binary, as the stamps below
+    demand = c.driver_demand_frame(ecu.plant, (2500.0,) * 4)
+    demand.timestamp = float(int(time.time())) + 5.0  # ahead of now: none of it queued
+    ecu.feed(demand)
+    ecu.cycle(0, timestamp=demand.timestamp + 0.125)
+    assert [d.name for d in ecu.sent()] == ["BrakeTorqueCommand"] and s.driver_demand_stale_cycles == 0
+    ecu.cycle(1, timestamp=demand.timestamp + 0.1251)
+    assert ecu.sent() == [] and s.driver_demand_stale_cycles == 1
+
+
 @pytest.mark.parametrize("command", ["start", "reset"])
 def test_a_start_or_reset_mid_run_is_ignored_and_counted(ecu: Ecu, command: str) -> None:
     """A replayed or spoofed start would wipe the estimate, the state and every alive counter

@@ -24,8 +24,10 @@ from abs_hil.cli.nodes import (
     add_controller_node_arguments,
     add_dbc_argument,
     add_plant_node_arguments,
+    add_secoc_arguments,
     add_spin_argument,
     bus_spec,
+    check_secoc,
     load_codec,
     plant_config,
     service_config,
@@ -104,6 +106,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_controller_node_arguments(parser)
     add_spin_argument(parser)
     add_dbc_argument(parser)
+    add_secoc_arguments(parser)
     parser.add_argument(
         "--timeout", type=positive_float, default=600.0, metavar="S", help="bus: give up on one stop after S s"
     )
@@ -220,6 +223,8 @@ def run(args: argparse.Namespace) -> int:
         with ExitStack() as stack:
             if BusSpec.given(args):
                 suite, client = _on_bus(args, cfg, data, procedures, loads, stack), None
+            elif args.secoc or args.secoc_key:
+                raise CliError("--secoc is for the stops over a bus (--iface, --interface)")
             else:
                 client = _client(args, stack)
                 runner = OfflineRunner(data.base_scenario, cfg)
@@ -258,7 +263,7 @@ def _client(args: argparse.Namespace, stack: ExitStack):
 
 
 def _on_bus(args, cfg: RunConfig, data, procedures: list[str], loads: list[str], stack: ExitStack) -> SuiteResult:
-    load_codec(args.dbc)  # a DBC that does not match fails before any node starts
+    check_secoc(args, load_codec(args.dbc))  # a DBC that does not match, or no key, fails before any node starts
     if args.control_period is not None and args.control_period != 1.0 / args.rate:
         raise CliError("--control-period must equal 1/--rate on a bus: the plant sets the cycle (leave it out)")
     spec = bus_spec(args)

@@ -44,8 +44,9 @@ SECURED_BY = {auth: name for name, auth in AUTHENTICATOR.items()}
 FRESHNESS_TICK_S = 1e-4
 FRESHNESS_BITS = 20
 MAC_BITS = 32
-#: A freshness value this far from the receiver's clock is stale [s].
+#: A freshness value farther than this from the receiver's clock is stale [s], in ticks.
 ACCEPTANCE_WINDOW_S = 0.5
+WINDOW_TICKS = round(ACCEPTANCE_WINDOW_S / FRESHNESS_TICK_S)
 #: Where the key file is named if not on the command line.
 KEY_ENV = "ABS_HIL_SECOC_KEY"
 #: Rejection causes, as counted.
@@ -104,14 +105,14 @@ def load_key(path: str | None = None) -> bytes:
     if not path:
         raise SecOcError(f"--secoc needs a key file: --secoc-key PATH or ${KEY_ENV}")
     try:
-        text = Path(path).read_text(encoding="ascii").strip()
-    except (OSError, UnicodeDecodeError):
+        raw = Path(path).read_bytes()
+    except OSError:
         raise SecOcError(f"{path}: cannot read the SecOC key file") from None
     try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        key = b""
-    if len(key) != 16:
+        key = bytes.fromhex(raw.decode())  # fromhex skips the whitespace around the digits
+    except ValueError:  # UnicodeDecodeError is one
+        key = None
+    if key is None or len(key) != 16:
         raise SecOcError(f"{path}: a SecOC key file holds one 128-bit AES key as 32 hex digits")
     return key
 
@@ -137,7 +138,8 @@ class Authenticator:
 
     def authenticator(self, name: str, frame: can.Message) -> can.Message:
         """The authenticator of a secured frame just encoded (its counter links the two)."""
-        freshness = max(freshness_now(self._clock), self._last.get(name, -1) + 1)
+        last = self._last.get(name)
+        freshness = freshness_now(self._clock) if last is None else max(freshness_now(self._clock), last + 1)
         self._last[name] = freshness
         payload = bytes(frame.data)
         signals = {
@@ -172,8 +174,8 @@ class Verifier:
         secured one held (None) until its authenticator; for an authenticator, the secured
         frame it proves, or None (rejected, counted)."""
         name = self._secured.get(frame.arbitration_id)
-        if name is not None:
-            key = (name, frame.data[1] & 0x0F if len(frame.data) > 1 else -1)
+        if name is not None and len(frame.data) == 8:  # a frame of another length: the codec's to reject
+            key = (name, frame.data[1] & 0x0F)
             if key in self._pending:
                 self.rejections[UNAUTHENTICATED] += 1  # its authenticator never came
             self._pending[key] = frame
@@ -191,10 +193,11 @@ class Verifier:
             return None
         now = freshness_now(self._clock)
         freshness = rebuilt_freshness(int(d.signals["Freshness"]), now)
-        if freshness <= self._last.get(name, -1):
+        last = self._last.get(name)
+        if last is not None and freshness <= last:
             self.rejections[REPLAYED] += 1
             return None
-        if abs(freshness - now) * FRESHNESS_TICK_S > ACCEPTANCE_WINDOW_S:
+        if abs(freshness - now) > WINDOW_TICKS:
             self.rejections[STALE] += 1
             return None
         if int(d.signals["Mac"]) != truncated_mac(

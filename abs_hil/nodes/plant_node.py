@@ -290,7 +290,7 @@ class PlantNode:
         cannot tell a cycle from one 16 older)."""
         if self.cfg.max_command_age is None:
             return False
-        published = self._published_at if answers == self._counter else self._published_by_counter.get(answers)
+        published = self._published_by_counter.get(answers)
         arrived = self._arrival(frame)
         return published is None or arrived - published > (self.cfg.max_command_age + 1) * self.period
 
