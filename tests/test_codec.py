@@ -972,3 +972,39 @@ def test_the_driver_demand_is_cleared_at_every_reset() -> None:
     assert assembler.driver_torque is None and assembler.driver_demand_at == 0.0
     out = [assembler.feed(d) for f in cycle(tx, 0, (50.0,) * 4, 17.0, -9.0, (3000.0,) * 4) if (d := rx.decode(f))]
     assert out[-1] is None and assembler.incomplete == 1  # no demand since the reset: no cycle
+
+
+def _inertial(counter: int, at: float) -> c.Decoded:
+    return c.Decoded("InertialSensor", {"LongAccel": -9.0, "LatAccel": 0.0, "YawRate": 0.0}, counter, at)
+
+
+def test_the_clock_follows_the_stamps_only_when_timed_and_past_eight_periods() -> None:
+    """At 256 Hz (exact in binary): a gap of exactly 8 periods is the counter's (8 cycles by
+    it too); 9 periods with the counter saying 1 (a gap of 25 read modulo 16) is the stamps'
+    25 when timed, the counter's 9 when not; each resynchronisation counted."""
+    period = 1.0 / 256.0
+    for timed, expected in ((True, [8, 8 + 25, 8 + 25 + 25]), (False, [8, 8 + 9, 8 + 9 + 9])):
+        assembler = c.SensorAssembler(period, timed=timed)
+        t0 = 1024.0
+        assembler.feed(_inertial(0, t0))
+        cycles = []
+        for counter, at in ((8, 8), (1, 8 + 25), (10, 8 + 25 + 25)):
+            assembler.feed(_inertial(counter, t0 + at * period))
+            cycles.append(assembler._cycle)
+        assert cycles == expected, timed
+        assert assembler.resynced == (2 if timed else 0)
+
+
+def test_untimed_a_held_frame_is_judged_by_its_counter_alone() -> None:
+    """A lockstep plant's frames come at the loop's pace: a frame one cycle old by its counter
+    is held, however old its stamp."""
+    assembler = c.SensorAssembler(0.001, hold_cycles=1)
+    assembler.feed(c.Decoded("DriverBrakeDemand", {"DriverTorqueFront": 1.0, "DriverTorqueRear": 1.0}, 0, 1000.0))
+    speeds = {"WheelSpeed_FL": 50.0, "WheelSpeed_FR": 50.0}
+    rear = {"WheelSpeed_RL": 50.0, "WheelSpeed_RR": 50.0}
+    assembler.feed(c.Decoded("WheelSpeedsFront", speeds, 0, 1000.0))
+    assembler.feed(c.Decoded("WheelSpeedsRear", rear, 0, 1000.0))
+    assembler.feed(_inertial(0, 1000.0))
+    assembler.feed(c.Decoded("WheelSpeedsRear", rear, 1, 1017.0))  # the front frame of cycle 1 lost
+    out = assembler.feed(_inertial(1, 1017.0))
+    assert out is not None and out[0].held == 0b0011 and assembler.held == 1

@@ -753,6 +753,65 @@ def test_each_refused_run_control_is_counted_and_lights_its_flag_beside_the_othe
     assert ecu.status()["FaultFlags"] == c.FAULT_CRC | c.FAULT_FOREIGN
 
 
+def test_a_realtime_plant_s_frames_are_judged_by_time_a_lockstep_one_s_by_counter(ecu: Ecu) -> None:
+    s = ecu.service
+    assert s.assembler.timed and s.codec.resync_after_s["InertialSensor"] == pytest.approx(0.008)
+    status = {"PlantState": 0, "SimTime": 0.0, "StepCounter": 0}
+    ecu.feed(ecu.plant.encode("PlantStatus", {**status, "PlantMode": c.PLANT_MODES["lockstep"]}))
+    assert not s.assembler.timed and s.codec.resync_after_s == {}
+    ecu.feed(ecu.plant.encode("PlantStatus", {**status, "PlantMode": c.PLANT_MODES["realtime"]}))
+    ecu.run_control("start", period_us=2000)  # a new period: the new assembler and the codec take it
+    assert s.assembler.timed and s.codec.resync_after_s["WheelSpeedsFront"] == pytest.approx(0.016)
+
+
+def test_a_stop_is_judged_by_the_runs_counters_across_their_wrap(ecu: Ecu) -> None:
+    """The run's start came with counter 10: a stop 8 ahead (counter 2, across the wrap) is in
+    sequence; 9 ahead (counter 3) reads as 7 behind, a replay."""
+    ecu.plant._tx_counter["RunControl"] = 10
+    _running(ecu)
+    stop = {"Command": c.RUN_COMMANDS["stop"], "RunId": 7, "CyclePeriod": 1000}
+    ecu.feed(ecu.plant.encode("RunControl", stop, counter=3))
+    assert ecu.service.run_control_rejected["stale_counter"] == 1 and ecu.service.in_run
+    ecu.feed(ecu.plant.encode("RunControl", stop, counter=2))
+    assert not ecu.service.in_run
+
+
+@pytest.mark.parametrize("period_us", [250, 50_000])
+def test_the_cycle_periods_bounds_are_taken(ecu: Ecu, period_us: int) -> None:
+    ecu.run_control("start", period_us=period_us)
+    assert ecu.service.runs_started == 1 and ecu.service.control_period_s == period_us / 1e6
+
+
+def _cadence(intervals_us: list[int]) -> ControllerService:
+    """A realtime run stating 1 ms whose InertialSensor frames come these intervals apart."""
+    e = Ecu()
+    e.start()
+    t = float(int(time.time())) + 5.0  # ahead of now: none queued
+    e.cycle(0, timestamp=t)
+    for step, gap_us in enumerate(intervals_us, start=1):
+        t += gap_us / 1e6
+        e.cycle(step, timestamp=t)
+    e.__exit__()
+    return e.service
+
+
+def test_the_cadence_is_judged_on_the_median_to_the_microsecond() -> None:
+    """Its median within 25 % of the period is the period's (1250 us of 1000: taken; 1251:
+    refused); 7 short intervals of 16 do not move the median."""
+    assert not _cadence([1250] * 16).run_control_rejected
+    assert _cadence([1251] * 16).run_control_rejected["period_mismatch"] == 1
+    assert not _cadence([500] * 7 + [1000] * 9).run_control_rejected
+    assert _cadence([500] * 9 + [1000] * 7).run_control_rejected["period_mismatch"] == 1
+
+
+def test_frames_without_stamps_judge_no_cadence(ecu: Ecu) -> None:
+    ecu.start()
+    t = float(int(time.time())) + 5.0
+    for step in range(40):
+        ecu.cycle(step, timestamp=t + step * 0.005 if step % 2 else 0.0)  # every other frame unstamped
+    assert not ecu.service.run_control_rejected and ecu.service.state == "active"
+
+
 def test_a_driver_demand_exactly_its_limit_old_is_not_stale_yet(ecu: Ecu) -> None:
     ecu.start()
     s = ecu.service
@@ -763,7 +822,14 @@ def test_a_driver_demand_exactly_its_limit_old_is_not_stale_yet(ecu: Ecu) -> Non
     ecu.cycle(0, timestamp=demand.timestamp + 0.125)
     assert [d.name for d in ecu.sent()] == ["BrakeTorqueCommand"] and s.driver_demand_stale_cycles == 0
     ecu.cycle(1, timestamp=demand.timestamp + 0.1251)
-    assert ecu.sent() == [] and s.driver_demand_stale_cycles == 1
+    ecu.cycle(2, timestamp=demand.timestamp + 0.1252)
+    assert ecu.sent() == [] and s.driver_demand_stale_cycles == 2 and s.driver_demand_stale_episodes == 1
+    fresh = c.driver_demand_frame(ecu.plant, (2500.0,) * 4)
+    fresh.timestamp = demand.timestamp + 0.13
+    ecu.feed(fresh)
+    ecu.cycle(3, timestamp=demand.timestamp + 0.131)
+    ecu.cycle(4, timestamp=demand.timestamp + 0.3)  # stale again: a second episode
+    assert s.driver_demand_stale_episodes == 2 and s.driver_demand_stale_cycles == 3
 
 
 @pytest.mark.parametrize("command", ["start", "reset"])

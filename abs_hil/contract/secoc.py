@@ -165,10 +165,6 @@ class Verifier:
     def __repr__(self) -> str:  # never the key
         return f"Verifier(authenticated={self.authenticated})"
 
-    def listens(self) -> tuple[str, ...]:
-        """The authenticator messages a node must also receive."""
-        return tuple(self._authenticators.values())
-
     def accept(self, frame: can.Message) -> can.Message | None:
         """A received frame as the node should handle it: an unsecured one as it is; a
         secured one held (None) until its authenticator; for an authenticator, the secured

@@ -148,7 +148,7 @@ class ControllerService:
         self.run_control_rejected: Counter[str] = Counter()  # by cause (RUN_CONTROL_CAUSES)
         self._run_control_counter: int | None = None  # the run's last accepted RunControl counter
         self._cadence: list[float] = []  # a realtime run's first sensor-cycle intervals [s]
-        self._cycle_end = (0.0, 0)  # the last InertialSensor's receive time and counter
+        self._cycle_end: tuple[float, int] | None = None  # the last InertialSensor's receive time and counter
         self._period_refused = False  # the run's stated period disagreed with the cadence
         self._served_in_run = False  # a sensor cycle came since the run's start
         self._run_known = False  # a start or reset said the run's id (not so for a node started mid-stop)
@@ -379,11 +379,12 @@ class ControllerService:
                 return self._refuse_run_control(f"{name}_mid_run", c.FAULT_FOREIGN)
             if self._run_known and run_id != self.run_id:  # met mid-stop, it never heard the run's id
                 return self._refuse_run_control("other_run_id", c.FAULT_FOREIGN)
-            delta = (d.counter - self._run_control_counter) % 16 if self._run_control_counter is not None else 1
-            if delta == 0:
-                return self._refuse_run_control("repeated_counter", c.FAULT_COUNTER)
-            if delta > c.STALE_DELTA:
-                return self._refuse_run_control("stale_counter", c.FAULT_COUNTER)
+            if self._run_control_counter is not None:  # a node met mid-stop heard none of the run's
+                delta = (d.counter - self._run_control_counter) % 16
+                if delta == 0:
+                    return self._refuse_run_control("repeated_counter", c.FAULT_COUNTER)
+                if delta > c.STALE_DELTA:
+                    return self._refuse_run_control("stale_counter", c.FAULT_COUNTER)
         low_us, high_us = CYCLE_PERIOD_US
         if starts and period_us and not low_us <= period_us <= high_us:
             return self._refuse_run_control("period_out_of_bounds", c.FAULT_RANGE)
@@ -396,9 +397,11 @@ class ControllerService:
             self.assembler.reset()
             self.codec.resync()
             self.run_id, self._run_known = run_id, True
-            self._cadence, self._cycle_end, self._period_refused = [], (0.0, 0), False
-            self._served_in_run = False
-            self._demand_stale = False
+            self._cadence, self._cycle_end, self._period_refused = [], None, False
+            # equivalent mutant: None for False (_served_in_run is only ever tested for truth)
+            self._served_in_run = False  # pragma: no mutate
+            # equivalent mutant: None for False (_demand_stale is only ever tested for truth)
+            self._demand_stale = False  # pragma: no mutate
             if command == c.RUN_COMMANDS["start"]:
                 self.runs_started += 1
                 self.in_run = True
@@ -433,15 +436,18 @@ class ControllerService:
         """A realtime run's first ``CADENCE_CYCLES`` InertialSensor intervals (consecutive
         counters) against the period its RunControl stated: a median off by more than
         ``CADENCE_TOLERANCE`` refuses the run (passive, counted, the lamp on)."""
-        (last, last_counter), self._cycle_end = self._cycle_end, (d.timestamp, d.counter)
-        if self.plant_mode != "realtime" or not (last and d.timestamp) or len(self._cadence) >= CADENCE_CYCLES:
+        last, self._cycle_end = self._cycle_end, (d.timestamp, d.counter)
+        # equivalent mutant: > for >= (a 17th interval is taken, and never judged)
+        judged = len(self._cadence) >= CADENCE_CYCLES  # pragma: no mutate
+        if self.plant_mode != "realtime" or last is None or not (last[0] and d.timestamp) or judged:
             return
-        if (d.counter - last_counter) % 16 != 1:  # a lost cycle between: no interval of one period
+        if (d.counter - last[1]) % 16 != 1:  # a lost cycle between: no interval of one period
             return
-        self._cadence.append(d.timestamp - last)
+        self._cadence.append(d.timestamp - last[0])
         if len(self._cadence) == CADENCE_CYCLES:
-            median = sorted(self._cadence)[CADENCE_CYCLES // 2]
-            if abs(median - self.control_period_s) > CADENCE_TOLERANCE * self.control_period_s:
+            median_us = round(1e6 * sorted(self._cadence)[CADENCE_CYCLES // 2])  # the stamps' resolution
+            period_us = round(1e6 * self.control_period_s)
+            if abs(median_us - period_us) > CADENCE_TOLERANCE * period_us:
                 self._period_refused = True
                 self.state = "passive"
                 self._refuse_run_control("period_mismatch", c.FAULT_RANGE)
