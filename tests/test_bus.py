@@ -232,7 +232,10 @@ def test_the_end_of_a_run_is_idle_not_a_fault() -> None:
         h.cycle(0)
         assert len(h.commands(0.05)) == 1
         h.peer.send(h.codec.encode("RunControl", {"Command": 2, "RunId": 7}))  # stop
-        statuses = [m for m in h.commands_and_status(0.3) if m.arbitration_id == h.codec.frame_id("ControllerStatus")]
+        # the statuses after it, a few: the stop's collection (gc) may hold a loaded host a while
+        status_id, statuses, deadline = h.codec.frame_id("ControllerStatus"), [], time.monotonic() + 5.0
+        while len(statuses) < 15 and time.monotonic() < deadline:
+            statuses += [m for m in h.commands_and_status(0.05) if m.arbitration_id == status_id]
     assert h.service.state == "passive" and h.service.summary()["passive_episodes"] == 0
     lamps = [h.codec.db.get_message_by_name("ControllerStatus").decode(m.data)["WarningLamp"] for m in statuses]
     assert lamps and lamps[-1] == 0

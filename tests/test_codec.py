@@ -1008,3 +1008,20 @@ def test_untimed_a_held_frame_is_judged_by_its_counter_alone() -> None:
     assembler.feed(c.Decoded("WheelSpeedsRear", rear, 1, 1017.0))  # the front frame of cycle 1 lost
     out = assembler.feed(_inertial(1, 1017.0))
     assert out is not None and out[0].held == 0b0011 and assembler.held == 1
+
+
+def test_a_held_frame_is_young_enough_to_half_a_period_past_its_hold() -> None:
+    """At 256 Hz (exact in binary), --hold-cycles 1: a front frame one counter behind, stamped
+    1.5 periods before this cycle's InertialSensor, is held; 2 periods before, not."""
+    period = 1.0 / 256.0
+    for age, held in ((1.5, True), (2.0, False)):
+        assembler = c.SensorAssembler(period, hold_cycles=1, timed=True)
+        t0 = 1024.0
+        assembler.feed(c.Decoded("DriverBrakeDemand", {"DriverTorqueFront": 1.0, "DriverTorqueRear": 1.0}, 0, t0))
+        front = {"WheelSpeed_FL": 50.0, "WheelSpeed_FR": 50.0}
+        rear = {"WheelSpeed_RL": 50.0, "WheelSpeed_RR": 50.0}
+        at = t0 + 4 * period
+        assembler.feed(c.Decoded("WheelSpeedsFront", front, 0, at - age * period))
+        assembler.feed(c.Decoded("WheelSpeedsRear", rear, 1, at))
+        out = assembler.feed(_inertial(1, at))
+        assert (out is not None) == held, age

@@ -56,10 +56,18 @@ def test_the_mac_covers_the_frames_id_its_bytes_and_the_full_freshness_value_big
     assert secoc.truncated_mac(KEY, 0x80, payload, freshness) == int.from_bytes(full[:4], "big") == 0xB2722032
 
 
-@given(st.integers(1 << 30, 1 << 50), st.integers(-(1 << 19) + 1, (1 << 19) - 1))
+@given(st.integers(1 << 30, 1 << 50), st.integers(-(1 << 19), (1 << 19) - 1))
 def test_the_full_freshness_value_is_rebuilt_from_its_low_bits_within_half_their_span(ref: int, delta: int) -> None:
     sent = ref + delta
     assert secoc.rebuilt_freshness(sent & ((1 << secoc.FRESHNESS_BITS) - 1), ref) == sent
+
+
+def test_the_freshness_value_is_rebuilt_from_half_a_span_before_to_just_under_half_after() -> None:
+    half, mask = 1 << (secoc.FRESHNESS_BITS - 1), (1 << secoc.FRESHNESS_BITS) - 1
+    for ref in (1 << 40, (1 << 40) + half + 5):
+        for delta in (-half, half - 1, -(half - 1), (1 << secoc.FRESHNESS_BITS) // 3 + 1, 0):
+            assert secoc.rebuilt_freshness((ref + delta) & mask, ref) == ref + delta, (ref, delta)
+        assert secoc.rebuilt_freshness((ref + half) & mask, ref) == ref - half  # the same low bits
 
 
 def _key_file(tmp_path: Path, text: str) -> str:

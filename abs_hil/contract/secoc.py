@@ -73,12 +73,15 @@ def aes_cmac(key: bytes, data: bytes) -> bytes:
 
 def mac_input(frame_id: int, payload: bytes, freshness: int) -> bytes:
     """What the MAC covers: the data ID (the frame's ID), the payload, the full freshness value."""
-    return frame_id.to_bytes(2, "big") + payload + freshness.to_bytes(8, "big")
+    # equivalent mutants: the byte order left out (Python's default is "big" since 3.11)
+    return frame_id.to_bytes(2, "big") + payload + freshness.to_bytes(8, "big")  # pragma: no mutate
 
 
 def truncated_mac(key: bytes, frame_id: int, payload: bytes, freshness: int) -> int:
     """The leading ``MAC_BITS`` bits of the frame's MAC, as the authenticator carries them."""
-    return int.from_bytes(aes_cmac(key, mac_input(frame_id, payload, freshness))[: MAC_BITS // 8], "big")
+    mac = aes_cmac(key, mac_input(frame_id, payload, freshness))[: MAC_BITS // 8]
+    # equivalent mutant: the byte order left out (Python's default is "big" since 3.11)
+    return int.from_bytes(mac, "big")  # pragma: no mutate
 
 
 def freshness_now(clock: Callable[[], float] = time.time) -> int:
@@ -87,15 +90,12 @@ def freshness_now(clock: Callable[[], float] = time.time) -> int:
 
 
 def rebuilt_freshness(low_bits: int, reference: int) -> int:
-    """The full freshness value nearest to ``reference`` whose low ``FRESHNESS_BITS`` bits are
-    ``low_bits`` (AUTOSAR's reconstruction from a truncated value)."""
-    span = 1 << FRESHNESS_BITS
-    candidate = (reference & ~(span - 1)) | low_bits
-    if candidate - reference > span // 2:
-        candidate -= span
-    elif reference - candidate > span // 2:
-        candidate += span
-    return candidate
+    """The full freshness value whose low ``FRESHNESS_BITS`` bits are ``low_bits``, within
+    half their span of ``reference``: from half a span before it to just under half a span
+    after (AUTOSAR's reconstruction from a truncated value)."""
+    span, half = 1 << FRESHNESS_BITS, 1 << (FRESHNESS_BITS - 1)
+    ahead = (low_bits - reference) % span
+    return reference + (ahead - span if ahead >= half else ahead)
 
 
 def load_key(path: str | None = None) -> bytes:
@@ -108,12 +108,13 @@ def load_key(path: str | None = None) -> bytes:
         raw = Path(path).read_bytes()
     except OSError:
         raise SecOcError(f"{path}: cannot read the SecOC key file") from None
+    malformed = SecOcError(f"{path}: a SecOC key file holds one 128-bit AES key as 32 hex digits")
     try:
         key = bytes.fromhex(raw.decode())  # fromhex skips the whitespace around the digits
     except ValueError:  # UnicodeDecodeError is one
-        key = None
-    if key is None or len(key) != 16:
-        raise SecOcError(f"{path}: a SecOC key file holds one 128-bit AES key as 32 hex digits")
+        raise malformed from None
+    if len(key) != 16:
+        raise malformed
     return key
 
 

@@ -445,8 +445,10 @@ class ControllerService:
             return
         self._cadence.append(d.timestamp - last[0])
         if len(self._cadence) == CADENCE_CYCLES:
-            median_us = round(1e6 * sorted(self._cadence)[CADENCE_CYCLES // 2])  # the stamps' resolution
-            period_us = round(1e6 * self.control_period_s)
+            # equivalent mutants: 1000001.0 for 1e6 (1 ppm of a period, below the stamps' microsecond)
+            median_us = round(1e6 * sorted(self._cadence)[CADENCE_CYCLES // 2])  # pragma: no mutate
+            # equivalent mutants: 1000001.0 for 1e6 (as above)
+            period_us = round(1e6 * self.control_period_s)  # pragma: no mutate
             if abs(median_us - period_us) > CADENCE_TOLERANCE * period_us:
                 self._period_refused = True
                 self.state = "passive"
