@@ -25,7 +25,7 @@ def readme_json_keys() -> set[str]:
 
 
 #: What each command's JSON adds to the shared keys, as the README says.
-README_EXTRA_KEYS = {"simulate": {"supervisor", "commands_refused"}, "kpi": {"log"}}
+README_EXTRA_KEYS = {"simulate": {"supervisor", "commands_refused", "params", "step_time"}, "kpi": {"log"}}
 
 
 def abs_hil(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -135,6 +135,14 @@ def test_report_writes_table_and_figures(tmp_path: Path) -> None:
     for name in ("high_mu", "low_mu"):
         for fig in ("slip", "torque", "force_slip", "kpi"):
             assert (tmp_path / f"fig_{name}_{fig}.png").stat().st_size > 10_000
+    found = json.loads((tmp_path / "conclusions.json").read_text())  # the paper's conclusions, checked
+    assert set(found["verdicts"]) == {"BD", "ISE", "IACA"} and (tmp_path / "fig_conclusions.png").is_file()
+    ecu = [c for c in found["cells"] if c["condition"] != "paper"]
+    for name, key in (("BD", "bd_m"), ("ISE", "ise"), ("IACA", "iaca_nm")):  # each verdict from its ratios
+        worse = sum(c[f"ratio_{key}"] > 1.0 for c in ecu)
+        expected = "holds" if worse == 0 else "fails" if worse > len(ecu) / 2 else "weakened"
+        assert found["verdicts"][name]["verdict"] == expected
+    assert "conclusions survive" in (tmp_path / "index.html").read_text()
 
 
 @pytest.mark.parametrize(

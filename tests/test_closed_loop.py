@@ -83,4 +83,6 @@ def test_run_is_deterministic() -> None:
 
     a = simulate(scenario("high_mu"), RunConfig(controller="smc-ndob"))
     b = simulate(scenario("high_mu"), RunConfig(controller="smc-ndob"))
-    assert a.summary() | {"wall_s": 0} == b.summary() | {"wall_s": 0}
+    timing = {"wall_s": 0, "step_time": 0}  # the host's clock, not the stop
+    assert a.summary() | timing == b.summary() | timing
+    assert a.summary()["step_time"]["count"] == b.summary()["step_time"]["count"]

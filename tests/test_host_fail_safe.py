@@ -6,6 +6,7 @@ is counted by its cause (abs_hil/controllers/guard.py)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 
@@ -24,6 +25,8 @@ from abs_hil.tools.runner import run_in_process
 from conftest import scenario
 
 SMC_NDOB = CONTROLLERS["smc-ndob"]
+#: The laws below as a user names them (a file's class, loaded as the plug-in host loads any).
+RAISES_AT_100, NAN_FROM_50 = f"{__file__}:RaisesAt100", f"{__file__}:NanFrom50"
 
 
 class Counting(SMC_NDOB):
@@ -81,21 +84,19 @@ def test_the_guard_names_what_may_not_be_sent(command, output: str, cause: str |
     assert TORQUE_LIMIT_NM == 4000.0  # the contract's range
 
 
-def test_offline_a_law_that_raises_ends_the_stop_naming_it(monkeypatch, capsys) -> None:
-    monkeypatch.setitem(CONTROLLERS, "smc-ndob", RaisesAt100)
+def test_offline_a_law_that_raises_ends_the_stop_naming_it(capsys) -> None:
     with pytest.raises(ControllerError, match=r"^RaisesAt100\.step at t = 0\.099 s raised ZeroDivisionError: a user"):
-        simulate(scenario("high_mu"), RunConfig(controller="smc-ndob"))
-    assert main(["simulate", "--controller", "smc-ndob"]) == 1
+        simulate(scenario("high_mu"), RunConfig(controller=RAISES_AT_100))
+    assert main(["simulate", "--controller", RAISES_AT_100]) == 1
     err = capsys.readouterr().err.strip()
     line = "abs-hil simulate: RaisesAt100.step at t = 0.099 s raised ZeroDivisionError: a user's bug"
     assert err.splitlines() == [line]
 
 
-def test_offline_a_command_that_may_not_be_sent_is_never_applied(monkeypatch) -> None:
+def test_offline_a_command_that_may_not_be_sent_is_never_applied() -> None:
     """From its 50th cycle on every command is refused: the driver brakes (the wheels lock, as
     the plant's fallback would have them), each refusal counted."""
-    monkeypatch.setitem(CONTROLLERS, "smc-ndob", NanFrom50)
-    summary = simulate(scenario("low_mu"), RunConfig(controller="smc-ndob")).summary()
+    summary = simulate(scenario("low_mu"), RunConfig(controller=NAN_FROM_50)).summary()
     cycles = round(summary["sim_s"] / summary["control_period_s"])
     assert set(summary["commands_refused"]) == {g.NOT_FINITE}
     assert cycles - 52 <= summary["commands_refused"][g.NOT_FINITE] <= cycles - 48
@@ -136,12 +137,12 @@ def test_over_the_bus_a_refused_command_is_never_encoded_and_counted() -> None:
         assert sent == 49 and ecu.service.summary()["commands_refused"] == {g.NOT_FINITE: 31}
 
 
-def test_a_law_that_raises_in_a_lockstep_stop_leaves_the_plant_to_the_driver(monkeypatch) -> None:
+def test_a_law_that_raises_in_a_lockstep_stop_leaves_the_plant_to_the_driver() -> None:
     """The whole loop: the plant waits out each unanswered cycle and brakes on the driver's
     torque; the stop ends at its exit speed and the service counted the one error."""
-    monkeypatch.setitem(CONTROLLERS, "smc-ndob", RaisesAt100)
     plant = PlantNodeConfig(rate_hz=200.0, lockstep_timeout_s=0.005)
-    outcome = run_in_process(scenario("low_mu"), service_cfg("low_mu"), plant, threading.Event())
+    service = dataclasses.replace(service_cfg("low_mu"), algo=RAISES_AT_100)
+    outcome = run_in_process(scenario("low_mu"), service, plant, threading.Event())
     summary = outcome.summary
     assert summary["controller_node"]["user_code_errors"] == {"step": 1}
     assert summary["reached_exit"] and summary["plant"]["missing_commands"] > 0

@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from abs_hil.controllers import make_controller
-from abs_hil.controllers.rule_based import load_rule_params, rule_vector, valve_rule
+from abs_hil.controllers.params import load_params
+from abs_hil.controllers.rule_based import RuleParams, rule_vector, valve_rule
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.actuators import ActuatorParams, HydraulicActuator
 from abs_hil.nodes.controller_node import ServiceConfig
@@ -24,6 +25,7 @@ from plant_emulator.bounds import bd_min, peak_braking_force, speed_after
 from plant_emulator.scenario import ScenarioError, load_scenario
 
 P = ActuatorParams()
+RULE_YAML = Path(__file__).resolve().parents[1] / "abs_hil" / "controllers" / "rule_based.yaml"
 DRIVER = (2500.0, 2500.0, 1500.0, 1500.0)
 
 
@@ -166,7 +168,8 @@ def test_the_valve_output_estimate_tracks_the_plant_it_never_reads() -> None:
 
 
 def test_rule_parameters_come_from_one_yaml_and_bad_ones_are_one_line(tmp_path: Path) -> None:
-    params = load_rule_params()
+    params = load_params(RuleParams, RULE_YAML)
+    assert params == RuleParams()  # the shipped YAML states the defaults
     assert 0.0 < params.slip_hold < params.slip_dump < 0.3
     rules = rule_vector(params, controller_config(RunConfig(), (0.0, 0.0)))
     assert valve_rule(params.slip_dump + 0.01, 0.0, rules) == hy.DUMP
@@ -179,7 +182,7 @@ def test_rule_parameters_come_from_one_yaml_and_bad_ones_are_one_line(tmp_path: 
     bad = tmp_path / "bad.yaml"
     bad.write_text("slip_hold: 0.1\nslip_dmp: 0.2\n")
     with pytest.raises(ValueError, match="slip_dmp: unknown key") as exc:
-        load_rule_params(bad)
+        load_params(RuleParams, bad)
     assert "\n" not in str(exc.value)
 
 

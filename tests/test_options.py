@@ -68,7 +68,8 @@ def test_every_controller_option_reaches_the_controller_process(algo: str) -> No
         tire_model_error=0.15,
         boundary_layer=0.05,
         select_low_rear=True,
-        rule_params=RULES,
+        algo_params=RULES,
+        algo_values=(("slip_hold", 0.11), ("slip_dump", 0.175)),
         truth_inputs=True,
     )
     cfg = ServiceConfig(
@@ -83,7 +84,7 @@ def test_every_controller_option_reaches_the_controller_process(algo: str) -> No
         secoc=True,
         secoc_key="/keys/abs-hil.key",
     )
-    assert len(flagged(cfg)) == 9 and len(flagged(cfg.controller)) == 8
+    assert len(flagged(cfg)) == 9 and len(flagged(cfg.controller)) == 9
     args = build_parser().parse_args(["controller", *controller_args(BUS, "low_mu", cfg)])
     assert service_config(args, sc) == cfg
 

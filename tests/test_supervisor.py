@@ -8,7 +8,7 @@ import itertools
 import pytest
 
 from abs_hil.contract.messages import VehicleEstimate
-from abs_hil.controllers import CONTROLLERS, BrakeCommand, Controller, Measurement
+from abs_hil.controllers import BrakeCommand, Controller, Measurement
 from abs_hil.controllers import supervisor as sv
 from abs_hil.nodes.loop import RunConfig, simulate
 from conftest import run, scenario
@@ -205,11 +205,10 @@ def test_a_wheel_given_back_again_and_again_hands_the_car_to_the_driver() -> Non
 
 @pytest.mark.parametrize("law", [NeverBrakes, Timid])
 @pytest.mark.parametrize("actuator", ["ideal", "lag"])
-def test_a_broken_law_is_handed_back_to_the_driver(monkeypatch, law: type[Controller], actuator: str) -> None:
+def test_a_broken_law_is_handed_back_to_the_driver(law: type[Controller], actuator: str) -> None:
     """The stop is reached, and it costs no more than locked wheels plus the distance the
     car covers at its initial speed until the supervisor hands the brakes back."""
-    monkeypatch.setitem(CONTROLLERS, law.name, law)
-    r = simulate(scenario("high_mu"), RunConfig(controller=law.name, actuator=actuator))
+    r = simulate(scenario("high_mu"), RunConfig(controller=f"{__file__}:{law.__name__}", actuator=actuator))
     locked = run("high_mu", "none", actuator)
     sup = r.summary()["supervisor"]
     assert r.kpis.reached_exit and sup["reason"] is not None, sup

@@ -111,11 +111,13 @@ def test_a_scenarios_own_parameters_override_the_common_ones_and_set_its_run_cou
         ({"criteria": {"speed": {"max": 1}}}, "criteria.speed: unknown KPI"),
         ({"criteria": {"bd_ratio": {"below": 1}}}, "criteria.bd_ratio: expected {max: limit}"),
         ({"samples": 0}, "samples: expected a whole number >= 1"),
-        ({"controller": "pid"}, "controller: expected one of"),
+        ({"controller": "pid"}, "controller: unknown controller 'pid'"),
         (
             {"parameters": {"controller": {"choice": ["smc", "pid"]}}},
-            "controller: expected controllers among",
+            "controller: unknown controller 'pid'",
         ),
+        ({"controller": "nosuchmod:Law"}, "controller: no module named 'nosuchmod'"),
+        ({"parameters": {"param.slip_hold": {"uniform": [0.1, 0.2]}}}, "param.slip_hold: controller SlidingModeNdob"),
         ({"colour": "red"}, "colour: unknown key"),
         ({"parameters": {"actuator": {"grid": ["ideal", "pneumatic"]}}}, "actuator: expected actuators among"),
     ],
@@ -445,7 +447,7 @@ def test_tuning_improves_on_its_start_and_its_yaml_reproduces_the_best_trial(tmp
     assert outcome.best["bd_ratio"] < outcome.start["bd_ratio"]
     gains = gains_file(str(tmp_path / "best_gains.yaml"))
     assert gains == (outcome.best["k_front"], outcome.best["k_rear"])
-    rows = run_batch(spec, range(spec.total_runs), gains)
+    rows = run_batch(spec, range(spec.total_runs), {"gains": list(gains)})
     assert aggregate(rows, "bd_ratio", None) == outcome.best["bd_ratio"]
     history = pq.read_table(tmp_path / "trials.parquet").to_pylist()
     assert [h["trial"] for h in history] == list(range(5))
@@ -476,7 +478,12 @@ def test_tuning_two_objectives_on_two_workers_gives_a_pareto_front(tmp_path: Pat
 @pytest.mark.parametrize(
     ("algo", "tune_section", "names"),
     [
-        ("rule-based", TUNE["tune"], "rule-based has no gains to tune"),
+        ("rule-based", TUNE["tune"], "tune.gains: rule-based has no gains: tune.params names its parameters"),
+        ("none", TUNE["tune"], "none has no gains and no parameter ranges to tune"),
+        ("rule-based", {"params": ["slip_hld"]}, "tune.params.slip_hld: not a tunable parameter"),
+        ("rule-based", {"params": {"slip_hold": [0.2, 0.1]}}, "tune.params.slip_hold: expected [low, high]"),
+        ("rule-based", {"params": ["slip_hold"], "start": {"slip_hold": 0.5}}, "tune.start: slip_hold 0.5 is outside"),
+        ("smc", {**TUNE["tune"], "params": ["slip_hold"]}, "tune.params: smc is tuned by its gains"),
         ("smc", {**TUNE["tune"], "objective": "speed"}, "tune.objective: unknown KPI"),
         ("smc", {**TUNE["tune"], "gains": {"front": [0, 10], "rear": [1, 10]}}, "tune.gains.front"),
         ("smc", {**TUNE["tune"], "start": [200, 5]}, "tune.start: the front gain 200 is outside"),

@@ -14,9 +14,11 @@ from typing import NoReturn
 
 from abs_hil.cli import (
     bench,
+    benchmark,
     busload,
     compliance,
     controller,
+    controllers,
     decode,
     echo,
     envelope,
@@ -36,7 +38,8 @@ from abs_hil.cli import (
     sweep_report,
     tune,
 )
-from abs_hil.cli.common import CliError
+from abs_hil.cli.common import CliError, check_controller_arguments
+from abs_hil.controllers.guard import ControllerError
 
 SUBCOMMANDS = (
     run,
@@ -49,6 +52,7 @@ SUBCOMMANDS = (
     report,
     plant,
     controller,
+    controllers,
     log,
     decode,
     replay,
@@ -57,6 +61,7 @@ SUBCOMMANDS = (
     monitor,
     inject,
     faults,
+    benchmark,
     bench,
     echo,
     busload,
@@ -106,11 +111,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the process exit code."""
     # python-can logs opening failures itself; we report them once, in one line.
     logging.getLogger("can").addHandler(logging.NullHandler())
+    command = "abs-hil"
     try:
         argv = list(sys.argv[1:] if argv is None else argv)
         args = build_parser().parse_args(argv)
         args.argv = argv  # a subcommand may run itself again elsewhere (faults in a namespace)
+        command = f"abs-hil {args.command}"
+        check_controller_arguments(args)
         return int(args.func(args) or 0)
+    except ControllerError as exc:  # the controller's own code failed: the stop ended there
+        print(f"{command}: {exc}", file=sys.stderr)
+        return 1
     except UsageError as exc:
         print(exc, file=sys.stderr)
         return 2

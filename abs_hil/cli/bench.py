@@ -62,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
             ("offline", lambda: b.offline_speed(cfg)),
             ("offline_estimation", lambda: b.offline_with_estimation(cfg)),
             ("estimator", lambda: b.estimator_cost(cfg)),
+            ("plugin_host", lambda: b.plugin_host(cfg, folder)),
             ("sweep", lambda: b.sweep_throughput(cfg, folder)),
             ("codec", lambda: b.codec_throughput(cfg)),
             ("secoc", lambda: b.secoc_cost(cfg, folder)),
@@ -136,6 +137,7 @@ def format_text(r: dict) -> str:
     for name in (
         "offline_estimation",
         "estimator",
+        "plugin_host",
         "sweep",
         "codec",
         "secoc",

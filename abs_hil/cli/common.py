@@ -13,7 +13,8 @@ from pathlib import Path
 import yaml
 
 from abs_hil.analysis.measurement import MeasurementError, kind_of
-from abs_hil.controllers import CONTROLLERS
+from abs_hil.controllers import CONTROLLERS, controller_class, normalise
+from abs_hil.controllers.base import controller_params
 from abs_hil.core.actuators import ACTUATORS
 from plant_emulator.scenario import Scenario, ScenarioError, load_scenario, parse_override
 
@@ -218,16 +219,78 @@ def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def controller_spec(text: str) -> str:
+    """A controller argparse can take: a registered name, module:Class or file.py:Class that
+    loads (a file's path made absolute, so that it names the same file everywhere)."""
+    spec = normalise(text)
+    try:
+        controller_class(spec)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return spec
+
+
+CONTROLLER_HELP = (
+    "control algorithm: a name (abs-hil controllers lists them), package.module:Class or path/to/file.py:Class"
+)
+
+
 def add_controller_choice(parser: argparse.ArgumentParser) -> None:
-    """--controller (or --algo): which control algorithm, the same on every command."""
+    """--controller (or --algo): which control algorithm, the same on every command, and
+    --algo-params: its own parameters."""
     parser.add_argument(
         "--controller",
         "--algo",
         dest="controller",
-        choices=sorted(CONTROLLERS),
+        type=controller_spec,
         default="smc-ndob",
-        help="control algorithm (default smc-ndob)",
+        metavar="ALGO",
+        help=CONTROLLER_HELP,
     )
+    parser.add_argument(
+        "--algo-params",
+        "--rule-params",
+        dest="algo_params",
+        type=lambda text: str(Path(text).resolve()),  # as it travels to a node's process, a sweep's workers
+        metavar="YAML",
+        help="the controller's own parameters over its defaults (rule-based: as in its rule_based.yaml)",
+    )
+    parser.add_argument(
+        "--param",
+        dest="algo_values",
+        type=param_value,
+        action="append",
+        metavar="NAME=VALUE",
+        help="one of the controller's own parameters, over --algo-params (repeatable)",
+    )
+
+
+def check_controller_arguments(args: argparse.Namespace) -> None:
+    """The controller's --algo-params, checked against what it declares (one line if not)."""
+    path, values = getattr(args, "algo_params", None), algo_values(args)
+    if path is None and not values:
+        return
+    try:
+        controller_params(controller_class(args.controller), path, values)
+    except ValueError as exc:
+        raise CliError(f"--algo-params: {exc}" if path else str(exc)) from None
+
+
+def algo_values(args: argparse.Namespace) -> tuple[tuple[str, float], ...]:
+    """The ``--param`` values as a config holds them."""
+    return tuple(getattr(args, "algo_values", None) or ())
+
+
+def param_value(text: str) -> tuple[str, float]:
+    """``NAME=VALUE``, a controller parameter's value (a finite number)."""
+    name, sep, value = text.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        number = math.nan
+    if not sep or not name or not math.isfinite(number):
+        raise argparse.ArgumentTypeError(f"expected NAME=NUMBER, got {text!r}")
+    return name, number
 
 
 def default_gains_text() -> str:
@@ -281,7 +344,6 @@ def add_controller_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--select-low", action="store_true", help="select-low on the rear axle: the low-mu side governs both"
     )
-    parser.add_argument("--rule-params", metavar="YAML", help="rule-based: its parameters (default: the shipped ones)")
     parser.add_argument(
         "--tire-model-error",
         type=model_error,

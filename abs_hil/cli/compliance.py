@@ -38,7 +38,7 @@ from abs_hil.cli.nodes import (
 from abs_hil.cli.pages import write_page
 from abs_hil.cli.simulate import run_config
 from abs_hil.cli.sweep import add_cluster_arguments
-from abs_hil.controllers import gains_for, gains_label, make_controller
+from abs_hil.controllers import gains_for, gains_label, label, make_controller
 from abs_hil.core.actuators import ACTUATORS
 from abs_hil.nodes.bus import BusError, BusSpec, add_bus_arguments
 from abs_hil.nodes.loop import (
@@ -243,7 +243,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     procedures = list(dict.fromkeys(args.procedure or PROCEDURES))
     loads = list(LOAD_STATES) if args.vehicle == "both" else [args.vehicle]
-    out = args.out or writable_dir(str(Path("compliance-out") / f"{args.controller}-{args.actuator}"))
+    out = args.out or writable_dir(str(Path("compliance-out") / f"{label(args.controller)}-{args.actuator}"))
     cfg = run_config(args)
     try:  # the controller as every stop builds it: bad rule parameters fail here, once
         check_output(cfg)

@@ -152,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
         out_dir=out_dir,
         scenario=args.scenario,
         algo=args.controller,
+        algo_params=args.algo_params,
         rate_hz=args.rate,
         max_command_age=args.max_command_age,
         seed=args.seed,

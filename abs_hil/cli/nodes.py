@@ -10,7 +10,7 @@ from contextlib import contextmanager
 
 import can
 
-from abs_hil.cli.common import CliError
+from abs_hil.cli.common import CliError, algo_values
 from abs_hil.contract import secoc, secoc_fd
 from abs_hil.contract.codec import Codec, DbcError
 from abs_hil.nodes.bus import BusError, BusSpec, open_bus
@@ -73,7 +73,8 @@ def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfi
         boundary_layer=args.boundary_layer,
         output=args.output,
         select_low_rear=args.select_low,
-        rule_params=args.rule_params,
+        algo_params=args.algo_params,
+        algo_values=algo_values(args),
         truth_inputs=args.truth_inputs,
     )
     return ServiceConfig(

@@ -32,7 +32,7 @@ from abs_hil.cli.nodes import (
 )
 from abs_hil.cli.plant import plant_text
 from abs_hil.cli.simulate import format_text
-from abs_hil.controllers import gains_for
+from abs_hil.controllers import controller_class, gains_for, label
 from abs_hil.nodes.bus import BusError, add_bus_arguments
 from abs_hil.nodes.logs import LogError
 from abs_hil.tools.runner import NodeFailed, run_in_process, run_in_processes
@@ -107,14 +107,18 @@ def realtime_args(args: argparse.Namespace) -> tuple[list[str], list[str]]:
 def run(args: argparse.Namespace) -> int:
     scenario = scenario_from(args)
     check_secoc(args, load_codec(args.dbc))  # a DBC that does not match, or no key, fails here, before any node starts
-    if args.actuator == "hydraulic" and args.output == "torque" and args.controller != "rule-based":
+    if (
+        args.actuator == "hydraulic"
+        and args.output == "torque"
+        and not controller_class(args.controller).commands_valves
+    ):
         raise CliError("the hydraulic actuator is driven by valve modes: use --output valve (the default for it)")
     service_cfg = service_config(args, scenario)
     plant_cfg = plant_config(args, args.controller, gains_for(args.controller, service_cfg.controller.gains))
     if args.control_period is not None and args.control_period != 1.0 / args.rate:
         raise CliError("--control-period must equal 1/--rate on a bus: the plant sets the cycle (leave it out)")
     spec = bus_spec(args)
-    log_path = None if args.no_log else (args.log or default_log_path(scenario.name, args.controller))
+    log_path = None if args.no_log else (args.log or default_log_path(scenario.name, label(args.controller)))
     with stop_on_signals() as stop:
         try:
             if spec.interface in (None, "virtual"):

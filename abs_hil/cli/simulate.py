@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 from abs_hil.analysis.measurement import MeasurementError, write_series
 from abs_hil.cli.common import (
@@ -11,6 +10,7 @@ from abs_hil.cli.common import (
     add_controller_arguments,
     add_format_argument,
     add_plant_arguments,
+    algo_values,
     figure_file,
     measurement_file,
     print_json,
@@ -18,7 +18,6 @@ from abs_hil.cli.common import (
     supervisor_text,
 )
 from abs_hil.controllers import gains_label
-from abs_hil.controllers.guard import ControllerError
 from abs_hil.nodes.loop import RunConfig, RunResult, simulate
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S
 
@@ -61,7 +60,8 @@ def run_config(args: argparse.Namespace) -> RunConfig:
         quantise=args.quantise,
         output=args.output,
         select_low_rear=args.select_low,
-        rule_params=args.rule_params,
+        algo_params=args.algo_params,
+        algo_values=algo_values(args),
         truth_inputs=args.truth_inputs,
     )
 
@@ -151,11 +151,8 @@ def report_result(result: RunResult, args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
+    try:  # a ControllerError (the law's own code failed) ends the command with exit 1 (cli.main)
         result = simulate(scenario_from(args), run_config(args))
-    except ControllerError as exc:  # the law's own code failed: the stop ended there
-        print(f"abs-hil simulate: {exc}", file=sys.stderr)
-        return 1
     except ValueError as exc:  # e.g. a torque output on the hydraulic actuator, bad rule parameters
         raise CliError(str(exc)) from None
     report_result(result, args)

@@ -1,24 +1,23 @@
-"""ABS controllers behind one interface, chosen by name."""
+"""ABS controllers behind one interface, found by name (registry.py): the built-in ones and
+any the user brings."""
 
 from __future__ import annotations
 
 import dataclasses
 
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
-from abs_hil.controllers.passthrough import NoAbs
-from abs_hil.controllers.rule_based import RuleBased
-from abs_hil.controllers.smc import SlidingMode, SlidingModeNdob
+from abs_hil.controllers.guard import failure
+from abs_hil.controllers.registry import BUILT_IN, available, controller_class, label, normalise
 from abs_hil.controllers.valves import ValveOutput
 
-CONTROLLERS: dict[str, type[Controller]] = {cls.name: cls for cls in (SlidingMode, SlidingModeNdob, RuleBased, NoAbs)}
-#: Controllers that command valves themselves (the others through a ValveOutput).
-VALVE_NATIVE = frozenset({"rule-based"})
+#: The built-in controllers by name (the registry finds them, and installed ones, by entry point).
+CONTROLLERS = BUILT_IN
 OUTPUTS = ("torque", "valve")
 
 
 def gains_for(name: str, gains: tuple[float, float]) -> tuple[float, float] | None:
     """The gains a controller runs with, as reported: None for one that has none."""
-    return gains if CONTROLLERS[name].uses_gains else None
+    return gains if controller_class(name).uses_gains else None
 
 
 def gains_label(gains: list[float] | tuple[float, ...] | None) -> str:
@@ -26,31 +25,42 @@ def gains_label(gains: list[float] | tuple[float, ...] | None) -> str:
     return f" (K {gains[0]:g}/{gains[1]:g} 1/s)" if gains else ""
 
 
+def params_of(controller: Controller) -> dict[str, float] | None:
+    """The parameters a controller runs with, as a summary reports them; None for one that
+    takes none."""
+    return None if controller.params is None else dataclasses.asdict(controller.params)
+
+
 def make_controller(name: str, config: ControllerConfig, output: str = "torque") -> Controller:
-    """The controller called ``name`` (see ``CONTROLLERS``); ``output="valve"`` makes a
-    torque controller command valves through its own pressure estimate (its law with the
-    boundary layer valves need, ``ControllerConfig.smc_boundary_layer``)."""
-    try:
-        cls = CONTROLLERS[name]
-    except KeyError:
-        raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}") from None
+    """The controller ``name`` names (a registered name, module:Class or file.py:Class, see
+    registry.py); ``output="valve"`` makes a torque controller command valves through its own
+    pressure estimate (its law with the boundary layer valves need,
+    ``ControllerConfig.smc_boundary_layer``)."""
+    cls = controller_class(name)
     if output not in OUTPUTS:
         raise ValueError(f"unknown output {output!r}; choose torque or valve")
-    if output == "valve" and name not in VALVE_NATIVE:
-        law = dataclasses.replace(config, boundary_layer=config.smc_boundary_layer(valves=True))
-        return ValveOutput(cls(law), config)
-    return cls(config)
+    try:
+        if output == "valve" and not cls.commands_valves:
+            law = dataclasses.replace(config, boundary_layer=config.smc_boundary_layer(valves=True))
+            return ValveOutput(cls(law), config)
+        return cls(config)
+    except Exception as exc:
+        raise failure(cls, "__init__", exc) from exc
 
 
 __all__ = [
     "CONTROLLERS",
     "OUTPUTS",
-    "VALVE_NATIVE",
     "BrakeCommand",
     "Controller",
     "ControllerConfig",
     "Measurement",
+    "available",
+    "controller_class",
     "gains_for",
     "gains_label",
+    "label",
     "make_controller",
+    "normalise",
+    "params_of",
 ]

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from abs_hil.contract.messages import BrakeCommand, Measurement, Truth, VehicleEstimate
 from abs_hil.controllers.estimation import ALL_WHEELS, NominalVehicle, VehicleEstimator
+from abs_hil.controllers.params import load_params
 from abs_hil.controllers.supervisor import Supervisor
 from abs_hil.controllers.torque_model import TorqueEstimate
 from abs_hil.core import hydraulics as hy
@@ -56,8 +57,10 @@ class ControllerConfig:
     # the SMC's boundary layer [slip] behind an actuator that cannot follow the sign function's
     # switching: the valves (valve output) and a slew-limited caliper (lag); see smc_brake_torque
     lagging_boundary_layer: float = 0.2
-    # rule-based: its YAML (default: the shipped rule_based.yaml)
-    rule_params: str | None = field(default=None, metadata={"flag": "--rule-params"})
+    # the controller's own parameters (its Params) from this YAML; None: its defaults
+    algo_params: str | None = field(default=None, metadata={"flag": "--algo-params"})
+    # and single values over them, (name, value) pairs (a search's trial, --param NAME=VALUE)
+    algo_values: tuple[tuple[str, float], ...] = field(default=(), metadata={"flag": "--param", "repeat": True})
     nominal: NominalVehicle = field(default_factory=NominalVehicle)  # the ECU's own vehicle data
     # bench only: the plant's true speed, acceleration and loads instead of the estimates
     truth_inputs: bool = field(default=False, metadata={"flag": "--truth-inputs"})
@@ -76,6 +79,17 @@ class ControllerConfig:
         return 1.0 + self.tire_model_error
 
 
+def controller_params(cls: type[Controller], path: str | None, values: tuple[tuple[str, float], ...] = ()) -> Any:
+    """The parameters ``cls`` runs with: its ``Params``' defaults, with what the YAML at
+    ``path`` sets and then ``values``; parameters for a controller that takes none are a
+    one-line ValueError."""
+    if cls.Params is None:
+        if path is not None or values:
+            raise ValueError(f"{path or '--param'}: controller {cls.__name__} takes no parameters")
+        return None
+    return load_params(cls.Params, path, values)
+
+
 class Controller(ABC):
     """An ABS controller: ``step`` once per control period, ``reset`` between runs."""
 
@@ -83,9 +97,15 @@ class Controller(ABC):
     uses_gains: ClassVar[bool] = False  # the sliding-mode laws take K_front, K_rear (eq. 29)
     #: its gains on every road (an ECU does not know the road's mu), for a law with gains
     default_gains: ClassVar[tuple[float, float] | None] = None
+    #: it commands valve modes itself (the others drive valves through a ValveOutput)
+    commands_valves: ClassVar[bool] = False
+    #: its own parameters: a frozen dataclass of numbers with defaults (params.py), which
+    #: ``ControllerConfig.algo_params`` overrides; None: it takes none
+    Params: ClassVar[type | None] = None
 
     def __init__(self, config: ControllerConfig) -> None:
         self.config = config
+        self.params = controller_params(type(self), config.algo_params, config.algo_values)
         self.estimator = VehicleEstimator(config)
         # every law runs inside it (supervisor.py); a valve command's give-back is not made
         self.supervisor = Supervisor(config.control_period_s, config.r_eff_m, config.actuator != "hydraulic")

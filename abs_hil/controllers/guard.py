@@ -23,6 +23,7 @@ NOT_A_COMMAND, NOT_FINITE, NEGATIVE, ABOVE_LIMIT, BAD_VALVE_MODE = (
 )
 REFUSAL_CAUSES = (NOT_A_COMMAND, NOT_FINITE, NEGATIVE, ABOVE_LIMIT, BAD_VALVE_MODE)
 WHEELS = 4
+MODES = frozenset(hy.VALVE_MODES.values())
 
 
 class ControllerError(RuntimeError):
@@ -30,9 +31,11 @@ class ControllerError(RuntimeError):
 
 
 def failure(controller: object, method: str, exc: BaseException, t_s: float | None = None) -> ControllerError:
-    """The one line that says which controller's code failed where, and how."""
+    """The one line that says which controller's code (an instance's, or a class's own
+    constructor) failed where, and how."""
     at = "" if t_s is None else f" at t = {t_s:.3f} s"
-    return ControllerError(f"{type(controller).__name__}.{method}{at} raised {type(exc).__name__}: {exc}")
+    name = controller.__name__ if isinstance(controller, type) else type(controller).__name__
+    return ControllerError(f"{name}.{method}{at} raised {type(exc).__name__}: {exc}")
 
 
 def refusal(command: Any, output: str, torque_limit_nm: float) -> str | None:
@@ -46,8 +49,7 @@ def refusal(command: Any, output: str, torque_limit_nm: float) -> str | None:
     if len(values) != WHEELS:
         return NOT_A_COMMAND
     if output == "valve":
-        modes = set(hy.VALVE_MODES.values())
-        ok = all(isinstance(v, Integral) and not isinstance(v, bool) and v in modes for v in values)
+        ok = all(isinstance(v, Integral) and not isinstance(v, bool) and v in MODES for v in values)
         return None if ok else BAD_VALVE_MODE
     if not all(isinstance(v, Real) and not isinstance(v, bool) for v in values):
         return NOT_A_COMMAND

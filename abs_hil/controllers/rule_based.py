@@ -1,7 +1,7 @@
 """A threshold ABS of the kind industry uses, as the baseline every engineer compares
 against: per wheel a small state machine on wheel deceleration and slip that commands the
 valves (hold, dump, stepped re-apply). Its parameters are one YAML file
-(``rule_based.yaml`` beside this module, or ``ControllerConfig.rule_params``).
+(``rule_based.yaml`` beside this module documents them; ``--algo-params`` overrides them).
 
 With a torque actuator (ideal, lag) it outputs the torque its own pressure model expects
 from those valve modes, so the same logic runs on every actuator.
@@ -9,60 +9,37 @@ from those valve modes, so the same logic runs on every actuator.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-import yaml
 
 from abs_hil.contract.messages import VehicleEstimate
 from abs_hil.controllers.axles import DEGRADED_SLIP_SHARE, front_allowance_nm
 from abs_hil.controllers.base import BrakeCommand, Controller, ControllerConfig, Measurement
 from abs_hil.controllers.estimation import BLIND_SHARE, blind_wheel_torque
+from abs_hil.controllers.params import parameter
 from abs_hil.controllers.valves import PressureEstimate, dump_priority
 from abs_hil.core import hydraulics as hy
 from abs_hil.core.compiled import compiled
 from abs_hil.core.layout import offsets, pack, size
 from abs_hil.core.slip import wheel_slip
 
-DEFAULT_PARAMS = Path(str(resources.files("abs_hil.controllers") / "rule_based.yaml"))  # package data
-
 
 @dataclass(frozen=True)
 class RuleParams:
     """Thresholds and timing of the rule-based ABS (see rule_based.yaml for their origin)."""
 
-    slip_hold: float = 0.12
-    slip_dump: float = 0.16
-    decel_threshold_mps2: float = -70.0
-    accel_threshold_mps2: float = 100.0
-    reaccel_threshold_mps2: float = 40.0
-    reapply_fast_fraction: float = 0.9
-    reapply_apply_s: float = 0.004
-    reapply_hold_s: float = 0.008
-    derivative_filter_s: float = 0.004
-
-
-def load_rule_params(path: str | Path | None = None) -> RuleParams:
-    """The parameters from YAML; a wrong key or value is a one-line ValueError."""
-    path = Path(path or DEFAULT_PARAMS)
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ValueError(f"{path}: cannot read rule-based parameters: {type(exc).__name__}") from None
-    known = {f.name for f in dataclasses.fields(RuleParams)}
-    if not isinstance(raw, dict):
-        raise ValueError(f"{path}: expected a mapping of parameters")
-    for key, value in raw.items():
-        if key not in known:
-            raise ValueError(f"{path}: {key}: unknown key (expected one of: {', '.join(sorted(known))})")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ValueError(f"{path}: {key}: expected a finite number")
-    return RuleParams(**{k: float(v) for k, v in raw.items()})
+    slip_hold: float = parameter(0.12, 0.05, 0.20)
+    slip_dump: float = parameter(0.16, 0.08, 0.30)
+    decel_threshold_mps2: float = parameter(-70.0, -150.0, -20.0, "m/s^2")
+    accel_threshold_mps2: float = parameter(100.0, 20.0, 200.0, "m/s^2")
+    reaccel_threshold_mps2: float = parameter(40.0, 10.0, 100.0, "m/s^2")
+    reapply_fast_fraction: float = parameter(0.9, 0.5, 1.0)
+    reapply_apply_s: float = parameter(0.004, 0.002, 0.02, "s")
+    reapply_hold_s: float = parameter(0.008, 0.002, 0.03, "s")
+    derivative_filter_s: float = parameter(0.004, 0.001, 0.02, "s")
 
 
 class RuleSlots(NamedTuple):
@@ -256,10 +233,11 @@ class RuleBased(Controller):
     (pressure memory), then in steps."""
 
     name = "rule-based"
+    commands_valves = True
+    Params = RuleParams
 
     def restart(self) -> None:
         c = self.config
-        self.params = load_rule_params(c.rule_params)
         self._rules = rule_vector(self.params, c)
         self.pressure = PressureEstimate(c)
         self._memory = np.zeros((4, size(RuleMemory)))

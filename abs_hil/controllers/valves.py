@@ -12,6 +12,7 @@ full and zero pressure in turn, which no valve-driven caliper can follow.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import numpy as np
@@ -163,7 +164,8 @@ class ValveOutput(Controller):
     def __init__(self, inner: Controller, config: ControllerConfig) -> None:
         self.inner = inner
         self.name = inner.name
-        super().__init__(config)
+        super().__init__(dataclasses.replace(config, algo_params=None, algo_values=()))  # the parameters are the law's
+        self.params = inner.params
 
     def restart(self) -> None:
         c = self.config

@@ -34,11 +34,11 @@ import can
 from abs_hil.contract import codec as c
 from abs_hil.contract import secoc, secoc_fd
 from abs_hil.contract.messages import VehicleEstimate
-from abs_hil.controllers import Controller, ControllerConfig, gains_for, make_controller
-from abs_hil.controllers.guard import failure, refusal
+from abs_hil.controllers import Controller, ControllerConfig, gains_for, make_controller, params_of
+from abs_hil.controllers.guard import ControllerError, failure, refusal
 from abs_hil.nodes.bus import OTHER_CLOCK_S, receive_drops
 from abs_hil.nodes.realtime import no_gc_pauses
-from abs_hil.nodes.stats import Histogram
+from abs_hil.nodes.stats import Histogram, StepTiming
 
 #: In lockstep a cycle has no fixed wall-clock length: the watchdog counts cycles of this length.
 LOCKSTEP_WATCHDOG_PERIOD_S = 0.05
@@ -132,6 +132,7 @@ class ControllerService:
         self.frames_sent = 0
         self.receive_drops: int | None = None  # the kernel's, by the end of serving (None: not told)
         self.latency = Histogram()
+        self.step_timing = StepTiming(self.control_period_s)  # the law's step, against the cycle
         self.detection_delays = Histogram(limit_s=1.0)  # last sensor cycle -> passive
         # the same less the host's part: how much later than asked the wait before the trip returned
         self.detection_own = Histogram(limit_s=1.0)
@@ -321,11 +322,13 @@ class ControllerService:
         self.state, self.in_run, self._served_in_run = "active", True, True
         # equivalent mutant: None for False (_timed_out is only ever tested for truth)
         self._timed_out = False  # pragma: no mutate
+        began = time.perf_counter()
         try:
             command = self.controller.step(measurement)
         except Exception as exc:  # the law's own code: the service stays up, the plant's watchdog decides
             self._law_raised("step", exc, measurement.t)
             return
+        self.step_timing.add(time.perf_counter() - began)
         cause = refusal(command, self.cfg.output, self._torque_limit_nm)
         if cause is not None:  # never encoded: this cycle goes unanswered
             self.commands_refused[cause] += 1
@@ -416,9 +419,9 @@ class ControllerService:
             return self._refuse_run_control("period_out_of_bounds", c.FAULT_RANGE)
         self._run_control_counter = d.counter
         if starts:
+            self._law_failed = False
             if period_us and period_us / 1e6 != self.control_period_s:
                 self._adopt_period(period_us / 1e6)
-            self._law_failed = False
             try:
                 self.controller.reset()
             except Exception as exc:  # the law's own code; this run goes unanswered
@@ -447,9 +450,12 @@ class ControllerService:
     def _adopt_period(self, period_s: float) -> None:
         """Run at the plant's cycle: the control law (its observer's discretisation), the
         sensor assembler and the watchdog all take the period."""
-        self.control_period_s = period_s
+        self.control_period_s = self.step_timing.period_s = period_s
         config = dataclasses.replace(self.cfg.controller, control_period_s=period_s)
-        self.controller = make_controller(self.cfg.algo, config, self.cfg.output)
+        try:
+            self.controller = make_controller(self.cfg.algo, config, self.cfg.output)
+        except ControllerError as exc:  # the law's own constructor: this run goes unanswered
+            self._law_raised("__init__", exc.__cause__ or exc)
         self.assembler = c.SensorAssembler(period_s, self.cfg.hold_cycles, self.cfg.controller.truth_inputs)
         self._sync_timing()
 
@@ -528,7 +534,7 @@ class ControllerService:
         frame = self.codec.encode(
             "ControllerStatus",
             {
-                "Algorithm": c.ALGORITHMS[self.cfg.algo],
+                "Algorithm": c.ALGORITHMS.get(self.cfg.algo, c.ALGORITHMS["plugin"]),  # a plug-in: no value of its own
                 "ControllerState": c.CONTROLLER_STATES[
                     "fault"
                     if self.state == "active" and ((estimate is not None and estimate.abs_off) or handed_back)
@@ -558,6 +564,7 @@ class ControllerService:
             "algo": self.cfg.algo,
             "output": self.cfg.output,
             "gains": gains_for(self.cfg.algo, list(self.cfg.controller.gains)),
+            "params": params_of(self.controller),
             "inputs": "truth inputs" if self.cfg.controller.truth_inputs else "estimated",
             "sensor_monitoring": self.controller.estimator.diagnostics(),
             "supervisor": self.controller.supervisor.summary(),
@@ -594,6 +601,7 @@ class ControllerService:
             "receive_drops": self.receive_drops,
             "receives": self.receives(),
             "latency": self.latency.summary_us(),
+            "step_time": self.step_timing.summary(),
         }
 
     def receives(self) -> dict[str, int]:

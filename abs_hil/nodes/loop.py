@@ -20,16 +20,17 @@ import numpy as np
 from abs_hil.contract.codec import Quantiser, signal_maximum
 from abs_hil.contract.messages import Truth, VehicleEstimate
 from abs_hil.controllers import (
-    CONTROLLERS,
-    VALVE_NATIVE,
     BrakeCommand,
     ControllerConfig,
     Measurement,
+    controller_class,
     gains_for,
     make_controller,
+    params_of,
 )
 from abs_hil.controllers.guard import failure, refusal
 from abs_hil.core.kpi import Kpis, abs_activity, compute_kpis, estimation_errors
+from abs_hil.nodes.stats import StepTiming
 from plant_emulator.bounds import bd_min
 from plant_emulator.plant import DEFAULT_PLANT_STEP_S, Plant, PlantOutputs
 from plant_emulator.scenario import Scenario
@@ -65,7 +66,8 @@ class RunConfig:
     quantise: bool = False  # pass measurements and commands through the DBC's encoding, as the bus does
     output: str | None = None  # "torque" or "valve"; None: valve for the hydraulic actuator
     select_low_rear: bool = False
-    rule_params: str | None = None  # the rule-based controller's YAML
+    algo_params: str | None = None  # the controller's own parameters (YAML); None: its defaults
+    algo_values: tuple[tuple[str, float], ...] = ()  # and single values over them
     truth_inputs: bool = False  # bench only: the controller gets the plant's truth, not its estimates
 
     @property
@@ -134,7 +136,7 @@ def default_gains(scenario: Scenario, controller: str, paper_gains: bool = False
     """A controller's gains: its own, one set for every road, since an ECU does not know the
     road; with ``paper_gains`` the scenario's (the paper's per-road Table 3 values, a bench
     comparison). A controller without gains gets SMC+NDOB's, which it does not use."""
-    own = CONTROLLERS[controller].default_gains or ControllerConfig().gains
+    own = controller_class(controller).default_gains or ControllerConfig().gains
     return scenario.gains.get(controller, own) if paper_gains else own
 
 
@@ -157,7 +159,8 @@ def controller_config(cfg: RunConfig, gains: tuple[float, float]) -> ControllerC
         boundary_layer=cfg.boundary_layer,
         select_low_rear=cfg.select_low_rear,
         actuator=cfg.actuator,
-        rule_params=cfg.rule_params,
+        algo_params=cfg.algo_params,
+        algo_values=cfg.algo_values,
         truth_inputs=cfg.truth_inputs,
     )
 
@@ -226,7 +229,11 @@ def result_from(
 
 def check_output(cfg: RunConfig) -> None:
     """The hydraulic actuator takes valve modes: a torque output cannot drive it."""
-    if cfg.actuator == "hydraulic" and cfg.resolved_output == "torque" and cfg.controller not in VALVE_NATIVE:
+    if (
+        cfg.actuator == "hydraulic"
+        and cfg.resolved_output == "torque"
+        and not controller_class(cfg.controller).commands_valves
+    ):
         raise ValueError("the hydraulic actuator is driven by valve modes: use --output valve (the default for it)")
 
 
@@ -258,6 +265,7 @@ def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
     quantiser = Quantiser(control_period_s=cfg.control_period_s) if cfg.quantise else None
     recorder = Recorder()
     refused: Counter[str] = Counter()
+    timing = StepTiming(cfg.control_period_s)
     n_max = int(scenario.max_time_s / cfg.control_period_s)
     start = time.perf_counter()
     for _ in range(n_max + 1):
@@ -265,10 +273,12 @@ def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
         m = measurement(out, plant.read_sensors(out, cfg.control_period_s))
         if quantiser:
             m = quantiser.measurement(m)
+        began = time.perf_counter()
         try:
             command = controller.step(m)
         except Exception as exc:  # the law's own code (a plug-in's): the stop ends, naming it
             raise failure(controller, "step", exc, m.t) from exc
+        timing.add(time.perf_counter() - began)
         cause = refusal(command, cfg.resolved_output, TORQUE_LIMIT_NM)
         if cause is not None:  # never applied: the cycle goes unanswered, the driver brakes
             refused[cause] += 1
@@ -284,5 +294,7 @@ def simulate(scenario: Scenario, cfg: RunConfig = RunConfig()) -> RunResult:
     result.extra["valve_switches_per_s"] = valve_switch_rate(plant, result.kpis.stop_time_s)
     result.extra["sensor_monitoring"] = controller.estimator.diagnostics()
     result.extra["supervisor"] = controller.supervisor.summary()
+    result.extra["params"] = params_of(controller)
+    result.extra["step_time"] = timing.summary()  # the law's own cost per cycle, against the cycle
     result.extra["commands_refused"] = dict(sorted(refused.items()))  # by cause (controllers/guard.py)
     return result

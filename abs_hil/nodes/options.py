@@ -4,7 +4,8 @@ child process's arguments come from the very config objects the thread path runs
 no option is lost on the way.
 
 Values are written so that the command line reads them back exactly: floats by ``repr``,
-pairs as ``a,b``, a ``bool`` as the bare flag when true, ``None`` as the metadata's
+pairs as ``a,b``, ``(key, value)`` pairs as the flag once each, ``--param k=v``
+(``"repeat": True``), a ``bool`` as the bare flag when true, ``None`` as the metadata's
 ``"none"`` text (``--max-command-age none``) or left out (the child's default)."""
 
 from __future__ import annotations
@@ -32,7 +33,9 @@ def node_args(cfg: Any) -> list[str]:
             if dataclasses.is_dataclass(value) and not isinstance(value, type):
                 out += node_args(value)
             continue
-        if isinstance(value, bool):
+        if f.metadata.get("repeat"):  # (key, value) pairs: the flag once per pair
+            out += [arg for key, item in value for arg in (name, f"{key}={_text(item)}")]
+        elif isinstance(value, bool):
             out += [name] if value else []
         elif value is None:
             none = f.metadata.get("none")

@@ -40,3 +40,27 @@ class Histogram:
                 out[f"p{p:g}_us"] = round(self.percentile(p) * 1e6, 1)
             out["max_us"] = round(self.max_s * 1e6, 1)
         return out
+
+
+class StepTiming:
+    """How long a law's ``step`` took, against the cycle it must fit in: the distribution and
+    how many steps overran the cycle (a plug-in's cost, counted as the host sees it). The
+    first step is apart: it loads the compiled code (seconds, once per process)."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.times = Histogram()
+        self.first_s: float | None = None
+        self.over_period = 0
+
+    def add(self, seconds: float) -> None:
+        if self.first_s is None:
+            self.first_s = seconds
+            return
+        self.times.add(seconds)
+        if seconds > self.period_s:
+            self.over_period += 1
+
+    def summary(self) -> dict[str, float | int | None]:
+        first = None if self.first_s is None else round(self.first_s * 1e6, 1)
+        return {**self.times.summary_us((50.0, 99.0)), "over_period": self.over_period, "first_us": first}

@@ -102,6 +102,47 @@ def offline_speed(cfg: BenchConfig) -> list[dict]:
     return rows
 
 
+#: The built-in SMC+NDOB as a plug-in names it: a file's class, loaded by the plug-in host.
+PLUGGED_LAW = """from abs_hil.controllers.smc import SlidingModeNdob
+
+
+class Plugged(SlidingModeNdob):
+    name = "plugged"
+"""
+
+
+def plugin_host(cfg: BenchConfig, folder: Path) -> dict:
+    """The plug-in host against a built-in called by name: SMC+NDOB on high_mu offline, by
+    name and as a file's class, interleaved (best of 3 each); per cycle, the loop's wall time
+    and the law's own step (its median), whose difference is the host's and the plant's share."""
+    law = folder / "plugged.py"
+    law.write_text(PLUGGED_LAW, encoding="utf-8")
+    sc = load_scenario("high_mu")
+    names = {"builtin": "smc-ndob", "plugin": f"{law}:Plugged"}
+    best: dict[str, dict] = {}
+    for _ in range(2 if cfg.quick else 3):
+        for kind, name in names.items():
+            summary = simulate(sc, RunConfig(controller=name)).summary()
+            if kind not in best or summary["wall_s"] < best[kind]["wall_s"]:
+                best[kind] = summary
+    rows = {}
+    for kind, s in best.items():
+        cycles = s["step_time"]["count"] + 1
+        rows[kind] = {
+            "cycle_us": round(s["wall_s"] / cycles * 1e6, 2),
+            "step_p50_us": s["step_time"]["p50_us"],
+            "step_p99_us": s["step_time"]["p99_us"],
+            "bd_m": s["bd_m"],
+        }
+    same = rows["builtin"]["bd_m"] == rows["plugin"]["bd_m"]
+    ratio = round(rows["plugin"]["cycle_us"] / rows["builtin"]["cycle_us"], 3)
+    return {
+        **{f"{k}_{f}": v for k, r in rows.items() for f, v in r.items()},
+        "plugin_over_builtin": ratio,
+        "same_stop": same,
+    }
+
+
 #: A braking cycle's truth, for the codec's figures.
 TRUTH = Truth(33.0, -9.0, (3500.0, 3500.0, 2000.0, 2000.0))
 #: The estimator's cost per control period the ECU can afford [us], compiled.

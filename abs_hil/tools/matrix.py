@@ -9,7 +9,7 @@ from pathlib import Path
 
 from distributed import Client
 
-from abs_hil.controllers import CONTROLLERS
+from abs_hil.controllers import CONTROLLERS, label
 from abs_hil.core.actuators import ACTUATORS
 from abs_hil.nodes.loop import RunConfig, simulate
 from abs_hil.tools.progress import gather
@@ -44,10 +44,13 @@ def _cell(row: dict, key: str, fmt: str) -> str:
     return "-" if value is None else fmt.format(value)
 
 
-def build_matrix(out_dir: str | Path, workers: int | None = None, progress: bool | None = False) -> dict:
-    """Run the matrix; write matrix.md and matrix.json into out_dir (``progress``: a bar, see
-    tools/progress.py)."""
-    jobs = [(s, c, a, t) for s in shipped_scenarios() for c in CONTROLLERS for a in ACTUATORS for t in (False, True)]
+def build_matrix(
+    out_dir: str | Path, workers: int | None = None, progress: bool | None = False, extra: tuple[str, ...] = ()
+) -> dict:
+    """Run the matrix, the built-in controllers and the ``extra`` ones (a plug-in's names);
+    write matrix.md and matrix.json into out_dir (``progress``: a bar, see tools/progress.py)."""
+    controllers = [*CONTROLLERS, *(c for c in extra if c not in CONTROLLERS)]
+    jobs = [(s, c, a, t) for s in shipped_scenarios() for c in controllers for a in ACTUATORS for t in (False, True)]
     with local_cluster(workers) as cluster, Client(cluster) as client:
         rows = gather(client, client.map(run_one, jobs, pure=False), "stop", progress)
     out = Path(out_dir)
@@ -72,7 +75,7 @@ def build_matrix(out_dir: str | Path, workers: int | None = None, progress: bool
             cells = " | ".join(_cell(row, key, fmt) for key, _, fmt in COLUMNS)
             if row["below_bound"]:  # never silently: such a stop cannot be right
                 cells += " **below the physical bound**"
-            lines.append(f"| {row['controller']} | {row['actuator']} | {row['inputs']} | {cells} |")
+            lines.append(f"| {label(row['controller'])} | {row['actuator']} | {row['inputs']} | {cells} |")
     (out / "matrix.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     (out / "matrix.json").write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
     return {"markdown": str(out / "matrix.md"), "runs": rows}

@@ -116,7 +116,7 @@ def campaign_service(cfg: CampaignConfig) -> ServiceConfig:
     """The controller as the campaign runs it: the scenario's gains and nominal vehicle, at the
     plant's cycle, polling where a frame is due (the command line's default)."""
     scenario = load_scenario(cfg.scenario)
-    run = RunConfig(controller=cfg.algo, control_period_s=1.0 / cfg.rate_hz)
+    run = RunConfig(controller=cfg.algo, control_period_s=1.0 / cfg.rate_hz, algo_params=cfg.algo_params)
     return ServiceConfig(
         algo=cfg.algo,
         controller=controller_config(run, default_gains(scenario, cfg.algo)),

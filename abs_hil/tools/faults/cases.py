@@ -193,6 +193,7 @@ class CampaignConfig:
     out_dir: Path
     scenario: str = "high_mu"
     algo: str = "smc-ndob"
+    algo_params: str | None = None  # the controller's own parameters (YAML)
     rate_hz: float = 200.0
     watchdog_cycles: int = 3
     timeout_cycles: int = 3  # the plant's command timeout, in cycles

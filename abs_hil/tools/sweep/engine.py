@@ -28,6 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import yaml
 
+from abs_hil.controllers.guard import ControllerError
 from abs_hil.nodes.loop import RunConfig, simulate
 from abs_hil.tools.sweep.spec import FLAG_COLUMNS, KPI_COLUMNS, Run, SweepSpec, excess
 from plant_emulator.scenario import ScenarioError, load_scenario
@@ -64,19 +65,22 @@ def simulate_command(spec: SweepSpec, run: Run) -> str:
         args.append("--select-low")
     if spec.truth_inputs:
         args.append("--truth-inputs")
-    if spec.rule_params:
-        args += ["--rule-params", spec.rule_params]
+    if spec.algo_params:
+        args += ["--algo-params", spec.algo_params]
     for key, value in run.overrides.items():
         args += ["--set", f"{key}={yaml_scalar(value)}"]
     if "tire_model_error" in run.values:
         args += ["--tire-model-error", repr(float(run.values["tire_model_error"]))]
     if "gains" in run.values:
         args += ["--gains", ",".join(repr(float(g)) for g in run.values["gains"])]
+    for name, value in run.algo_values:
+        args += ["--param", f"{name}={value!r}"]
     return shlex.join(args)
 
 
-def run_config(spec: SweepSpec, values: dict[str, Any]) -> RunConfig:
+def run_config(spec: SweepSpec, run: Run) -> RunConfig:
     """The offline loop's set-up for one run: the spec's controller, its drawn parameters."""
+    values = run.values
     gains = values.get("gains")
     return RunConfig(
         controller=values.get("controller", spec.controller),
@@ -85,7 +89,8 @@ def run_config(spec: SweepSpec, values: dict[str, Any]) -> RunConfig:
         tire_model_error=float(values.get("tire_model_error", 0.0)),
         output=spec.output,
         select_low_rear=spec.select_low,
-        rule_params=spec.rule_params,
+        algo_params=spec.algo_params,
+        algo_values=run.algo_values,
         truth_inputs=spec.truth_inputs,
     )
 
@@ -119,33 +124,34 @@ def _cell(value: Any, numeric: bool) -> Any:
     return value if numeric else json.dumps(value)
 
 
-def run_one(spec: SweepSpec, index: int, gains: tuple[float, float] | None = None) -> dict[str, Any]:
+def run_one(spec: SweepSpec, index: int, trial: dict[str, Any] | None = None) -> dict[str, Any]:
     """One run's row: its index, scenario, parameters, KPIs, verdicts and command line. A run
     whose drawn values the scenario rejects (an unclipped normal drawn below zero) is a row with
-    its error and no KPIs."""
+    its error and no KPIs. ``trial``: a tuning trial's values (``gains``, ``param.NAME``), over
+    whatever the spec says."""
     run = spec.run(index)
-    if gains is not None:  # a tuning trial's gains, over whatever the spec says
-        run = Run(run.index, run.scenario, {**run.values, "gains": list(gains)})
+    if trial:
+        run = Run(run.index, run.scenario, {**run.values, **trial})
     row: dict[str, Any] = {"run": index, "scenario": run.scenario}
     for p in spec.parameters():
         row[p.key] = _cell(run.values[p.key], p.numeric) if p.key in run.values else None
     try:
-        scenario, cfg = load_scenario(run.scenario, run.overrides), run_config(spec, run.values)
+        scenario, cfg = load_scenario(run.scenario, run.overrides), run_config(spec, run)
         result = simulate(scenario, cfg)
         row |= kpis_of(result.summary()) | {"error": None}
         if spec.judges_against_locked():  # a second stop: only where judged
             locked = simulate(scenario, dataclasses.replace(cfg, controller="none", gains=None, select_low_rear=False))
             row["bd_over_locked"] = result.kpis.bd_m / locked.kpis.bd_m
-    except (ScenarioError, ValueError) as exc:
+    except (ScenarioError, ValueError, ControllerError) as exc:  # the run's values, or the law's own code
         row |= dict.fromkeys((*KPI_COLUMNS, *FLAG_COLUMNS)) | {"error": str(exc)}
     row |= judge(spec, row)
     row["command"] = simulate_command(spec, run)
     return row
 
 
-def run_batch(spec: SweepSpec, indices: Sequence[int], gains: tuple[float, float] | None = None) -> list[dict]:
+def run_batch(spec: SweepSpec, indices: Sequence[int], trial: dict[str, Any] | None = None) -> list[dict]:
     """A task: the rows of a batch of runs, in one process."""
-    return [run_one(spec, i, gains) for i in indices]
+    return [run_one(spec, i, trial) for i in indices]
 
 
 def schema(spec: SweepSpec) -> pa.Schema:
@@ -306,7 +312,7 @@ def warm_up(spec: SweepSpec) -> None:
     from its cache once per worker, before the timed batches."""
     run = spec.run(0)
     with contextlib.suppress(ScenarioError, ValueError):  # that run's row will say why
-        simulate(load_scenario(run.scenario, {**run.overrides, "max_time_s": 0.05}), run_config(spec, run.values))
+        simulate(load_scenario(run.scenario, {**run.overrides, "max_time_s": 0.05}), run_config(spec, run))
 
 
 def worker_count(client) -> int:
@@ -314,20 +320,20 @@ def worker_count(client) -> int:
 
 
 def map_batches(
-    client, spec: SweepSpec, work: Sequence[tuple[list[int], tuple[float, float] | None]], key: str
+    client, spec: SweepSpec, work: Sequence[tuple[list[int], dict[str, Any] | None]], key: str
 ) -> Iterable[tuple[int, list[dict]]]:
-    """Each task's place in ``work`` (batches of runs, each with its gains or None) and its rows,
-    as tasks finish; Dask reruns a lost worker's tasks. With no client, the batches run here,
-    one after the other."""
+    """Each task's place in ``work`` (batches of runs, each with a trial's values or None) and
+    its rows, as tasks finish; Dask reruns a lost worker's tasks. With no client, the batches
+    run here, one after the other."""
     if client is None:
-        for k, (batch, gains) in enumerate(work):
-            yield k, run_batch(spec, batch, gains)
+        for k, (batch, trial) in enumerate(work):
+            yield k, run_batch(spec, batch, trial)
         return
     from distributed import as_completed
 
     futures = {
-        client.submit(run_batch, spec, batch, gains, key=f"{key}-{k}", pure=False): k
-        for k, (batch, gains) in enumerate(work)
+        client.submit(run_batch, spec, batch, trial, key=f"{key}-{k}", pure=False): k
+        for k, (batch, trial) in enumerate(work)
     }
     for future in as_completed(futures):
         try:

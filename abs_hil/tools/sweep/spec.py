@@ -19,13 +19,16 @@ from typing import Any
 import numpy as np
 import yaml
 
-from abs_hil.controllers import CONTROLLERS
+from abs_hil.controllers import controller_class, normalise
+from abs_hil.controllers.base import controller_params
 from abs_hil.core.actuators import ACTUATORS
 from abs_hil.tools.sweep.specs import FOLDER, shipped_specs
 from plant_emulator.scenario import ScenarioError, load_scenario, yaml_problem
 
 #: Parameters of the controller's set-up rather than of the scenario's YAML.
 CONFIG_PARAMETERS = ("tire_model_error", "gains", "controller", "actuator")
+#: A parameter of the controller's own (its Params): ``param.NAME``.
+PARAM_PREFIX = "param."
 DISTRIBUTIONS = ("uniform", "normal", "choice", "grid")
 #: The KPIs a run reports (a summary's keys), and those a criterion may judge.
 KPI_COLUMNS = (
@@ -54,7 +57,7 @@ _TOP_KEYS = (
     "output",
     "select_low",
     "truth_inputs",
-    "rule_params",
+    "algo_params",
     "samples",
     "scenarios",
     "parameters",
@@ -112,7 +115,19 @@ class Run:
 
     @property
     def overrides(self) -> dict[str, Any]:
-        return {k: v for k, v in self.values.items() if k not in CONFIG_PARAMETERS}
+        return {k: v for k, v in self.values.items() if not is_config(k)}
+
+    @property
+    def algo_values(self) -> tuple[tuple[str, float], ...]:
+        """The controller's own parameters this run sets (``param.NAME``), as a config holds them."""
+        return tuple(
+            (k.removeprefix(PARAM_PREFIX), float(v)) for k, v in self.values.items() if k.startswith(PARAM_PREFIX)
+        )
+
+
+def is_config(key: str) -> bool:
+    """Whether a parameter sets the run's configuration (the controller's) rather than the scenario."""
+    return key in CONFIG_PARAMETERS or key.startswith(PARAM_PREFIX)
 
 
 @dataclass(frozen=True)
@@ -126,7 +141,7 @@ class SweepSpec:
     output: str | None
     select_low: bool
     truth_inputs: bool
-    rule_params: str | None
+    algo_params: str | None
     samples: int
     scenarios: tuple[tuple[str, tuple[Parameter, ...]], ...]
     criteria: tuple[tuple[str, str, float], ...]  # (kpi, "max" or "min", limit)
@@ -202,7 +217,11 @@ def _number(value: Any, where: str, fail: Any) -> float:
 def _parameter(key: Any, value: Any, where: str, fail: Any) -> Parameter:
     """One entry of ``parameters:``: a fixed value, or a mapping naming one distribution."""
     if not isinstance(key, str) or not key or any(not part for part in key.split(".")):
-        fail(where, "a parameter is a dotted scenario key (vehicle.mass_kg) or one of: " + ", ".join(CONFIG_PARAMETERS))
+        fail(
+            where,
+            "a parameter is a dotted scenario key (vehicle.mass_kg), param.NAME (the controller's own) or one of: "
+            + ", ".join(CONFIG_PARAMETERS),
+        )
     if not isinstance(value, dict):
         return Parameter(key, "fixed", (value,))
     kinds = [k for k in value if k in DISTRIBUTIONS]
@@ -252,12 +271,36 @@ def _candidates(p: Parameter) -> tuple[Any, ...]:
     return p.values
 
 
+def _check_controller(value: object, where: str, fail: Any, base: Path | None = None) -> str:
+    """A spec's controller as it travels (a file's path absolute, relative to the spec's
+    directory), or ``fail`` with why it does not load."""
+    if not isinstance(value, str):
+        fail(where, f"expected a controller's name, module:Class or file.py:Class, got {value!r}")
+    spec = normalise(value, base)
+    try:
+        controller_class(spec)
+    except ValueError as exc:
+        fail(where, str(exc))
+    return spec
+
+
+def _check_algo_value(p: Parameter, controller: str, algo_params: str | None, where: str, fail: Any) -> None:
+    """A ``param.NAME`` parameter: one the controller declares, each candidate a number."""
+    for value in _candidates(p):
+        if not _is_number(value):
+            fail(where, f"expected a number, got {value!r}")
+        try:
+            controller_params(controller_class(controller), algo_params, ((p.key.removeprefix(PARAM_PREFIX), value),))
+        except ValueError as exc:
+            fail(where, str(exc).split(": ", 1)[-1])
+
+
 def _check_config_value(p: Parameter, where: str, fail: Any) -> None:
     for value in _candidates(p):
         if p.key == "tire_model_error" and not (_is_number(value) and value > -1.0):
             fail(where, f"a tyre model error is a fraction above -1, got {value!r}")
-        if p.key == "controller" and value not in CONTROLLERS:
-            fail(where, f"expected controllers among: {', '.join(CONTROLLERS)}, got {value!r}")
+        if p.key == "controller":
+            _check_controller(value, where, fail)
         if p.key == "actuator" and value not in ACTUATORS:
             fail(where, f"expected actuators among: {', '.join(ACTUATORS)}, got {value!r}")
         if p.key == "gains" and not (
@@ -276,7 +319,7 @@ def _check_scenario(name: str, params: list[Parameter], where: str, fail: Any) -
     except ScenarioError as exc:
         fail(where, str(exc))
     for p in params:
-        if p.key in CONFIG_PARAMETERS:
+        if is_config(p.key):
             continue
         for value in _candidates(p):
             try:
@@ -317,27 +360,30 @@ def parse_spec(data: Any, source: str = "<spec>") -> SweepSpec:
     for key, value in (("seed", seed), ("samples", samples)):
         if isinstance(value, bool) or not isinstance(value, int) or value < (0 if key == "seed" else 1):
             fail(key, "expected a whole number" + (" >= 0" if key == "seed" else " >= 1"))
+    base = Path(source).parent if source != "<spec>" else Path.cwd()
     controller, actuator = data.get("controller", "smc-ndob"), data.get("actuator", "ideal")
-    if controller not in CONTROLLERS:
-        fail("controller", f"expected one of: {', '.join(CONTROLLERS)}")
+    controller = _check_controller(controller, "controller", fail, base)
     if actuator not in ACTUATORS:
         fail("actuator", f"expected one of: {', '.join(ACTUATORS)}")
     output = data.get("output")
     if output not in (None, "torque", "valve"):
         fail("output", "expected torque or valve")
-    if actuator == "hydraulic" and output == "torque" and controller != "rule-based":
+    if actuator == "hydraulic" and output == "torque" and not controller_class(controller).commands_valves:
         fail("output", "the hydraulic actuator is driven by valve modes: use valve (its default)")
     flags = {}
     for key in ("select_low", "truth_inputs"):
         flags[key] = data.get(key, False)
         if not isinstance(flags[key], bool):
             fail(key, "expected true or false")
-    base = Path(source).parent if source != "<spec>" else Path.cwd()
-    rule_params = data.get("rule_params")
-    if rule_params is not None:
-        if not isinstance(rule_params, str) or not (base / rule_params).is_file():
-            fail("rule_params", f"no such file: {rule_params!r}")
-        rule_params = str((base / rule_params).resolve())
+    algo_params = data.get("algo_params")
+    if algo_params is not None:
+        if not isinstance(algo_params, str) or not (base / algo_params).is_file():
+            fail("algo_params", f"no such file: {algo_params!r}")
+        algo_params = str((base / algo_params).resolve())
+        try:
+            controller_params(controller_class(controller), algo_params)
+        except ValueError as exc:
+            fail("algo_params", str(exc))
     common = _params(data.get("parameters"), "parameters", fail)
     raw_scenarios = data["scenarios"]
     if isinstance(raw_scenarios, list):
@@ -355,6 +401,8 @@ def parse_spec(data: Any, source: str = "<spec>") -> SweepSpec:
                 fail(f"{where}: {p.key}", "a grid lists each value once")
             if p.key in CONFIG_PARAMETERS:
                 _check_config_value(p, f"{where}: {p.key}", fail)
+            elif p.key.startswith(PARAM_PREFIX):
+                _check_algo_value(p, controller, algo_params, f"{where}: {p.key}", fail)
         resolved = _resolve_scenario(name, base, where, fail)
         _check_scenario(resolved, params, where, fail)
         scenarios.append((resolved, tuple(params)))
@@ -381,7 +429,7 @@ def parse_spec(data: Any, source: str = "<spec>") -> SweepSpec:
         output=output,
         select_low=flags["select_low"],
         truth_inputs=flags["truth_inputs"],
-        rule_params=rule_params,
+        algo_params=algo_params,
         samples=samples,
         scenarios=tuple(scenarios),
         criteria=tuple(criteria),
