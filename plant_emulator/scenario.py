@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import json
 import math
 import zlib
@@ -304,7 +305,17 @@ def scenario_digest(data: Mapping[str, Any]) -> int:
 
 def shipped_scenario_with(digest: int) -> str | None:
     """The shipped scenario, unchanged, whose digest this is (None if none is)."""
-    return next((name for name in shipped_scenarios() if load_scenario(name).digest == digest), None)
+    return _shipped_digests().get(digest)
+
+
+@functools.cache
+def _shipped_digests() -> dict[int, str]:
+    """Each shipped scenario's digest, its name (the first by name where two agree): package
+    data, read once a process."""
+    found: dict[int, str] = {}
+    for name in shipped_scenarios():
+        found.setdefault(load_scenario(name).digest, name)
+    return found
 
 
 def load_scenario(name_or_path: str, overrides: Mapping[str, Any] | None = None) -> Scenario:

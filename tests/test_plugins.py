@@ -313,3 +313,83 @@ def test_the_reports_matrix_takes_a_plugin_beside_the_built_in_ones(tmp_path: Pa
     mine = [r for r in rows if r["controller"] == THRESHOLD]
     assert len(mine) == len({r["scenario"] for r in rows}) * 3 * 2  # every scenario, actuator and inputs
     assert all(r["reached_exit"] for r in mine) and "| threshold | hydraulic |" in (tmp_path / "matrix.md").read_text()
+
+
+#: Each command that names a controller, as a user types it (``{algo}``, ``{out}`` filled in);
+#: what must hold of its output is judged below.
+EVERY_COMMAND = {
+    "simulate": ("simulate", "--algo", "{algo}", "--scenario", "low_mu", "--format", "json"),
+    "run": ("run", "--algo", "{algo}", "--scenario", "low_mu", "--no-log", "--format", "json"),
+    "compliance": (
+        "compliance",
+        "--algo",
+        "{algo}",
+        "--procedure",
+        "lock",
+        "--vehicle",
+        "laden",
+        "--workers",
+        "0",
+        "--out",
+        "{out}",
+        "--format",
+        "json",
+    ),
+    "sweep": ("sweep", "{spec}", "--algo-free", "--workers", "2", "--out", "{out}", "--format", "json"),
+    "tune": (
+        "tune",
+        "{spec}",
+        "--algo",
+        "{algo}",
+        "--trials",
+        "2",
+        "--workers",
+        "2",
+        "--out",
+        "{out}",
+        "--format",
+        "json",
+    ),
+    "benchmark": (
+        "benchmark",
+        "--algo",
+        "{algo}",
+        "--no-compliance",
+        "--workers",
+        "2",
+        "--out",
+        "{out}",
+        "--format",
+        "json",
+    ),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", list(EVERY_COMMAND))
+@pytest.mark.parametrize("which", ["threshold", "pid", "outside"])
+def test_every_example_and_a_controller_outside_the_checkout_run_through_every_command(
+    tmp_path: Path, outside: Path, command: str, which: str
+) -> None:
+    """The templates and a file outside the checkout (its own parameters declared) through each
+    command that names a controller; the bus's and the fault campaign's are above."""
+    algo = {"threshold": THRESHOLD, "pid": PID, "outside": f"{outside}/myabs/law.py:Gentle"}[which]
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(
+        f"name: every\nseed: 4\nsamples: 2\ncontroller: {algo}\nscenarios: [low_mu]\n"
+        "tune: {objective: bd_ratio, trials: 2}\n"
+    )
+    argv = [a.format(algo=algo, out=tmp_path / "out", spec=spec) for a in EVERY_COMMAND[command] if a != "--algo-free"]
+    p = abs_hil(*argv)
+    assert p.returncode in ((0, 1) if command == "compliance" else (0,)), p.stderr[-2000:]
+    out = json.loads(p.stdout)
+    if command in ("simulate", "run"):
+        assert out["reached_exit"] and out["params"] is not None if command == "simulate" else out["reached_exit"]
+    elif command == "compliance":
+        assert out["verdict"] in ("PASS", "FAIL") and out["rows"]
+    elif command == "sweep":
+        assert out["computed"] == 2 and out["errors"] == 0
+    elif command == "tune":
+        assert (tmp_path / "out" / "best_params.yaml").is_file() and out["best"]["state"] == "complete"
+    else:
+        assert {r["controller"] for r in out["ranking"]} >= {algo} and not any(r["errors"] for r in out["ranking"])
