@@ -16,6 +16,7 @@ import pytest
 from netns import ROOT, in_vcan_vm, needs_netns, needs_vcan
 
 from abs_hil.contract.codec import E2E_SIGNALS, RUN_COMMANDS, SENSOR_MESSAGES, WHEEL_SUFFIX, Codec
+from abs_hil.contract.diagnostics import DTC_BY_FAULT, FAILED_SINCE_CLEAR
 from abs_hil.nodes.realtime import host_steal_pct
 from abs_hil.tools.faults import (
     CASE_NAMES,
@@ -39,6 +40,7 @@ from abs_hil.tools.faults.checks import (
     clean_bd,
     clean_run,
     controller_kill_handled,
+    dtcs_as_stated,
     forgery_exposure,
     kill_premise_broken,
     no_long_lock,
@@ -542,6 +544,43 @@ def _clean_row(
         warning_lamp_frames=lamp,
         sensor_silence_max_ms=silence_ms,
     )
+
+
+def test_the_dtcs_a_case_states_are_set_and_a_clean_run_sets_none_but_for_a_stall() -> None:
+    """The campaign's DTC claim, on hand-made evidence: a stated DTC missing, a clean run's DTC
+    (a timeout one is excused where the bus saw the plant silent past the watchdog, or a node
+    was held up past a cycle), a lamp requested but never seen, a memory that could not be read."""
+    fl, timeout = "C0035-31", "U0125-87"
+    assert dtcs_as_stated(replace(_clean_row(lamp=40), dtcs={fl: 0xAF}, expected_dtcs=("wheel_FL_signal_lost",))) == []
+    (missing,) = dtcs_as_stated(replace(_clean_row(), expected_dtcs=("wheel_FL_signal_lost",)))
+    assert missing.startswith("C0035-31 (wheel speed sensor FL") and missing.endswith("was not set")
+    (lamp,) = dtcs_as_stated(replace(_clean_row(), dtcs={fl: 0xAF}))
+    assert lamp == "C0035-31 requested the lamp, but no status frame on the bus showed it lit"
+    assert dtcs_as_stated(replace(_clean_row(), dtcs={timeout: 0x2F})) == []  # not a clean case
+    assert dtcs_as_stated(replace(_clean_row(), dtcs={timeout: 0x2F}, clean=True)) == [
+        "a clean run set U0125-87 (status 0x2f)"
+    ]
+    assert dtcs_as_stated(replace(_clean_row(silence_ms=31.0), dtcs={timeout: 0x2F}, clean=True)) == []
+    assert dtcs_as_stated(replace(_clean_row(stall_ms=6.3), dtcs={timeout: 0x2F}, clean=True)) == []
+    (stalled_yet_wheel,) = dtcs_as_stated(replace(_clean_row(lamp=9, silence_ms=31.0), dtcs={fl: 0xAF}, clean=True))
+    assert stalled_yet_wheel == "a clean run set C0035-31 (status 0xaf)"  # a stall loses no wheel sensor
+    assert dtcs_as_stated(replace(_clean_row(), dtc_error="no response on 0x7e8 within 3 s")) == [
+        "the DTCs could not be read: no response on 0x7e8 within 3 s"
+    ]
+
+
+@needs_netns
+def test_each_case_sets_the_dtcs_it_states_read_by_a_tester(matrix) -> None:
+    """After each stop a tester (udsoncan) read the controller's DTC memory, cleared before the
+    case: every case's stated DTCs are there, with the status a fault in one stop gives."""
+    full = matrix[1]
+    for case in CASES:
+        row = full[case.name]
+        for fault in case.dtcs:
+            code = DTC_BY_FAULT[fault].code
+            assert row["dtcs"].get(code, 0) & FAILED_SINCE_CLEAR, (case.name, code, row["dtcs"])
+    assert full["wheel_sensor_dropout"]["dtcs"]["C0035-31"] == 0xAF  # failed, pending, confirmed, lamp
+    assert full["flood_bad_crc"]["dtcs"]["U1003-83"] == 0x27  # pending: a bus-integrity DTC needs 2 stops
 
 
 def test_a_lamp_a_fallback_or_a_lock_in_a_clean_run_needs_a_stalled_node() -> None:

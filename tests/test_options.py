@@ -58,7 +58,7 @@ def test_every_plant_option_reaches_the_plant_process() -> None:
 
 
 @pytest.mark.parametrize("algo", ["smc", "rule-based"])
-def test_every_controller_option_reaches_the_controller_process(algo: str) -> None:
+def test_every_controller_option_reaches_the_controller_process(algo: str, tmp_path: Path) -> None:
     sc = scenario("low_mu")
     run = RunConfig(
         controller=algo,
@@ -83,8 +83,10 @@ def test_every_controller_option_reaches_the_controller_process(algo: str) -> No
         send_estimates=True,
         secoc=True,
         secoc_key="/keys/abs-hil.key",
+        dtc_file=str(tmp_path / "dtc.json"),
+        diag_ids=(0x710, 0x718, 0x700),
     )
-    assert len(flagged(cfg)) == 9 and len(flagged(cfg.controller)) == 9
+    assert len(flagged(cfg)) == 11 and len(flagged(cfg.controller)) == 9
     args = build_parser().parse_args(["controller", *controller_args(BUS, "low_mu", cfg)])
     assert service_config(args, sc) == cfg
 

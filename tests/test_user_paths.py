@@ -167,6 +167,20 @@ BAD_INPUT: dict[str, list[tuple[tuple[str, ...], int]]] = {
         (("echo", "both", "--interface", "virtual", "--dbc", "{dbc}"), 2),
     ],
     "netns": [(("netns", "--", "{tmp}/no_such_command"), 127)],
+    "diag": [
+        (("controller", "--interface", "virtual", "--dtc-file", "{tmp}/no/such/dir/dtc.json"), 2),
+        (("diag", "--interface", "virtual", "--channel", "diag-bad", "--timeout", "0.2", "read-dtc"), 1),  # no server
+        (("diag", "--interface", "virtual", "read-did", "XYZ"), 2),
+        (("diag", "--interface", "virtual", "read-did", "12345"), 2),
+        (("diag", "--interface", "virtual", "snapshot", "Q0035-31"), 2),
+        (("diag", "--interface", "virtual", "read-dtc", "--mask", "0x100"), 2),
+        (("diag", "--interface", "virtual", "--diag-ids", "0x7E0,0x7E8", "read-dtc"), 2),
+        (("diag", "--interface", "virtual", "--timeout", "0", "read-dtc"), 2),
+        (("diag", "--interface", "virtual", "session", "safety"), 2),
+        (("diag", "--interface", "virtual", "routine", "start", "--wheel", "XX"), 2),
+        (("diag", "--interface", "virtual"), 2),
+        (("diag", "--interface", "no_such_interface", "read-dtc"), 2),
+    ],
 }
 
 

@@ -170,3 +170,52 @@ def test_secoc_on_can_fd_over_vcan0_with_its_72_byte_mtu(tmp_path: Path) -> None
     assert not any(line.split(" ")[2].startswith(("088", "058")) for line in lines)
     decoded = (tmp_path / "decoded.txt").read_text()
     assert "BrakeTorqueCommand(" in decoded and "MacHigh:" in decoded
+
+
+def test_uds_over_vcan0_with_candump_and_cantools(tmp_path: Path) -> None:
+    """The controller's UDS server over real SocketCAN: abs-hil diag (udsoncan over can-isotp)
+    runs every service against ``abs-hil controller --iface vcan0``; candump sees the ISO-TP
+    frames on 0x7E0/0x7E8 and cantools names them with dbc/diagnostics.dbc."""
+    diag = f"{ABS_HIL} diag --iface vcan0 --timeout 5 --format json"
+    script = textwrap.dedent(f"""\
+        set -u
+        cd {tmp_path}
+        candump -r {CANDUMP_RCVBUF} -L vcan0 > candump.log & CD=$!
+        {ABS_HIL} controller --iface vcan0 --dtc-file dtc.json --format json > ctrl.json 2> ctrl.err & CT=$!
+        for i in $(seq 600); do grep -q serving ctrl.err && break; sleep 0.1; done
+        {diag} session extended > session.json
+        {diag} read-dtc --supported > supported.json
+        {diag} read-dtc --count --mask 0xFF > count.json
+        {diag} read-did F190 F189 D004 D007 > dids.json
+        {diag} snapshot C0035-31 > snapshot.json
+        {diag} routine start --wheel RL > routine.json
+        {diag} clear-dtc > clear.json
+        {diag} reset soft > reset.json
+        {diag} read-did 1234 > unknown.json 2> unknown.err; echo $? > unknown.rc
+        kill -INT $CT; wait $CT
+        sleep 0.3; kill $CD
+        {PYTHON} -m cantools decode {ROOT}/dbc/diagnostics.dbc < candump.log > decoded.txt 2> decode.err
+    """)
+    p = in_vcan_vm(script)
+    assert p.returncode == 0, p.stdout + p.stderr
+
+    def read(name: str) -> dict:
+        return json.loads((tmp_path / name).read_text())
+
+    assert read("session.json")["session"] == "extended"
+    supported = read("supported.json")["dtcs"]
+    assert len(supported) == 21 and {x["status"] for x in supported} == {0x50}  # a multi-frame response
+    assert read("count.json")["count"] == 21
+    dids = read("dids.json")
+    assert dids["F190"]["value"] == "ABSHILBENCH000001" and dids["D007"]["value"][0] == 1000.0
+    assert read("snapshot.json")["snapshot"] == {}  # never failed: no snapshot
+    assert read("routine.json")["status"] == "completed"
+    assert read("clear.json") == {"cleared": "all"} and read("reset.json") == {"reset": "soft"}
+    assert (tmp_path / "unknown.rc").read_text().strip() == "1"
+    assert "requestOutOfRange (0x31)" in (tmp_path / "unknown.err").read_text()
+    uds = read("ctrl.json")["diagnostics"]["uds"]
+    assert uds["requests"] >= 9 and uds["negative_responses"]["requestOutOfRange"] == 1
+    lines = (tmp_path / "candump.log").read_text().splitlines()
+    assert any(" 7E0#" in line for line in lines) and any(" 7E8#" in line for line in lines)
+    decoded = (tmp_path / "decoded.txt").read_text()
+    assert "DiagRequest(" in decoded and "DiagResponse(" in decoded

@@ -74,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
             ("loop_vs_echo_virtual", lambda: b.loop_against_echo(cfg, folder, "virtual")),
             ("lockstep_virtual", lambda: b.lockstep_speed(cfg, "virtual")),
             ("lockstep_udp", lambda: b.lockstep_speed(cfg, "udp_multicast")),
+            ("diag_flood", lambda: b.diag_flood(cfg, folder)),
         ]
         if not cfg.quick:
             sections.append(("loop_vcan_1khz", lambda: b.closed_loop_vcan(cfg, folder, 1000.0)))
@@ -149,6 +150,7 @@ def format_text(r: dict) -> str:
         "loop_vcan_200hz",
         "lockstep_virtual",
         "lockstep_udp",
+        "diag_flood",
         "soak",
     ):
         if name in r:

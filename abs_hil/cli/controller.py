@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     codec = load_codec(args.dbc)
     check_secoc(args, codec)
     apply_realtime(args, "controller")
-    bus = open_node_bus(spec, codec, controller_listens(cfg))
+    bus = open_node_bus(spec, codec, controller_listens(cfg), cfg.diag_ids[::2])
     # to the end: a second stop request (the run's, as this one ends) costs no summary
     with stop_on_signals() as stop:
         try:

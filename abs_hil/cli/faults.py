@@ -58,6 +58,7 @@ ROW_FIELDS = (
     "timing_misses",
     "exposed",
     "not_judged",
+    "dtcs",
 )
 #: The exit status when every claim held but an attack succeeded that E2E cannot stop.
 EXPOSED = 3
@@ -102,6 +103,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--seed", type=int, default=0, help="the gateway's random seed, so a campaign repeats (default 0)"
+    )
+    parser.add_argument(
+        "--clear",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="clear the controller's DTCs (UDS 0x14) before each case, so each case's are its own; "
+        "with --no-clear they accumulate in DIR/dtc.json and a case's are those of its last run (default: clear)",
     )
     parser.add_argument(
         "--fd",
@@ -158,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         dbc=args.dbc,
         secoc_key=str(Path(args.secoc_key or os.environ[KEY_ENV]).resolve()) if args.secoc else None,
+        clear_dtcs=args.clear,
     )
     rows = []
     for case in (c for c in CASES if c.name in names):
@@ -199,7 +208,7 @@ def format_text(rows: list[dict], cfg: CampaignConfig) -> str:
     lines = [
         f"fault matrix: {cfg.scenario}, {cfg.algo}, realtime at {cfg.rate_hz:g} Hz; logs in {cfg.out_dir}",
         f"  {'fault':18} {'detected':>10} {'BD/BDmin':>9} {'rejected':>9} {'log lost':>9} {'p99 us':>7} "
-        f"{'missed':>7} {'steal':>6}  holds",
+        f"{'missed':>7} {'steal':>6}  holds; DTCs set",
     ]
     for row in rows:
         detected = "no" if not row["detected"] else (f"{row['detection_ms']:.1f} ms" if row["detection_ms"] else "yes")
@@ -208,7 +217,7 @@ def format_text(rows: list[dict], cfg: CampaignConfig) -> str:
             f"{row['logger_frames_lost']:>9} {row['controller_latency_us']['p99_us'] or 0:>7.0f} "
             f"{row['missed_commands_pct']:>6.1f}% {_pct(row['host_steal_pct']):>6}  "
             f"{('yes' if row['holds'] else 'NO') + (', timing missed' if row['timing_misses'] else '')}"
-            f"{', EXPOSED' if row['exposed'] else ''}"
+            f"{', EXPOSED' if row['exposed'] else ''}; {_dtc_cell(row)}"
         )
     for row in rows:
         lines += [
@@ -242,8 +251,9 @@ def faults_markdown(rows: list[dict], cfg: CampaignConfig) -> str:
         "",
         f"Logs and node summaries in `{cfg.out_dir}`; what each case must show: docs/faults.md.",
         "",
-        "| fault | description | detected | BD/BD_min | rejected | log lost | p99 [us] | missed | steal | holds |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| fault | description | detected | BD/BD_min | rejected | log lost | p99 [us] | missed | steal | DTCs set "
+        "| holds |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for row in rows:
         detected = "no" if not row["detected"] else (f"{row['detection_ms']:.1f} ms" if row["detection_ms"] else "yes")
@@ -251,7 +261,8 @@ def faults_markdown(rows: list[dict], cfg: CampaignConfig) -> str:
         lines.append(
             f"| {row['fault']} | {row['description']} | {detected} | {bd} | {row['frames_rejected']} "
             f"| {row['logger_frames_lost']} | {row['controller_latency_us']['p99_us'] or 0:.0f} "
-            f"| {row['missed_commands_pct']:.1f} % | {_pct(row['host_steal_pct'])} | {_holds_cell(row)} |"
+            f"| {row['missed_commands_pct']:.1f} % | {_pct(row['host_steal_pct'])} | {_dtc_cell(row)} "
+            f"| {_holds_cell(row)} |"
         )
     for row in rows:
         lines += ["", f"## {row['fault']}: {row['description']}", ""]
@@ -285,6 +296,11 @@ def faults_verdicts(rows: list[dict]) -> list[Verdict]:
         else:
             out.append(Verdict(classname, "timing", PASSED))
     return out
+
+
+def _dtc_cell(row: dict) -> str:
+    """The DTCs a case set, with their status bytes (``-``: none)."""
+    return ", ".join(f"{code} ({status:#04x})" for code, status in row["dtcs"].items()) or "-"
 
 
 def _pct(value: float | None) -> str:

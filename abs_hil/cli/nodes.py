@@ -7,6 +7,7 @@ import signal
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import can
 
@@ -53,10 +54,10 @@ def load_codec(dbc: str | None) -> Codec:
         raise CliError(str(exc)) from None
 
 
-def open_node_bus(spec: BusSpec, codec: Codec, listen: tuple[str, ...]) -> can.BusABC:
-    """Open the bus with receive filters for the messages the node listens to."""
+def open_node_bus(spec: BusSpec, codec: Codec, listen: tuple[str, ...], ids: tuple[int, ...] = ()) -> can.BusABC:
+    """Open the bus with receive filters for the messages the node listens to (and ``ids``)."""
     try:
-        return open_bus(spec, filters=[codec.frame_id(n) for n in listen])
+        return open_bus(spec, filters=[codec.frame_id(n) for n in listen] + list(ids))
     except BusError as exc:
         raise CliError(str(exc)) from None
 
@@ -89,6 +90,8 @@ def service_config(args: argparse.Namespace, scenario: Scenario) -> ServiceConfi
         secoc=args.secoc,
         secoc_key=args.secoc_key,
         fd=bool(getattr(args, "fd", False)),
+        dtc_file=getattr(args, "dtc_file", None),
+        diag_ids=getattr(args, "diag_ids", None) or ServiceConfig.diag_ids,
     )
 
 
@@ -258,6 +261,45 @@ def add_controller_node_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="send the controller's estimate to the bench every status period (AbsVehicleEstimate, "
         "AbsLoadEstimate; abs-hil run and faults always do)",
+    )
+    add_diag_arguments(parser)
+    parser.add_argument(
+        "--dtc-file",
+        type=dtc_file,
+        metavar="FILE",
+        help="keep the DTC memory in FILE across restarts, written atomically "
+        "(default: none, in the process's memory only)",
+    )
+
+
+def dtc_file(text: str) -> str:
+    """--dtc-file: a file in a directory that exists (written atomically beside it), made absolute
+    so that a node started elsewhere keeps the same file."""
+    from abs_hil.cli.common import writable_file
+
+    return str(Path(writable_file(text)).resolve())
+
+
+def diag_ids(text: str) -> tuple[int, int, int]:
+    """--diag-ids: three 11-bit CAN IDs, request,response,functional (0x7E0,0x7E8,0x7DF)."""
+    try:
+        ids = tuple(int(part, 0) for part in text.split(","))
+    except ValueError:
+        ids = ()
+    if len(ids) != 3 or not all(0 <= i <= 0x7FF for i in ids) or len(set(ids)) != 3:
+        raise argparse.ArgumentTypeError(f"expected three different 11-bit IDs REQ,RESP,FUNC, got {text!r}")
+    return ids  # type: ignore[return-value]
+
+
+def add_diag_arguments(parser: argparse.ArgumentParser) -> None:
+    """The UDS IDs, for the controller's server and the tester alike."""
+    request_id, response_id, functional_id = ServiceConfig.diag_ids
+    parser.add_argument(
+        "--diag-ids",
+        type=diag_ids,
+        metavar="REQ,RESP,FUNC",
+        help="UDS over ISO-TP: physical request, response and functional request IDs "
+        f"(default {request_id:#X},{response_id:#X},{functional_id:#X}, named in dbc/diagnostics.dbc)",
     )
 
 

@@ -784,6 +784,23 @@ class VehicleEstimator:
         truth inputs, which need no speed measurement)."""
         return self._caps
 
+    def wheel_fault_kinds(self) -> tuple[str | None, ...]:
+        """Why each lost wheel sensor was found implausible (None: not lost), by the check that
+        tripped in ``monitor_wheels``: "erratic" (spikes), "signal_lost" (0 while released and
+        the car moves) or "stuck" (a frozen reading). A lost sensor's counts stay as they tripped."""
+        mem, params = self._memory, self._params
+        kinds: list[str | None] = []
+        for i in range(4):
+            if not mem[MEMORY.lost + i]:
+                kinds.append(None)
+            elif mem[MEMORY.jumps + i] >= params[PARAMS.noisy_jumps]:
+                kinds.append("erratic")
+            elif mem[MEMORY.zero_t + i] > params[PARAMS.zero_confirm]:
+                kinds.append("signal_lost")
+            else:
+                kinds.append("stuck")
+        return tuple(kinds)
+
     def diagnostics(self) -> dict | None:
         """Probes and when each fault was found, for the summaries (None with truth inputs,
         which run without the sensor monitoring)."""

@@ -28,17 +28,24 @@ import traceback
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import can
 
+from abs_hil import __version__
 from abs_hil.contract import codec as c
+from abs_hil.contract import diagnostics as diag
 from abs_hil.contract import secoc, secoc_fd
 from abs_hil.contract.messages import VehicleEstimate
 from abs_hil.controllers import Controller, ControllerConfig, gains_for, make_controller, params_of
 from abs_hil.controllers.guard import ControllerError, failure, refusal
 from abs_hil.nodes.bus import OTHER_CLOCK_S, receive_drops
+from abs_hil.nodes.diagnosis import DtcMonitor, Findings
+from abs_hil.nodes.dtc import DtcMemory
 from abs_hil.nodes.realtime import no_gc_pauses
 from abs_hil.nodes.stats import Histogram, StepTiming
+from abs_hil.nodes.uds.server import UdsServer
+from abs_hil.nodes.uds.transport import IsoTpEndpoint
 
 #: In lockstep a cycle has no fixed wall-clock length: the watchdog counts cycles of this length.
 LOCKSTEP_WATCHDOG_PERIOD_S = 0.05
@@ -95,6 +102,13 @@ class ServiceConfig:
     secoc_key: str | None = field(default=None, metadata={"flag": "--secoc-key"})
     # the bus is CAN FD (the bus's own --fd): secured frames in the FD layout (contract/secoc_fd.py)
     fd: bool = False
+    # the DTC memory's file (kept across restarts); None: in this process's memory only
+    dtc_file: str | None = field(default=None, metadata={"flag": "--dtc-file"})
+    # UDS over ISO-TP: physical request, response and functional request IDs
+    diag_ids: tuple[int, int, int] = field(
+        default=(diag.REQUEST_ID, diag.RESPONSE_ID, diag.FUNCTIONAL_ID), metadata={"flag": "--diag-ids"}
+    )
+    vin: str = "ABSHILBENCH000001"
 
     @property
     def spin_s(self) -> float:
@@ -106,6 +120,12 @@ def controller_listens(cfg: ServiceConfig) -> tuple[str, ...]:
     bench's truth frames unless it runs on truth inputs. An ECU never wakes for them."""
     listen = tuple(name for name in LISTEN if cfg.controller.truth_inputs or name not in c.TRUTH_MESSAGES)
     return (*listen, secoc.AUTHENTICATOR["RunControl"]) if cfg.secoc and not cfg.fd else listen
+
+
+def controller_filter_ids(cfg: ServiceConfig, codec: c.Codec) -> list[int]:
+    """The CAN IDs of the service's receive filters: its messages and its UDS requests."""
+    request_id, _, functional_id = cfg.diag_ids
+    return [codec.frame_id(n) for n in controller_listens(cfg)] + [request_id, functional_id]
 
 
 class ControllerService:
@@ -170,6 +190,19 @@ class ControllerService:
         self._torque_limit_nm = float(self.codec.ranges["BrakeTorqueCommand"][c.BRAKE_TORQUES[0]][1])
         self.clock_s = 0.0  # the ECU's clock at its last complete sensor cycle
         self._demand_stale = False
+        self._lamp = 0  # as the last ControllerStatus said
+        self._last_valves = (0, 0, 0, 0)  # the last command's valve modes (torque output: apply)
+        self._last_step_s = 0.0
+        self._diag_pending = False  # ISO-TP frames received and not yet served
+        self.diag_time = Histogram(limit_s=0.01)  # each turn of the UDS server that served a frame
+        # diagnostics: the DTC memory, its operation cycles, the UDS server on its own IDs
+        self.dtc_memory = DtcMemory(Path(cfg.dtc_file) if cfg.dtc_file else None)
+        if self.dtc_memory.load_problem:
+            print(f"abs-hil controller: {self.dtc_memory.load_problem}", file=sys.stderr)
+        self.dtc_monitor = DtcMonitor(self.dtc_memory, monitored=not cfg.controller.truth_inputs)
+        self.dtc_changes: list[tuple[float, str]] = []  # (run time, DTC) whose status changed
+        self.isotp = IsoTpEndpoint(self._send_diag, cfg.diag_ids)
+        self.uds = UdsServer(self, self.dtc_memory)
         self._sync_timing()
 
     # --- the loop -------------------------------------------------------------------
@@ -262,6 +295,12 @@ class ControllerService:
 
     def handle(self, frame: can.Message) -> None:
         """Process one received frame."""
+        if frame.arbitration_id in self.isotp.ids:
+            self.isotp.feed(frame)
+            self._diag_pending = True
+            if not self._cycles_due():  # else after this cycle's command, in its slack
+                self._serve_diagnostics()
+            return
         if frame.arbitration_id in self._own_command_ids:
             if bytes(frame.data) in self._sent_payloads:
                 return  # our own frame looped back (udp_multicast)
@@ -320,6 +359,8 @@ class ControllerService:
             self.in_run = self._served_in_run = True
             return
         self.state, self.in_run, self._served_in_run = "active", True, True
+        if not self.dtc_monitor.cycle_open:  # met mid-stop: its operation cycle begins now
+            self.dtc_monitor.start(self.findings())
         # equivalent mutant: None for False (_timed_out is only ever tested for truth)
         self._timed_out = False  # pragma: no mutate
         began = time.perf_counter()
@@ -328,7 +369,8 @@ class ControllerService:
         except Exception as exc:  # the law's own code: the service stays up, the plant's watchdog decides
             self._law_raised("step", exc, measurement.t)
             return
-        self.step_timing.add(time.perf_counter() - began)
+        self._last_step_s = time.perf_counter() - began
+        self.step_timing.add(self._last_step_s)
         cause = refusal(command, self.cfg.output, self._torque_limit_nm)
         if cause is not None:  # never encoded: this cycle goes unanswered
             self.commands_refused[cause] += 1
@@ -355,8 +397,11 @@ class ControllerService:
         if len(self._sent_payloads) > OWN_PAYLOADS:
             del self._sent_payloads[next(iter(self._sent_payloads))]
         self.frames_sent += 1
+        if self._diag_pending:  # the command is out: the tester's turn, in the cycle's slack
+            self._serve_diagnostics()
         self.cycles += 1
         self.commands_sent += 1
+        self._last_valves = command.valve_modes or (0, 0, 0, 0)
         if rx_timestamp:
             self.latency.add(time.time() - rx_timestamp)
         self._estimate_counter = sensor_counter
@@ -438,9 +483,12 @@ class ControllerService:
             if command == c.RUN_COMMANDS["start"]:
                 self.runs_started += 1
                 self.in_run = True
+                self._end_operation_cycle()
+                self.dtc_monitor.start(self.findings())
                 # sensor cycles are due from now: the watchdog runs, the lamp stays off meanwhile
                 self._last_sensor, self._last_sensor_rx, self._timed_out = time.monotonic(), 0.0, False
         elif command == c.RUN_COMMANDS["stop"]:
+            self._end_operation_cycle()
             # equivalent mutant: None for False (in_run is only ever tested for truth)
             self.in_run = self._served_in_run = False  # pragma: no mutate
             self.state = "passive"  # the run is over: idle, not a fault
@@ -553,9 +601,142 @@ class ControllerService:
             self.frames_sent += 1
         except can.CanError:
             self.send_errors += 1
+        self._lamp = 1 if flags or handed_back or self._law_failed else 0
+        self._monitor_dtcs()
+        self._serve_diagnostics()
         estimating = self.cfg.send_estimates and self.state == "active" and self._estimate_counter is not None
         if estimating and self.controller.estimate is not None:
             self._send_estimate(self._estimate_counter, self.controller.estimate)
+
+    # --- diagnostics: the DTC memory's operation cycles and the UDS server -------------------
+    def findings(self) -> Findings:
+        """What the service has found now, for the DTC monitor."""
+        estimate = self.controller.estimate
+        rejections = self.codec.rejections
+        return Findings(
+            wheel_kinds=self.controller.estimator.wheel_fault_kinds(),
+            inertial_fault=bool(estimate is not None and estimate.inertial_fault),
+            sensor_timeout=self._timed_out and self.in_run,
+            driver_demand_stale=self._demand_stale,
+            command_path_lost=bool(self.controller.actuator_bypassed) and self.in_run,
+            law_failed=self._law_failed,
+            cycles=self.cycles,
+            crc_rejections=rejections[c.CRC],
+            counter_rejections=rejections[c.REPEATED] + rejections[c.STALE],
+            # with SecOC a replayed or forged RunControl is turned away by its authenticator
+            run_control_rejected=self.run_control_rejected.total()
+            + (self.verifier.rejections.total() if self.verifier is not None else 0),
+            foreign_sender=self.faults_seen["foreign_sender"],
+        )
+
+    def _snapshot(self) -> dict[int, bytes]:
+        values = self.data(self.uds.session)
+        return {did: diag.DID_BY_NUMBER[did].encode(values[did]) for did in diag.SNAPSHOT_DIDS}
+
+    def _monitor_dtcs(self) -> None:
+        """Each status period: the faults found go to the DTC memory (a lapsed run ends its
+        operation cycle)."""
+        if not self.dtc_monitor.cycle_open:
+            return
+        if self._served_in_run and not self.run_active:
+            self._end_operation_cycle()
+        else:
+            for code in self.dtc_monitor.observe(self.findings(), self._snapshot):
+                self.dtc_changes.append((round(self.clock_s, 4), code))
+
+    def _cycles_due(self) -> bool:
+        """Sensor cycles are coming (a run, its sensors not timed out): diagnostic requests
+        then wait for the slack after a cycle's command (or the status period's)."""
+        return self.in_run and not self._timed_out
+
+    def _serve_diagnostics(self) -> None:
+        """The UDS server's turn: the ISO-TP frames received, the requests complete, their
+        responses, the session's timeout and a routine's next step."""
+        served, self._diag_pending = self._diag_pending, False
+        began = time.perf_counter()
+        now = time.monotonic()
+        for request, functional in self.isotp.process():
+            response = self.uds.handle(request, functional, now)
+            if response is not None:
+                self.isotp.respond(response)
+        due = self.uds.poll(now)
+        if due is not None:
+            self.isotp.respond(due)
+        if served:
+            self.diag_time.add(time.perf_counter() - began)
+
+    def _end_operation_cycle(self) -> None:
+        for code in self.dtc_monitor.end(self.findings(), self._snapshot):
+            self.dtc_changes.append((round(self.clock_s, 4), code))
+
+    def _send_diag(self, frame: can.Message) -> None:
+        self.bus.send(frame)  # a CanError is the endpoint's to count
+        self.frames_sent += 1
+
+    def run_in_progress(self) -> bool:
+        return self.run_active
+
+    def at_standstill(self) -> bool:
+        """No run, and the last estimate (if any) at rest: the valve test may run."""
+        estimate = self.controller.estimate
+        return not self.run_active and (estimate is None or abs(estimate.v_ref) < 0.3)
+
+    def data(self, session: int) -> dict[int, tuple[float, ...] | str]:
+        """Every DID's physical value now (contract/diagnostics.py's table)."""
+        estimate = self.controller.estimate
+        v_kmh = 3.6 * estimate.v_ref if estimate is not None else 0.0
+        omega = tuple(estimate.omega) if estimate is not None else (0.0,) * 4
+        return {
+            diag.VIN: self.cfg.vin,
+            diag.SOFTWARE_NUMBER: f"abs-hil {self.cfg.algo}",
+            diag.SOFTWARE_VERSION: __version__,
+            diag.ACTIVE_SESSION: (session,),
+            diag.VEHICLE_SPEED: (v_kmh,),
+            diag.WHEEL_SPEEDS: omega,
+            diag.TIME_INTO_STOP: (self.clock_s,),
+            diag.CONTROLLER_STATE: (c.CONTROLLER_STATES[self.state],),
+            diag.LAMP: (self._lamp,),
+            diag.VALVE_MODES: self._last_valves,
+            diag.CYCLE_TIME: (self.control_period_s * 1e6, self._last_step_s * 1e6),
+            diag.REJECTED_FRAMES: (self.codec.rejected,),
+        }
+
+    def valve_test(self, wheel: int, mode: int | None) -> None:
+        """RoutineControl's valve test: ``mode`` on ``wheel``, the others (and all, at the end)
+        on apply: the driver's pressure passes."""
+        modes = tuple(mode if i == wheel and mode is not None else 0 for i in range(4))
+        try:
+            self.bus.send(c.valve_command_frame(self.codec, 0, modes))
+            self.frames_sent += 1
+        except can.CanError:
+            self.send_errors += 1
+        self._last_valves = modes  # type: ignore[assignment]
+
+    def reset(self, kind: int) -> None:
+        """ECUReset between runs: the run's state from scratch; a hard reset also reads the DTC
+        memory back from its file, as a power cycle would."""
+        self.controller.reset()
+        self.assembler.reset()
+        self.codec.resync()
+        self.state, self.in_run, self._served_in_run, self._law_failed = "passive", False, False, False
+        if kind == diag.RESETS["hard"] and self.cfg.dtc_file:
+            self.dtc_memory.flush()
+            self.dtc_memory = self.uds.memory = DtcMemory(Path(self.cfg.dtc_file))
+            self.dtc_monitor = DtcMonitor(self.dtc_memory, monitored=not self.cfg.controller.truth_inputs)
+
+    def diagnostics_summary(self) -> dict:
+        """The DTCs set (status other than after a clear), their changes and the UDS server's counts."""
+        return {
+            "dtcs": {
+                diag.dtc_code(n): r.status
+                for n, r in self.dtc_memory.records.items()
+                if r.status != diag.STATUS_AFTER_CLEAR
+            },
+            "dtc_changes": [list(x) for x in self.dtc_changes],
+            "dtc_file": self.cfg.dtc_file,
+            "dtc_file_writes": self.dtc_memory.writes,
+            "uds": self.uds.summary() | {"service_time": self.diag_time.summary_us()},
+        }
 
     def summary(self) -> dict:
         """What the service did: cycles, rejections by cause, latency (sensor rx -> command tx)."""
@@ -602,6 +783,7 @@ class ControllerService:
             "receives": self.receives(),
             "latency": self.latency.summary_us(),
             "step_time": self.step_timing.summary(),
+            "diagnostics": self.diagnostics_summary(),
         }
 
     def receives(self) -> dict[str, int]:

@@ -519,6 +519,10 @@ AB_TRANSPORTS = {
     "virtual": "--interface virtual --channel bench",
     "vcan0": "--iface vcan0",
 }
+#: A tester flooding the controller with ReadDataByIdentifier: its loop's p99 against the same
+#: loop without it (issue #38's target).
+DIAG_P99_TARGET_X = 1.2
+FLOOD_NICE = 19
 #: The echo's targets for the real loop (ratios): latency p99, missed cycles.
 ECHO_P99_TARGET_X = 1.5
 ECHO_MISSED_TARGET_X = 2.0
@@ -636,6 +640,95 @@ def loop_against_echo(
 
 #: Lockstep targets (x real time): on the embedded virtual bus, and between two processes.
 LOCKSTEP_TARGET_X = {"virtual": 10.0, "udp_multicast": 5.0}
+
+
+#: A tester asking ReadDataByIdentifier as fast as the controller answers, until SIGTERM;
+#: it prints how many it was answered (abs-hil diag's client, on the loop's bus).
+FLOOD_SCRIPT = """
+import signal, sys, time
+from abs_hil.contract import diagnostics as d
+from abs_hil.nodes.bus import BusSpec, open_bus
+from abs_hil.tools.diag import DiagError, Tester
+done = []
+signal.signal(signal.SIGTERM, lambda *_: done.append(1))
+bus = open_bus(BusSpec("udp_multicast", sys.argv[1]), filters=[d.RESPONSE_ID])
+tester, answered = Tester(bus, (d.REQUEST_ID, d.RESPONSE_ID, d.FUNCTIONAL_ID), 0.2), 0
+while not done:
+    try:
+        with tester.session():
+            while not done:
+                tester.read_dids([d.VEHICLE_SPEED, d.WHEEL_SPEEDS, d.CONTROLLER_STATE])
+                answered += 1
+    except DiagError:  # the controller is not up yet (or between runs)
+        time.sleep(0.05)
+print(answered, flush=True)
+"""
+
+
+def diag_flood(cfg: BenchConfig, folder: Path, rate_hz: float = 1000.0) -> dict:
+    """The realtime loop (two processes over udp_multicast in a private namespace) with and
+    without a tester flooding ReadDataByIdentifier, in turn (A/B/A/B, ``ab_rounds`` rounds of
+    ``ab_seconds``): the controller's latency p99 and the missed commands of each, their
+    medians, the p99 ratio (target at most ``DIAG_P99_TARGET_X``) and the requests answered."""
+    scenario = _long_stop(folder, cfg.ab_seconds)
+    channel = "239.74.163.9"
+    py = f"{sys.executable} -m abs_hil"
+    loop = (
+        f"{py} run --interface udp_multicast --channel {channel} --mode realtime --rate {rate_hz:g} "
+        f"--scenario {scenario} --no-log --format json --timeout {cfg.ab_seconds + 60:g} | tr -d '\\n'"
+    )
+    # on a bench the tester is another machine: here it shares the nodes' two cores, niced as
+    # the fault campaign's third node is, so that its own CPU time is not the controller's
+    flood = f"nice -n {FLOOD_NICE} {sys.executable} -c '{FLOOD_SCRIPT}' {channel} > {folder}/flood.txt"
+    one = (
+        f"printf 'plain '; {loop}; echo; "
+        f"{flood} & F=$!; printf 'flooded '; {loop}; echo; kill -TERM $F; wait $F; "
+        f"printf 'answered '; cat {folder}/flood.txt"
+    )
+    run = subprocess.run(
+        in_netns("; ".join([one] * cfg.ab_rounds)),
+        capture_output=True,
+        text=True,
+        timeout=cfg.ab_rounds * (2 * cfg.ab_seconds + 150) + 120,
+    )
+    rows: dict[str, list[dict]] = {"plain": [], "flooded": []}
+    answered: list[int] = []
+    served: list[int] = []
+    service_us: list[dict] = []  # the server's own time per turn, as the controller measured it
+    for line in run.stdout.splitlines():
+        tag, _, body = line.partition(" ")
+        if tag == "answered" and body.strip().isdigit():
+            answered.append(int(body))
+        elif tag in rows and body.strip():
+            data = json.loads(body)
+            ctrl = data.get("controller_node") or {}
+            rows[tag].append(
+                _ab_figures(ctrl.get("latency", {}), data["plant"]["missing_commands"], data["plant"]["steps"] + 1)
+            )
+            if tag == "flooded":
+                uds = (ctrl.get("diagnostics") or {}).get("uds") or {}
+                served.append(uds.get("requests", 0))
+                service_us.append(uds.get("service_time", {}))
+    if not rows["plain"] or not rows["flooded"]:
+        raise RuntimeError((run.stderr.strip().splitlines() or [f"exit {run.returncode}"])[-1])
+    medians = {
+        tag: {k: _median([r[k] for r in found if r[k] is not None]) for k in ("latency_p99_us", "missed_pct")}
+        for tag, found in rows.items()
+    }
+    return {
+        "transport": "udp_multicast (namespace)",
+        "rate_hz": rate_hz,
+        "rounds": len(rows["flooded"]),
+        "seconds_each": cfg.ab_seconds,
+        "plain": medians["plain"],
+        "flooded": medians["flooded"],
+        "p99_ratio": _ratio(medians["flooded"]["latency_p99_us"], medians["plain"]["latency_p99_us"]),
+        "p99_ratio_target": DIAG_P99_TARGET_X,
+        "requests_answered_per_round": answered,
+        "requests_served_per_round": served,
+        "requests_per_s": round(_median(answered) / cfg.ab_seconds, 1) if answered else None,
+        "server_turn_us": service_us,
+    }
 
 
 def _lockstep_echo_script(transport: str, seconds: float) -> str:

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from abs_hil.contract.codec import Codec
 from abs_hil.controllers import gains_for
 from abs_hil.nodes.bus import BusSpec, open_bus
-from abs_hil.nodes.controller_node import ControllerService, ServiceConfig, controller_listens
+from abs_hil.nodes.controller_node import ControllerService, ServiceConfig, controller_filter_ids
 from abs_hil.nodes.logs import RecordStats, open_writer, record
 from abs_hil.nodes.loop import RunResult
 from abs_hil.nodes.options import node_args
@@ -123,7 +123,7 @@ def run_in_process(
     spec = BusSpec("virtual", channel or f"abs-hil-{uuid.uuid4().hex[:8]}-run")
     recording = Recording(spec, log_path, plant_cfg.dbc)
     codec_c, codec_p = Codec(service_cfg.dbc), Codec(plant_cfg.dbc)
-    bus_c = open_bus(spec, [codec_c.frame_id(n) for n in controller_listens(service_cfg)])
+    bus_c = open_bus(spec, controller_filter_ids(service_cfg, codec_c))
     bus_p = open_bus(spec, [codec_p.frame_id(n) for n in plant_cfg.listens])
     service = ControllerService(bus_c, service_cfg, codec_c)
     failures: list[str] = []

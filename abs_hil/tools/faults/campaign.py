@@ -33,6 +33,7 @@ from abs_hil.nodes.loop import RunConfig, controller_config, default_gains
 from abs_hil.nodes.plant_node import PlantNodeConfig
 from abs_hil.nodes.realtime import default_spin_us, host_cpu_ticks, host_steal_pct
 from abs_hil.tools.faults.cases import CampaignConfig, FaultCase
+from abs_hil.tools.faults.dtcs import case_dtcs, clear_dtcs
 from abs_hil.tools.faults.matrix import matrix_row
 from abs_hil.tools.runner import Recording, controller_args, plant_args
 from plant_emulator.scenario import load_scenario, scenario_path
@@ -128,6 +129,7 @@ def campaign_service(cfg: CampaignConfig) -> ServiceConfig:
         secoc=cfg.secoc_key is not None,
         secoc_key=cfg.secoc_key,
         fd=bool(cfg.bus_a.option("fd")),
+        dtc_file=str((cfg.out_dir / "dtc.json").resolve()),  # kept over the cases and a restart
     )
 
 
@@ -243,6 +245,8 @@ def _drive(run: _Case, recording: Recording) -> dict:
         gateway = run.start("gateway", ["inject", *sides, *flags], ready="injecting")
         controller_bus = cfg.bus_b
     controller = run.start("controller", controller_command(cfg, controller_bus), ready="serving")
+    diag_ids = campaign_service(cfg).diag_ids
+    cleared = clear_dtcs(controller_bus, diag_ids) if cfg.clear_dtcs else None
     third = None
     if case.third_node is not None:
         third = run.start("third_node", third_node_command(cfg, case), ready="abs-hil inject:", nice=THIRD_NODE_NICE)
@@ -276,6 +280,7 @@ def _drive(run: _Case, recording: Recording) -> dict:
         except subprocess.TimeoutExpired:  # it never heard the run start: its summary says it sent nothing
             run.stop(third)
     time.sleep(0.2)
+    read = case_dtcs(controller_bus, diag_ids, cfg.clear_dtcs)
     for node in (controller, gateway):
         if node is not None:
             run.stop(node)
@@ -284,10 +289,15 @@ def _drive(run: _Case, recording: Recording) -> dict:
         for n in run.nodes
         if n.proc.returncode not in (0, -signal.SIGKILL) or (n.proc.returncode == 0 and n.summary() is None)
     ]
+    tester_frames = read.frames_sent + (cleared.frames_sent if cleared else 0)
+    on_a = controller_bus == cfg.bus_a
+    sent_on_a = _sent_on_a(run, on_a)
+    if sent_on_a is not None and on_a:  # behind the gateway, it forwards them and counts them
+        sent_on_a += tester_frames
     return {
         "plant": plant.summary(),
         "controller": controller.summary(),
-        "sent_on_a": _sent_on_a(run, controller_bus == cfg.bus_a),
+        "sent_on_a": sent_on_a,
         "gateway": gateway.summary() if gateway else None,
         "third_node": third.summary() if third else None,
         "host_steal_pct": steal,
@@ -295,6 +305,9 @@ def _drive(run: _Case, recording: Recording) -> dict:
         "killed_at": killed_at,
         "restart_margin_s": restart_margin_s,
         "failures": failures,
+        "dtcs": read.dtcs,
+        "dtc_error": (cleared.error if cleared else None) or read.error,
+        "tester_frames": tester_frames,
     }
 
 

@@ -45,6 +45,8 @@ class FaultCase:
     sensor_faults: tuple[SensorFault, ...] = ()  # the plant's sensors fail (its scenario's faults:)
     # what an attack achieved that the contract cannot stop (empty: nothing); reported, not a pass
     exposure: Check | None = None
+    # the DTCs it must set (contract/diagnostics.py's fault keys), read by a tester after the stop
+    dtcs: tuple[str, ...] = ()
 
 
 SENSOR_IDS = ",".join(SENSOR_MESSAGES)
@@ -66,6 +68,7 @@ CASES = (
         (),
         ("bad-crc", "BrakeTorqueCommand", 1000.0),
         checks=(third_node_rejected,),
+        dtcs=("foreign_sender",),
     ),
     FaultCase(
         "stale_replay",
@@ -101,6 +104,7 @@ CASES = (
         (),
         ("bad-crc", SENSOR_IDS + ",BrakeTorqueCommand", 5000.0),
         checks=(third_node_rejected,),
+        dtcs=("e2e_crc", "foreign_sender"),
     ),
     FaultCase(
         "run_control_replayed",
@@ -108,6 +112,7 @@ CASES = (
         (),
         ("replay-start", "", 20.0),
         checks=(run_control_ignored,),
+        dtcs=("run_control_rejected",),
     ),
     FaultCase(
         "run_control_spoofed",
@@ -115,6 +120,7 @@ CASES = (
         (),
         ("forge", "RunControl", 20.0),
         checks=(run_control_ignored,),
+        dtcs=("run_control_rejected",),
     ),
     FaultCase(
         "forged_commands",
@@ -129,18 +135,21 @@ CASES = (
         "every sensor frame lost for 100 ms (20 cycles, past the counter's span), then back",
         ("--burst", "100", "--burst-at", "1.2", "--messages", SENSOR_IDS, "--direction", "a2b"),
         checks=(outage_resynchronised,),
+        dtcs=("sensor_timeout",),
     ),
     FaultCase(
         "driver_demand_lost",
         "DriverBrakeDemand lost from 1.2 s into the stop to its end",
         ("--burst", "60000", "--burst-at", "1.2", "--messages", "DriverBrakeDemand", "--direction", "a2b"),
         checks=(stale_demand_handled,),
+        dtcs=("driver_demand_timeout",),
     ),
     FaultCase(
         "plant_killed",
         "plant SIGKILLed mid-stop, a new plant started 0.5 s later",
         kill="plant",
         checks=(plant_kill_handled,),
+        dtcs=("sensor_timeout",),
     ),
     FaultCase(
         "controller_killed",
@@ -154,30 +163,35 @@ CASES = (
         "the FL wheel-speed sensor drops out (reads 0) 1 s into the stop",
         checks=(abs_goes_on,),
         sensor_faults=(SensorFault(1.0, "FL", "dropout"),),
+        dtcs=("wheel_FL_signal_lost",),
     ),
     FaultCase(
         "wheel_sensor_stuck",
         "the RR wheel-speed sensor sticks at its reading 1 s into the stop",
         checks=(abs_goes_on, no_long_lock),
         sensor_faults=(SensorFault(1.0, "RR", "stuck"),),
+        dtcs=("wheel_RR_stuck",),
     ),
     FaultCase(
         "wheel_sensor_noisy",
         "the FR wheel-speed sensor turns noisy (10 rad/s white noise) 1 s into the stop",
         checks=(abs_goes_on,),
         sensor_faults=(SensorFault(1.0, "FR", "noisy", 10.0),),
+        dtcs=("wheel_FR_erratic",),
     ),
     FaultCase(
         "two_wheel_sensors_lost",
         "the FL and RL wheel-speed sensors drop out 1 s into the stop",
         checks=(abs_switched_off,),
         sensor_faults=(SensorFault(1.0, "FL", "dropout"), SensorFault(1.0, "RL", "dropout")),
+        dtcs=("wheel_FL_signal_lost", "wheel_RL_signal_lost"),
     ),
     FaultCase(
         "inertial_bias_step",
         "the accelerometer's x offset steps by +2 m/s^2 1 s into the stop",
         checks=(sensor_faults_found,),
         sensor_faults=(SensorFault(1.0, "inertial", "bias_step", 2.0),),
+        dtcs=("inertial_sensor",),
     ),
 )
 CASE_NAMES = tuple(case.name for case in CASES)
@@ -204,3 +218,4 @@ class CampaignConfig:
     dbc: str | None = None
     cases: tuple[str, ...] = CASE_NAMES
     secoc_key: str | None = None  # the nodes authenticate commands and RunControl with this key file (None: no SecOC)
+    clear_dtcs: bool = True  # a tester clears the controller's DTCs before each case (else they accumulate)

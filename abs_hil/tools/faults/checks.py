@@ -5,6 +5,7 @@ names its own checks in the case list, and every case is held to :func:`always`.
 from __future__ import annotations
 
 from abs_hil.contract.codec import COMMAND_MESSAGES, SENSOR_MESSAGES, STALE_DELTA, WHEEL_SUFFIX
+from abs_hil.contract.diagnostics import DTC_BY_FAULT, WARNING_INDICATOR
 from abs_hil.nodes.controller_node import RUN_LAPSE_S
 from abs_hil.tools.faults.summaries import CaseEvidence, secoc_turned_away
 from plant_emulator.sensors import INERTIAL
@@ -577,3 +578,35 @@ def forgery_exposure(ev: CaseEvidence) -> list[str]:
         f"{ctrl.foreign_sender_on_command_ids} foreign frames on its command IDs and lit its lamp, which cannot "
         "stop them"
     ]
+
+
+#: The DTCs a loaded host can set in a clean run: a node held up past the watchdog is a silence
+#: the controller must record, as it must light its lamp (``clean_run_faults``).
+HOST_STALL_DTCS = frozenset(
+    DTC_BY_FAULT[f].code for f in ("sensor_timeout", "driver_demand_timeout", "command_path_lost")
+)
+
+
+def dtcs_as_stated(ev: CaseEvidence) -> list[str]:
+    """The controller's DTC memory, read by a tester after the stop: every DTC the case states
+    is set; a clean run sets none (but a timeout DTC where the bus log or the nodes show a
+    stall past the watchdog); and a DTC confirmed with the lamp requested was seen as a lit
+    lamp on the bus."""
+    if ev.dtc_error:
+        return [f"the DTCs could not be read: {ev.dtc_error}"]
+    out = [
+        f"{DTC_BY_FAULT[f].code} ({DTC_BY_FAULT[f].text}) was not set"
+        for f in ev.expected_dtcs
+        if DTC_BY_FAULT[f].code not in ev.dtcs
+    ]
+    if ev.clean:
+        stalled = host_stalled(ev) or ev.sensor_silence_max_ms > ev.controller.watchdog_s * 1000.0
+        out += [
+            f"a clean run set {code} (status {status:#04x})"
+            for code, status in ev.dtcs.items()
+            if not (stalled and code in HOST_STALL_DTCS)
+        ]
+    lamp_requested = [code for code, status in ev.dtcs.items() if status & WARNING_INDICATOR]
+    if lamp_requested and not ev.warning_lamp_frames:
+        out.append(f"{', '.join(lamp_requested)} requested the lamp, but no status frame on the bus showed it lit")
+    return out

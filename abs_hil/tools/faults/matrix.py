@@ -9,6 +9,8 @@ from abs_hil.contract.codec import WHEEL_SUFFIX, Codec
 from abs_hil.tools.faults.cases import CampaignConfig, FaultCase
 from abs_hil.tools.faults.checks import (
     always,
+    clean_run,
+    dtcs_as_stated,
     kill_premise_broken,
     replay_premise_broken,
     restart_premise_broken,
@@ -85,6 +87,10 @@ def evidence(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict, los
         logger_frames_lost=lost,
         logger_error=str(log.get("error") or log.get("write_errors") or "") or None,
         failures=tuple(outcome["failures"]),
+        dtcs=outcome.get("dtcs") or {},
+        dtc_error=outcome.get("dtc_error"),
+        expected_dtcs=case.dtcs,
+        clean=clean_run in case.checks,
     )
 
 
@@ -198,6 +204,7 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
     exposed = case.exposure(ev) if case.exposure is not None else []
     base = always(ev, bound=not exposed)
     checked = [(check.__name__, check(ev)) for check in case.checks] if ev.plant is not None else []
+    checked.append(("dtcs", dtcs_as_stated(ev)))
     violations = base + [v for _, found in checked for v in found]
     # each claim with what broke it: what every case must show, the case's own checks, and
     # for an attack E2E cannot stop, that it did not succeed
@@ -256,4 +263,5 @@ def matrix_row(cfg: CampaignConfig, case: FaultCase, outcome: dict, log: dict) -
         # an attack that succeeded where the contract has no defence: reported, never a pass
         "exposed": exposed,
         "timing_misses": timing_misses(ev),
+        "dtcs": ev.dtcs,
     }

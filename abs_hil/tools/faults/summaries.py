@@ -210,6 +210,10 @@ class CaseEvidence:
     logger_frames_lost: int = 0
     logger_error: str | None = None
     failures: tuple[str, ...] = ()
+    dtcs: dict[str, int] = field(default_factory=dict)  # the DTCs the case set, read by a tester
+    dtc_error: str | None = None  # why they could not be cleared or read
+    expected_dtcs: tuple[str, ...] = ()  # the case's, as fault keys
+    clean: bool = False  # the case claims a clean run: it must set no DTC
 
     @property
     def cycle_ms(self) -> float:
