@@ -109,12 +109,14 @@ def test_run_reports_a_node_that_failed() -> None:
 
 
 def test_python_can_environment_configuration_is_honoured(tmp_path) -> None:
-    """No bus flags: python-can's CAN_INTERFACE / CAN_CHANNEL select the bus."""
+    """No bus flags: python-can's CAN_INTERFACE / CAN_CHANNEL select the bus. The logger records
+    until the plant's stop is over (a fixed window lost the stop to a slow start on a busy host)."""
     p = in_netns(
-        f"CAN_INTERFACE=udp_multicast CAN_CHANNEL={GROUP} {ABS_HIL} log -o {tmp_path}/env.log --duration 3 "
-        f"--format json > {tmp_path}/log.json & L=$!; "
+        f"CAN_INTERFACE=udp_multicast CAN_CHANNEL={GROUP} {ABS_HIL} log -o {tmp_path}/env.log --duration 300 "
+        f"--format json > {tmp_path}/log.json 2> {tmp_path}/log.err & L=$!; "
+        f"for _ in $(seq 1200); do grep -q recording {tmp_path}/log.err && break; sleep 0.05; done; "
         f"CAN_INTERFACE=udp_multicast CAN_CHANNEL={GROUP} {ABS_HIL} plant --scenario low_mu --wait-controller 0.5 "
-        f"--format json > {tmp_path}/plant.json; wait $L"
+        f"--format json > {tmp_path}/plant.json; kill -INT $L; wait $L"
     )
     assert p.returncode == 0, p.stderr
     plant = json.loads((tmp_path / "plant.json").read_text())
