@@ -579,6 +579,7 @@ class ControllerService:
         if estimate is not None and estimate.inertial_fault:
             flags |= c.FAULT_INERTIAL_SENSOR
         self._flags_since_status = 0
+        self._lamp = 1 if flags or handed_back or self._law_failed else 0  # also the lamp DID's
         frame = self.codec.encode(
             "ControllerStatus",
             {
@@ -589,7 +590,7 @@ class ControllerService:
                     else self.state
                 ],
                 "OutputMode": c.OUTPUT_MODES[self.cfg.output],
-                "WarningLamp": 1 if flags or handed_back or self._law_failed else 0,
+                "WarningLamp": self._lamp,
                 "FaultFlags": flags,
                 "RunId": self.run_id,
                 "Rejections": min(self.codec.rejected, 65535),
@@ -601,7 +602,6 @@ class ControllerService:
             self.frames_sent += 1
         except can.CanError:
             self.send_errors += 1
-        self._lamp = 1 if flags or handed_back or self._law_failed else 0
         self._monitor_dtcs()
         self._serve_diagnostics()
         estimating = self.cfg.send_estimates and self.state == "active" and self._estimate_counter is not None
