@@ -17,6 +17,7 @@ from pathlib import Path
 
 import can
 import pytest
+from netns import ABS_HIL, GROUP, in_netns, needs_netns
 
 from abs_hil.contract import codec as c
 from abs_hil.contract import diagnostics as d
@@ -173,6 +174,54 @@ def test_sigkill_during_writes_loses_no_confirmed_dtc(tmp_path: Path) -> None:
             assert memory.status_of(d.dtc_number(code)) & CDTC, f"{code} lost after SIGKILL at {delay_s} s"
         assert not list(tmp_path.glob("*.damaged"))
     assert kills == 6
+
+
+#: A node telling the controller over udp_multicast to start and stop runs, 200 a second: each
+#: start and stop is an operation cycle's edge, which the controller writes to its DTC file.
+CYCLER = """
+import sys, time
+from abs_hil.contract import codec as c
+from abs_hil.nodes.bus import BusSpec, open_bus
+codec, bus = c.Codec(), open_bus(BusSpec("udp_multicast", sys.argv[1]))
+for k in range(10**7):
+    command = c.RUN_COMMANDS["stop" if k % 2 else "start"]
+    bus.send(codec.encode("RunControl", {"Command": command, "RunId": 7, "CyclePeriod": 5000}))
+    time.sleep(0.005)
+"""
+
+
+@needs_netns
+def test_sigkill_of_the_controller_while_it_writes_its_dtc_file_loses_no_confirmed_dtc(tmp_path: Path) -> None:
+    """Repeatedly: ``abs-hil controller --dtc-file`` over a file of confirmed DTCs, its runs
+    started and stopped 200 times a second (a write of the file each time), SIGKILL at a
+    moment after its start-up; the file loads, and every DTC confirmed before is confirmed."""
+    path = tmp_path / "dtc.json"
+    seeded = [dtc for dtc in d.DTCS if dtc.lamp][:4]
+    written = 0
+    for delay_s in (4.0, 4.4, 4.9, 5.5, 6.2, 7.0):
+        path.unlink(missing_ok=True)
+        memory = DtcMemory(path)
+        for dtc in seeded:
+            memory.start_cycle()
+            memory.fail(dtc.number, {d.TIME_INTO_STOP: bytes(4)})
+            memory.end_cycle(set())
+        assert memory.flush()
+        before = path.read_text()
+        script = (
+            f"{ABS_HIL} controller --interface udp_multicast --channel {GROUP} --dtc-file {path} & C=$!; "
+            f"{sys.executable} -c '{CYCLER}' {GROUP} & S=$!; "
+            f"sleep {delay_s}; kill -KILL $C; kill $S; wait"
+        )
+        in_netns(script, timeout=120)
+        loaded = DtcMemory(path)
+        assert loaded.load_problem is None, loaded.load_problem
+        for dtc in seeded:
+            assert loaded.status_of(dtc.number) & CDTC, f"{dtc.code} lost after SIGKILL at {delay_s} s"
+        assert not list(tmp_path.glob("*.damaged"))
+        assert not list(tmp_path.glob(".dtc.json.*.tmp"))  # a cut write's temporary file, removed on loading
+        written += path.read_text() != before
+    if not written:  # the controller never got to its writes before the kill
+        pytest.skip(f"inconclusive: the controller wrote its DTC file in none of 6 runs of up to {delay_s} s")
 
 
 # --- the server, through udsoncan ----------------------------------------------------------

@@ -9,10 +9,9 @@ import time
 from pathlib import Path
 
 from abs_hil.cli.common import (
-    CONTROLLER_HELP,
     CliError,
+    add_controllers_argument,
     add_format_argument,
-    controller_spec,
     print_json,
     progress_shown,
     writable_dir,
@@ -32,15 +31,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "suite; score each with the documented cost (docs/benchmark.md). Writes benchmark.md, "
         "benchmark.json, benchmark.html and benchmark.png. Exit 1 if a controller fails to run.",
     )
-    parser.add_argument(
-        "--algo",
-        "--controller",
-        dest="controllers",
-        type=controller_spec,
-        action="append",
-        metavar="ALGO",
-        help=CONTROLLER_HELP + " (repeatable; default: the baselines alone)",
-    )
+    add_controllers_argument(parser, " (repeatable; default: the baselines alone)")
     parser.add_argument("--no-compliance", action="store_true", help="leave the regulation suite out of the cost")
     add_cluster_arguments(parser)
     parser.add_argument("--out", type=writable_dir, metavar="DIR", help="output folder (default benchmark-out)")

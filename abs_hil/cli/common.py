@@ -235,6 +235,19 @@ CONTROLLER_HELP = (
 )
 
 
+def add_controllers_argument(parser: argparse.ArgumentParser, help_suffix: str) -> None:
+    """--algo (or --controller), repeatable: the controllers a command compares (``controllers``)."""
+    parser.add_argument(
+        "--algo",
+        "--controller",
+        dest="controllers",
+        type=controller_spec,
+        action="append",
+        metavar="ALGO",
+        help=CONTROLLER_HELP + help_suffix,
+    )
+
+
 def add_controller_choice(parser: argparse.ArgumentParser) -> None:
     """--controller (or --algo): which control algorithm, the same on every command, and
     --algo-params: its own parameters."""

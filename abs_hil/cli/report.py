@@ -7,9 +7,8 @@ import json
 from pathlib import Path
 
 from abs_hil.cli.common import (
-    CONTROLLER_HELP,
+    add_controllers_argument,
     add_format_argument,
-    controller_spec,
     print_json,
     progress_shown,
     writable_dir,
@@ -35,15 +34,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         choices=("paper", "conclusions", "matrix"),
         help="build only the paper's tables, only the check of its conclusions, or only the matrix",
     )
-    parser.add_argument(
-        "--algo",
-        "--controller",
-        dest="controllers",
-        type=controller_spec,
-        action="append",
-        metavar="ALGO",
-        help=CONTROLLER_HELP + ": in the matrix too, beside the built-in ones (repeatable)",
-    )
+    add_controllers_argument(parser, ": in the matrix too, beside the built-in ones (repeatable)")
     add_format_argument(parser)
     parser.set_defaults(func=run)
 

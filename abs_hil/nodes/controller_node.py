@@ -37,14 +37,14 @@ from abs_hil.contract import codec as c
 from abs_hil.contract import diagnostics as diag
 from abs_hil.contract import secoc, secoc_fd
 from abs_hil.contract.messages import VehicleEstimate
-from abs_hil.controllers import Controller, ControllerConfig, gains_for, make_controller, params_of
+from abs_hil.controllers import Controller, ControllerConfig, Measurement, gains_for, make_controller, params_of
 from abs_hil.controllers.guard import ControllerError, failure, refusal
 from abs_hil.nodes.bus import OTHER_CLOCK_S, receive_drops
 from abs_hil.nodes.diagnosis import DtcMonitor, Findings
 from abs_hil.nodes.dtc import DtcMemory
 from abs_hil.nodes.realtime import no_gc_pauses
 from abs_hil.nodes.stats import Histogram, StepTiming
-from abs_hil.nodes.uds.server import UdsServer
+from abs_hil.nodes.uds.server import TASK_PERIOD_S, UdsServer
 from abs_hil.nodes.uds.transport import IsoTpEndpoint
 
 #: In lockstep a cycle has no fixed wall-clock length: the watchdog counts cycles of this length.
@@ -194,6 +194,7 @@ class ControllerService:
         self._last_valves = (0, 0, 0, 0)  # the last command's valve modes (torque output: apply)
         self._last_step_s = 0.0
         self._diag_pending = False  # ISO-TP frames received and not yet served
+        self._diag_turn_s = -math.inf  # when the server's last turn in a run was
         self.diag_time = Histogram(limit_s=0.01)  # each turn of the UDS server that served a frame
         # diagnostics: the DTC memory, its operation cycles, the UDS server on its own IDs
         self.dtc_memory = DtcMemory(Path(cfg.dtc_file) if cfg.dtc_file else None)
@@ -298,7 +299,7 @@ class ControllerService:
         if frame.arbitration_id in self.isotp.ids:
             self.isotp.feed(frame)
             self._diag_pending = True
-            if not self._cycles_due():  # else after this cycle's command, in its slack
+            if not self._cycles_due():  # else after a cycle's command, once a task period
                 self._serve_diagnostics()
             return
         if frame.arbitration_id in self._own_command_ids:
@@ -336,7 +337,16 @@ class ControllerService:
         complete = self.assembler.feed(d)
         if complete is None:
             return
-        measurement, sensor_counter, rx_timestamp = complete
+        self._answer_cycle(*complete, frame)
+        # the cycle is over (answered or not): the diagnostic task's turn, in its slack
+        if self._diag_pending and time.monotonic() - self._diag_turn_s >= TASK_PERIOD_S:
+            self._diag_turn_s = time.monotonic()
+            self._serve_diagnostics()
+
+    def _answer_cycle(
+        self, measurement: Measurement, sensor_counter: int, rx_timestamp: float, frame: can.Message
+    ) -> None:
+        """A complete sensor cycle: the law's step and its command, unless the cycle is stale or refused."""
         self.clock_s = measurement.t
         self._last_sensor = time.monotonic()
         self._served_in_run = self.in_run
@@ -397,13 +407,11 @@ class ControllerService:
         if len(self._sent_payloads) > OWN_PAYLOADS:
             del self._sent_payloads[next(iter(self._sent_payloads))]
         self.frames_sent += 1
-        if self._diag_pending:  # the command is out: the tester's turn, in the cycle's slack
-            self._serve_diagnostics()
+        if rx_timestamp:
+            self.latency.add(time.time() - rx_timestamp)
         self.cycles += 1
         self.commands_sent += 1
         self._last_valves = command.valve_modes or (0, 0, 0, 0)
-        if rx_timestamp:
-            self.latency.add(time.time() - rx_timestamp)
         self._estimate_counter = sensor_counter
 
     def _send_estimate(self, sensor_counter: int, estimate: VehicleEstimate) -> None:
@@ -603,7 +611,8 @@ class ControllerService:
         except can.CanError:
             self.send_errors += 1
         self._monitor_dtcs()
-        self._serve_diagnostics()
+        if not self._cycles_due():  # in a run, only after a cycle's command: never across one
+            self._serve_diagnostics()
         estimating = self.cfg.send_estimates and self.state == "active" and self._estimate_counter is not None
         if estimating and self.controller.estimate is not None:
             self._send_estimate(self._estimate_counter, self.controller.estimate)
@@ -646,8 +655,8 @@ class ControllerService:
 
     def _cycles_due(self) -> bool:
         """Sensor cycles are coming (a run, its sensors not timed out): diagnostic requests
-        then wait for the slack after a cycle's command (or the status period's)."""
-        return self.in_run and not self._timed_out
+        then wait for the slack after a cycle's command, one turn a ``TASK_PERIOD_S``."""
+        return self.in_run and not self._timed_out and not self._period_refused
 
     def _serve_diagnostics(self) -> None:
         """The UDS server's turn: the ISO-TP frames received, the requests complete, their

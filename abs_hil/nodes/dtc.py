@@ -168,6 +168,8 @@ class DtcMemory:
 
     def _load(self) -> None:
         assert self.path is not None
+        for left in self.path.parent.glob(f".{self.path.name}.*.tmp"):  # a write a kill cut short
+            left.unlink(missing_ok=True)
         try:
             text = self.path.read_text()
         except FileNotFoundError:

@@ -522,7 +522,6 @@ AB_TRANSPORTS = {
 #: A tester flooding the controller with ReadDataByIdentifier: its loop's p99 against the same
 #: loop without it (issue #38's target).
 DIAG_P99_TARGET_X = 1.2
-FLOOD_NICE = 19
 #: The echo's targets for the real loop (ratios): latency p99, missed cycles.
 ECHO_P99_TARGET_X = 1.5
 ECHO_MISSED_TARGET_X = 2.0
@@ -642,34 +641,68 @@ def loop_against_echo(
 LOCKSTEP_TARGET_X = {"virtual": 10.0, "udp_multicast": 5.0}
 
 
-#: A tester asking ReadDataByIdentifier as fast as the controller answers, until SIGTERM;
-#: it prints how many it was answered (abs-hil diag's client, on the loop's bus).
+#: A tester asking ReadDataByIdentifier (three DIDs: a response in a first frame, the tester's
+#: flow control and two consecutive frames, as udsoncan's client has it) as fast as the
+#: controller answers, until SIGTERM; it prints how many positive responses it had. In raw
+#: ISO-TP frames: the tester's own Python (another machine's on a bench) costs least here.
 FLOOD_SCRIPT = """
 import signal, sys, time
+import can
 from abs_hil.contract import diagnostics as d
 from abs_hil.nodes.bus import BusSpec, open_bus
-from abs_hil.tools.diag import DiagError, Tester
 done = []
 signal.signal(signal.SIGTERM, lambda *_: done.append(1))
 bus = open_bus(BusSpec("udp_multicast", sys.argv[1]), filters=[d.RESPONSE_ID])
-tester, answered = Tester(bus, (d.REQUEST_ID, d.RESPONSE_ID, d.FUNCTIONAL_ID), 0.2), 0
+dids = (d.VEHICLE_SPEED, d.WHEEL_SPEEDS, d.CONTROLLER_STATE)
+ask = bytes((7, 0x22)) + b"".join(did.to_bytes(2, "big") for did in dids)
+go_on = bytes((0x30, 0, 0)).ljust(8, bytes((d.PADDING,)))
+send = lambda data: bus.send(can.Message(arbitration_id=d.REQUEST_ID, data=data, is_extended_id=False))
+answered = 0
 while not done:
-    try:
-        with tester.session():
-            while not done:
-                tester.read_dids([d.VEHICLE_SPEED, d.WHEEL_SPEEDS, d.CONTROLLER_STATE])
-                answered += 1
-    except DiagError:  # the controller is not up yet (or between runs)
-        time.sleep(0.05)
+    send(ask)
+    need, got, deadline = 0, 0, time.monotonic() + 0.2
+    while not done and time.monotonic() < deadline:
+        m = bus.recv(0.05)
+        if m is None:
+            continue
+        kind = m.data[0] >> 4
+        if kind == 0:
+            need, got = (m.data[0], m.data[0]) if m.data[1] == 0x62 else (0, 0)
+        elif kind == 1:
+            need, got = ((m.data[0] & 15) << 8 | m.data[1], 6) if m.data[2] == 0x62 else (0, 0)
+            send(go_on)
+        elif kind == 2 and need:
+            got += 7
+        if need and got >= need:
+            answered += 1
+            break
+        if not need:
+            break
 print(answered, flush=True)
 """
 
 
+#: The same tester's process, attached and silent: its receive alone (udp_multicast filters in
+#: Python, so it reads every frame of the loop) on the nodes' two cores.
+IDLE_TESTER_SCRIPT = """
+import signal, sys
+from abs_hil.contract import diagnostics as d
+from abs_hil.nodes.bus import BusSpec, open_bus
+done = []
+signal.signal(signal.SIGTERM, lambda *_: done.append(1))
+bus = open_bus(BusSpec("udp_multicast", sys.argv[1]), filters=[d.RESPONSE_ID])
+while not done:
+    bus.recv(0.2)
+"""
+
+
 def diag_flood(cfg: BenchConfig, folder: Path, rate_hz: float = 1000.0) -> dict:
-    """The realtime loop (two processes over udp_multicast in a private namespace) with and
-    without a tester flooding ReadDataByIdentifier, in turn (A/B/A/B, ``ab_rounds`` rounds of
-    ``ab_seconds``): the controller's latency p99 and the missed commands of each, their
-    medians, the p99 ratio (target at most ``DIAG_P99_TARGET_X``) and the requests answered."""
+    """The realtime loop (two processes over udp_multicast in a private namespace) without a
+    tester, with a silent one attached, and with one flooding ReadDataByIdentifier, in turn
+    (``ab_rounds`` rounds of ``ab_seconds``): the controller's latency p99 and the missed
+    commands of each, their medians, the flooded p99's ratio to the plain one (target at most
+    ``DIAG_P99_TARGET_X``) and to the silent tester's (what the requests add to the tester's
+    presence on these cores), and the requests answered."""
     scenario = _long_stop(folder, cfg.ab_seconds)
     channel = "239.74.163.9"
     py = f"{sys.executable} -m abs_hil"
@@ -677,11 +710,13 @@ def diag_flood(cfg: BenchConfig, folder: Path, rate_hz: float = 1000.0) -> dict:
         f"{py} run --interface udp_multicast --channel {channel} --mode realtime --rate {rate_hz:g} "
         f"--scenario {scenario} --no-log --format json --timeout {cfg.ab_seconds + 60:g} | tr -d '\\n'"
     )
-    # on a bench the tester is another machine: here it shares the nodes' two cores, niced as
-    # the fault campaign's third node is, so that its own CPU time is not the controller's
-    flood = f"nice -n {FLOOD_NICE} {sys.executable} -c '{FLOOD_SCRIPT}' {channel} > {folder}/flood.txt"
+    # on a bench the tester is another machine: here it shares the nodes' two cores, at the
+    # idle policy, so that it runs only on CPU time the nodes do not want
+    tester = f"chrt --idle 0 {sys.executable} -c"
+    flood = f"{tester} '{FLOOD_SCRIPT}' {channel} > {folder}/flood.txt"
     one = (
         f"printf 'plain '; {loop}; echo; "
+        f"{tester} '{IDLE_TESTER_SCRIPT}' {channel} & F=$!; printf 'silent '; {loop}; echo; kill -TERM $F; wait $F; "
         f"{flood} & F=$!; printf 'flooded '; {loop}; echo; kill -TERM $F; wait $F; "
         f"printf 'answered '; cat {folder}/flood.txt"
     )
@@ -689,9 +724,9 @@ def diag_flood(cfg: BenchConfig, folder: Path, rate_hz: float = 1000.0) -> dict:
         in_netns("; ".join([one] * cfg.ab_rounds)),
         capture_output=True,
         text=True,
-        timeout=cfg.ab_rounds * (2 * cfg.ab_seconds + 150) + 120,
+        timeout=cfg.ab_rounds * (3 * cfg.ab_seconds + 220) + 120,
     )
-    rows: dict[str, list[dict]] = {"plain": [], "flooded": []}
+    rows: dict[str, list[dict]] = {"plain": [], "silent": [], "flooded": []}
     answered: list[int] = []
     served: list[int] = []
     service_us: list[dict] = []  # the server's own time per turn, as the controller measured it
@@ -707,9 +742,9 @@ def diag_flood(cfg: BenchConfig, folder: Path, rate_hz: float = 1000.0) -> dict:
             )
             if tag == "flooded":
                 uds = (ctrl.get("diagnostics") or {}).get("uds") or {}
-                served.append(uds.get("requests", 0))
+                served.append(uds.get("requests_in_run", 0))
                 service_us.append(uds.get("service_time", {}))
-    if not rows["plain"] or not rows["flooded"]:
+    if not all(rows.values()):
         raise RuntimeError((run.stderr.strip().splitlines() or [f"exit {run.returncode}"])[-1])
     medians = {
         tag: {k: _median([r[k] for r in found if r[k] is not None]) for k in ("latency_p99_us", "missed_pct")}
@@ -721,12 +756,16 @@ def diag_flood(cfg: BenchConfig, folder: Path, rate_hz: float = 1000.0) -> dict:
         "rounds": len(rows["flooded"]),
         "seconds_each": cfg.ab_seconds,
         "plain": medians["plain"],
+        "silent_tester": medians["silent"],
         "flooded": medians["flooded"],
         "p99_ratio": _ratio(medians["flooded"]["latency_p99_us"], medians["plain"]["latency_p99_us"]),
         "p99_ratio_target": DIAG_P99_TARGET_X,
+        "p99_ratio_to_silent_tester": _ratio(medians["flooded"]["latency_p99_us"], medians["silent"]["latency_p99_us"]),
         "requests_answered_per_round": answered,
-        "requests_served_per_round": served,
-        "requests_per_s": round(_median(answered) / cfg.ab_seconds, 1) if answered else None,
+        "requests_served_in_run_per_round": served,
+        "requests_per_s_in_run": round(
+            _median([n * rate_hz / r["cycles"] for n, r in zip(served, rows["flooded"], strict=True)]), 1
+        ),
         "server_turn_us": service_us,
     }
 

@@ -19,6 +19,11 @@ SILENT_WHEN_FUNCTIONAL = frozenset((0x11, 0x12, 0x31, 0x7E, 0x7F))
 VALVE_STEPS = (DUMP, HOLD, APPLY)
 VALVE_STEP_S = 0.2
 COMPLETED, RUNNING, STOPPED = 0, 1, 2
+#: During a run the server takes a turn at most this often [s], after a cycle's command: an
+#: ECU's diagnostic task. A tester flooding requests then costs the loop at most one turn in
+#: ten 1 kHz cycles, and an exchange of two turns (a response in consecutive frames) still
+#: begins well within P2 (50 ms).
+TASK_PERIOD_S = 0.01
 
 
 class Ecu(Protocol):
@@ -68,13 +73,16 @@ class UdsServer:
     reset_pending: int | None = None
     valve_test: ValveTest = field(default_factory=ValveTest)
     requests: int = 0
+    requests_in_run: int = 0  # of them, while a run was in progress (served by the task period)
     negative: dict[int, int] = field(default_factory=dict)  # by NRC
     session_timeouts: int = 0
 
     def handle(self, request: bytes, functional: bool, now_s: float) -> bytes | None:
         """The response to one request (None: none is sent)."""
+        self._expire_session(now_s)  # S3 ran out before this request came: it finds the default session
         self.now, self.last_request_s = now_s, now_s
         self.requests += 1
+        self.requests_in_run += self.ecu.run_in_progress()
         if not request:
             return None
         sid = request[0]
@@ -107,16 +115,20 @@ class UdsServer:
         """Between cycles: the session's S3 timeout, a reset asked for, the valve test's next
         step; the response that is due now (the valve test's, once it has run), if any."""
         self.now = now_s
-        if self.session != DEFAULT and now_s - self.last_request_s > d.S3_S:
-            self.session = DEFAULT
-            self.session_timeouts += 1
-            if self.valve_test.running:  # the routine needs the extended session
-                self.valve_test.stop()
+        self._expire_session(now_s)
         if self.reset_pending is not None:
             kind, self.reset_pending = self.reset_pending, None
             self.session = DEFAULT
             self.ecu.reset(kind)
         return self._valve_step(now_s)
+
+    def _expire_session(self, now_s: float) -> None:
+        """S3: a non-default session without a request for ``S3_S`` falls back to the default."""
+        if self.session != DEFAULT and now_s - self.last_request_s > d.S3_S:
+            self.session = DEFAULT
+            self.session_timeouts += 1
+            if self.valve_test.running:  # the routine needs the extended session
+                self.valve_test.stop()
 
     def _valve_step(self, now_s: float) -> bytes | None:
         test = self.valve_test
@@ -137,6 +149,7 @@ class UdsServer:
     def summary(self) -> dict:
         return {
             "requests": self.requests,
+            "requests_in_run": self.requests_in_run,
             "negative_responses": {d.NRC.get(k, hex(k)): v for k, v in sorted(self.negative.items())},
             "session": next(k for k, v in d.SESSIONS.items() if v == self.session),
             "session_timeouts": self.session_timeouts,

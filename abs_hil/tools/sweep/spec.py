@@ -92,7 +92,7 @@ class Parameter:
     @property
     def numeric(self) -> bool:
         """Its values are numbers (a float column), rather than lists (a JSON text column)."""
-        return self.kind in ("uniform", "normal") or all(_is_number(v) for v in self.values)
+        return self.kind in ("uniform", "normal") or all(is_number(v) for v in self.values)
 
     def draw(self, seed: int, index: int) -> Any:
         """This parameter's value for a run (grid and fixed parameters are set by the run's place)."""
@@ -204,12 +204,13 @@ class SweepSpec:
         return Run(index, scenario, values)
 
 
-def _is_number(value: Any) -> bool:
+def is_number(value: Any) -> bool:
+    """A YAML number (an int or a float, not a bool)."""
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def _number(value: Any, where: str, fail: Any) -> float:
-    if not _is_number(value) or not math.isfinite(value):
+    if not is_number(value) or not math.isfinite(value):
         fail(where, f"expected a number, got {value!r}")
     return float(value)
 
@@ -287,7 +288,7 @@ def _check_controller(value: object, where: str, fail: Any, base: Path | None = 
 def _check_algo_value(p: Parameter, controller: str, algo_params: str | None, where: str, fail: Any) -> None:
     """A ``param.NAME`` parameter: one the controller declares, each candidate a number."""
     for value in _candidates(p):
-        if not _is_number(value):
+        if not is_number(value):
             fail(where, f"expected a number, got {value!r}")
         try:
             controller_params(controller_class(controller), algo_params, ((p.key.removeprefix(PARAM_PREFIX), value),))
@@ -297,14 +298,14 @@ def _check_algo_value(p: Parameter, controller: str, algo_params: str | None, wh
 
 def _check_config_value(p: Parameter, where: str, fail: Any) -> None:
     for value in _candidates(p):
-        if p.key == "tire_model_error" and not (_is_number(value) and value > -1.0):
+        if p.key == "tire_model_error" and not (is_number(value) and value > -1.0):
             fail(where, f"a tyre model error is a fraction above -1, got {value!r}")
         if p.key == "controller":
             _check_controller(value, where, fail)
         if p.key == "actuator" and value not in ACTUATORS:
             fail(where, f"expected actuators among: {', '.join(ACTUATORS)}, got {value!r}")
         if p.key == "gains" and not (
-            isinstance(value, list) and len(value) == 2 and all(_is_number(g) and g > 0 for g in value)
+            isinstance(value, list) and len(value) == 2 and all(is_number(g) and g > 0 for g in value)
         ):
             fail(where, f"gains are a pair [K_front, K_rear] of positive numbers, got {value!r}")
     if p.key == "tire_model_error" and p.kind == "normal" and (p.clip is None or p.clip[0] <= -1.0):

@@ -31,7 +31,7 @@ from abs_hil.controllers.params import tunable
 from abs_hil.nodes.loop import default_gains
 from abs_hil.tools.progress import bar
 from abs_hil.tools.sweep.engine import batches, connect, map_batches, spec_digest, worker_count
-from abs_hil.tools.sweep.spec import KPI_COLUMNS, PARAM_PREFIX, SpecError, SweepSpec, _is_number, excess
+from abs_hil.tools.sweep.spec import KPI_COLUMNS, PARAM_PREFIX, SpecError, SweepSpec, excess, is_number
 from plant_emulator.scenario import load_scenario
 
 _TUNE_KEYS = ("objective", "aggregate", "gains", "params", "start", "trials")
@@ -158,7 +158,7 @@ def _param_space(spec: SweepSpec, cls: type, raw: dict, fail: Callable[[str, str
     names = tuple(chosen)
     defaults = dataclasses.asdict(controller_params(cls, spec.algo_params))
     start = raw.get("start", {n: defaults[n] for n in names})
-    if not (isinstance(start, dict) and set(start) == set(names) and all(_is_number(v) for v in start.values())):
+    if not (isinstance(start, dict) and set(start) == set(names) and all(is_number(v) for v in start.values())):
         fail("tune.start", f"expected a number for each of: {', '.join(names)}")
     for name, (low, high) in zip(names, ranges, strict=True):
         if not low <= start[name] <= high:
