@@ -27,9 +27,13 @@ from abs_hil.nodes import dtc as dtc_module
 from abs_hil.nodes.bus import BusSpec, open_bus
 from abs_hil.nodes.controller_node import ControllerService, ServiceConfig, controller_filter_ids
 from abs_hil.nodes.dtc import AGING_CYCLES, DtcMemory
-from abs_hil.nodes.uds.server import UdsServer
+from abs_hil.nodes.loop import RunConfig, controller_config, default_gains
+from abs_hil.nodes.plant_node import PlantNodeConfig
+from abs_hil.nodes.uds.server import TASK_PERIOD_S, UdsServer
 from abs_hil.tools.diag import DiagError
 from abs_hil.tools.diag import Tester as UdsTester
+from abs_hil.tools.runner import run_in_process
+from conftest import scenario
 
 FL_LOST = d.DTC_BY_FAULT["wheel_FL_signal_lost"].number
 TF, TFTOC, PDTC, CDTC = d.TEST_FAILED, d.TEST_FAILED_THIS_CYCLE, d.PENDING, d.CONFIRMED
@@ -471,6 +475,50 @@ def test_a_wheel_sensor_fault_in_a_realtime_run_sets_its_dtc_then_clear_then_a_c
     clean = _run(tmp_path, dtc_file)  # lockstep: no host stall can fail it
     set_now = {code: s for code, s in clean["controller_node"]["diagnostics"]["dtcs"].items() if s & 0x2F}
     assert set_now == {}
+
+
+def test_a_tester_flooding_during_a_lockstep_stop_changes_none_of_it_and_is_served_once_a_task_period() -> None:
+    """A tester asking ReadDataByIdentifier as fast as it is answered, on the stop's own bus:
+    the stop is the same to the bit as without it, every cycle answered; during the run the
+    server took at most one request a ``TASK_PERIOD_S`` of wall time."""
+
+    def stop(channel: str | None = None) -> tuple[dict, float]:
+        cfg = ServiceConfig(controller=controller_config(RunConfig(), default_gains(scenario("low_mu"), "smc-ndob")))
+        began = time.monotonic()
+        outcome = run_in_process(scenario("low_mu"), cfg, PlantNodeConfig(), threading.Event(), channel)
+        assert outcome.ok, outcome.failures
+        return outcome.summary, time.monotonic() - began
+
+    plain, _ = stop()
+    channel, done, answered = f"diag-flood-{uuid.uuid4().hex[:8]}", threading.Event(), [0]
+
+    def flood() -> None:
+        tester = UdsTester(open_bus(BusSpec("virtual", channel), [d.RESPONSE_ID]), ServiceConfig().diag_ids, 0.5)
+        while not done.is_set():
+            try:
+                with tester.session():
+                    while not done.is_set():
+                        tester.read_dids([d.VEHICLE_SPEED, d.WHEEL_SPEEDS, d.CONTROLLER_STATE])
+                        answered[0] += 1
+            except DiagError:  # the controller not up yet, or gone
+                time.sleep(0.01)
+
+    thread = threading.Thread(target=flood, daemon=True)
+    thread.start()
+    try:
+        flooded, wall_s = stop(channel)
+    finally:
+        done.set()
+        thread.join(5.0)
+    for key in ("bd_m", "ise", "iaca_nm", "stop_time_s", "wheel_lock"):
+        assert flooded[key] == plain[key], key
+    assert flooded["plant"]["missing_commands"] == 0
+    node = flooded["controller_node"]
+    assert node["cycles"] == flooded["plant"]["steps"] + 1
+    in_run = node["diagnostics"]["uds"]["requests_in_run"]
+    assert in_run <= wall_s / TASK_PERIOD_S + 1, (in_run, wall_s)
+    if in_run == 0:
+        pytest.skip(f"inconclusive: the tester was answered {answered[0]} times, none during the stop")
 
 
 def test_dtc_file_writes_do_not_block_the_caller(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
