@@ -32,7 +32,7 @@ from abs_hil.cli.nodes import (
 )
 from abs_hil.cli.plant import plant_text
 from abs_hil.cli.simulate import format_text
-from abs_hil.controllers import controller_class, gains_for, label
+from abs_hil.controllers import TORQUE_ON_HYDRAULIC, gains_for, label, torque_on_hydraulic
 from abs_hil.nodes.bus import BusError, add_bus_arguments
 from abs_hil.nodes.logs import LogError
 from abs_hil.tools.runner import NodeFailed, run_in_process, run_in_processes
@@ -107,12 +107,8 @@ def realtime_args(args: argparse.Namespace) -> tuple[list[str], list[str]]:
 def run(args: argparse.Namespace) -> int:
     scenario = scenario_from(args)
     check_secoc(args, load_codec(args.dbc))  # a DBC that does not match, or no key, fails here, before any node starts
-    if (
-        args.actuator == "hydraulic"
-        and args.output == "torque"
-        and not controller_class(args.controller).commands_valves
-    ):
-        raise CliError("the hydraulic actuator is driven by valve modes: use --output valve (the default for it)")
+    if torque_on_hydraulic(args.actuator, args.output, args.controller):
+        raise CliError(f"{TORQUE_ON_HYDRAULIC}: use --output valve (the default for it)")
     service_cfg = service_config(args, scenario)
     plant_cfg = plant_config(args, args.controller, gains_for(args.controller, service_cfg.controller.gains))
     if args.control_period is not None and args.control_period != 1.0 / args.rate:

@@ -13,6 +13,14 @@ from abs_hil.controllers.valves import ValveOutput
 #: The built-in controllers by name (the registry finds them, and installed ones, by entry point).
 CONTROLLERS = BUILT_IN
 OUTPUTS = ("torque", "valve")
+#: Why a torque output cannot drive the hydraulic actuator (each command adds what to use).
+TORQUE_ON_HYDRAULIC = "the hydraulic actuator is driven by valve modes"
+
+
+def torque_on_hydraulic(actuator: str, output: str | None, name: str) -> bool:
+    """A torque output asked of the hydraulic actuator, of a controller that does not command
+    valves itself: refused, as the modulator takes valve modes only."""
+    return actuator == "hydraulic" and output == "torque" and not controller_class(name).commands_valves
 
 
 def gains_for(name: str, gains: tuple[float, float]) -> tuple[float, float] | None:
@@ -51,6 +59,7 @@ def make_controller(name: str, config: ControllerConfig, output: str = "torque")
 __all__ = [
     "CONTROLLERS",
     "OUTPUTS",
+    "TORQUE_ON_HYDRAULIC",
     "BrakeCommand",
     "Controller",
     "ControllerConfig",
@@ -63,4 +72,5 @@ __all__ = [
     "make_controller",
     "normalise",
     "params_of",
+    "torque_on_hydraulic",
 ]

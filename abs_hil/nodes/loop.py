@@ -20,6 +20,7 @@ import numpy as np
 from abs_hil.contract.codec import Quantiser, signal_maximum
 from abs_hil.contract.messages import Truth, VehicleEstimate
 from abs_hil.controllers import (
+    TORQUE_ON_HYDRAULIC,
     BrakeCommand,
     ControllerConfig,
     Measurement,
@@ -27,6 +28,7 @@ from abs_hil.controllers import (
     gains_for,
     make_controller,
     params_of,
+    torque_on_hydraulic,
 )
 from abs_hil.controllers.guard import failure, refusal
 from abs_hil.core.kpi import Kpis, abs_activity, compute_kpis, estimation_errors
@@ -229,12 +231,8 @@ def result_from(
 
 def check_output(cfg: RunConfig) -> None:
     """The hydraulic actuator takes valve modes: a torque output cannot drive it."""
-    if (
-        cfg.actuator == "hydraulic"
-        and cfg.resolved_output == "torque"
-        and not controller_class(cfg.controller).commands_valves
-    ):
-        raise ValueError("the hydraulic actuator is driven by valve modes: use --output valve (the default for it)")
+    if torque_on_hydraulic(cfg.actuator, cfg.resolved_output, cfg.controller):
+        raise ValueError(f"{TORQUE_ON_HYDRAULIC}: use --output valve (the default for it)")
 
 
 def valve_switch_rate(plant: Plant, stop_time_s: float) -> float | None:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from abs_hil.controllers import controller_class, normalise
+from abs_hil.controllers import TORQUE_ON_HYDRAULIC, controller_class, normalise, torque_on_hydraulic
 from abs_hil.controllers.base import controller_params
 from abs_hil.core.actuators import ACTUATORS
 from abs_hil.tools.sweep.specs import FOLDER, shipped_specs
@@ -369,8 +369,8 @@ def parse_spec(data: Any, source: str = "<spec>") -> SweepSpec:
     output = data.get("output")
     if output not in (None, "torque", "valve"):
         fail("output", "expected torque or valve")
-    if actuator == "hydraulic" and output == "torque" and not controller_class(controller).commands_valves:
-        fail("output", "the hydraulic actuator is driven by valve modes: use valve (its default)")
+    if torque_on_hydraulic(actuator, output, controller):
+        fail("output", f"{TORQUE_ON_HYDRAULIC}: use valve (its default)")
     flags = {}
     for key in ("select_low", "truth_inputs"):
         flags[key] = data.get(key, False)
