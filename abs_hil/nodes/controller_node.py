@@ -194,7 +194,7 @@ class ControllerService:
         self._last_valves = (0, 0, 0, 0)  # the last command's valve modes (torque output: apply)
         self._last_step_s = 0.0
         self._diag_pending = False  # ISO-TP frames received and not yet served
-        self._diag_turn_s = -math.inf  # when the server's last turn in a run was
+        self._diag_turn_s = -math.inf  # when the server's last turn after a sensor cycle was
         self.diag_time = Histogram(limit_s=0.01)  # each turn of the UDS server that served a frame
         # diagnostics: the DTC memory, its operation cycles, the UDS server on its own IDs
         self.dtc_memory = DtcMemory(Path(cfg.dtc_file) if cfg.dtc_file else None)
@@ -299,7 +299,7 @@ class ControllerService:
         if frame.arbitration_id in self.isotp.ids:
             self.isotp.feed(frame)
             self._diag_pending = True
-            if not self._cycles_due():  # else after a cycle's command, once a task period
+            if not self._cycles_due():  # else after a sensor cycle, once a task period
                 self._serve_diagnostics()
             return
         if frame.arbitration_id in self._own_command_ids:
@@ -339,8 +339,9 @@ class ControllerService:
             return
         self._answer_cycle(*complete, frame)
         # the cycle is over (answered or not): the diagnostic task's turn, in its slack
-        if self._diag_pending and time.monotonic() - self._diag_turn_s >= TASK_PERIOD_S:
-            self._diag_turn_s = time.monotonic()
+        now = time.monotonic()
+        if self._diag_pending and now - self._diag_turn_s >= TASK_PERIOD_S:
+            self._diag_turn_s = now
             self._serve_diagnostics()
 
     def _answer_cycle(
@@ -611,7 +612,7 @@ class ControllerService:
         except can.CanError:
             self.send_errors += 1
         self._monitor_dtcs()
-        if not self._cycles_due():  # in a run, only after a cycle's command: never across one
+        if not self._cycles_due():  # in a run, only after a sensor cycle: never across one
             self._serve_diagnostics()
         estimating = self.cfg.send_estimates and self.state == "active" and self._estimate_counter is not None
         if estimating and self.controller.estimate is not None:
@@ -654,8 +655,8 @@ class ControllerService:
                 self.dtc_changes.append((round(self.clock_s, 4), code))
 
     def _cycles_due(self) -> bool:
-        """Sensor cycles are coming (a run, its sensors not timed out): diagnostic requests
-        then wait for the slack after a cycle's command, one turn a ``TASK_PERIOD_S``."""
+        """Sensor cycles are coming (a run, its sensors not timed out, its period not refused):
+        diagnostic requests then wait for the slack after a cycle, one turn a ``TASK_PERIOD_S``."""
         return self.in_run and not self._timed_out and not self._period_refused
 
     def _serve_diagnostics(self) -> None:

@@ -641,11 +641,8 @@ def loop_against_echo(
 LOCKSTEP_TARGET_X = {"virtual": 10.0, "udp_multicast": 5.0}
 
 
-#: A tester asking ReadDataByIdentifier (three DIDs: a response in a first frame, the tester's
-#: flow control and two consecutive frames, as udsoncan's client has it) as fast as the
-#: controller answers, until SIGTERM; it prints how many positive responses it had. In raw
-#: ISO-TP frames: the tester's own Python (another machine's on a bench) costs least here.
-FLOOD_SCRIPT = """
+#: A tester's process on the loop's bus, listening for the controller's responses until SIGTERM.
+TESTER_PREAMBLE = """
 import signal, sys, time
 import can
 from abs_hil.contract import diagnostics as d
@@ -653,6 +650,14 @@ from abs_hil.nodes.bus import BusSpec, open_bus
 done = []
 signal.signal(signal.SIGTERM, lambda *_: done.append(1))
 bus = open_bus(BusSpec("udp_multicast", sys.argv[1]), filters=[d.RESPONSE_ID])
+"""
+#: A tester asking ReadDataByIdentifier (three DIDs: a response in a first frame, the tester's
+#: flow control and two consecutive frames, as udsoncan's client has it) as fast as the
+#: controller answers, until SIGTERM; it prints how many positive responses it had. In raw
+#: ISO-TP frames: the tester's own Python (another machine's on a bench) costs least here.
+FLOOD_SCRIPT = (
+    TESTER_PREAMBLE
+    + """
 dids = (d.VEHICLE_SPEED, d.WHEEL_SPEEDS, d.CONTROLLER_STATE)
 ask = bytes((7, 0x22)) + b"".join(did.to_bytes(2, "big") for did in dids)
 go_on = bytes((0x30, 0, 0)).ljust(8, bytes((d.PADDING,)))
@@ -680,20 +685,18 @@ while not done:
             break
 print(answered, flush=True)
 """
+)
 
 
 #: The same tester's process, attached and silent: its receive alone (udp_multicast filters in
 #: Python, so it reads every frame of the loop) on the nodes' two cores.
-IDLE_TESTER_SCRIPT = """
-import signal, sys
-from abs_hil.contract import diagnostics as d
-from abs_hil.nodes.bus import BusSpec, open_bus
-done = []
-signal.signal(signal.SIGTERM, lambda *_: done.append(1))
-bus = open_bus(BusSpec("udp_multicast", sys.argv[1]), filters=[d.RESPONSE_ID])
+IDLE_TESTER_SCRIPT = (
+    TESTER_PREAMBLE
+    + """
 while not done:
     bus.recv(0.2)
 """
+)
 
 
 def diag_flood(cfg: BenchConfig, folder: Path, rate_hz: float = 1000.0) -> dict:

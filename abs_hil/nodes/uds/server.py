@@ -19,7 +19,7 @@ SILENT_WHEN_FUNCTIONAL = frozenset((0x11, 0x12, 0x31, 0x7E, 0x7F))
 VALVE_STEPS = (DUMP, HOLD, APPLY)
 VALVE_STEP_S = 0.2
 COMPLETED, RUNNING, STOPPED = 0, 1, 2
-#: During a run the server takes a turn at most this often [s], after a cycle's command: an
+#: During a run the server takes a turn at most this often [s], after a sensor cycle: an
 #: ECU's diagnostic task. A tester flooding requests then costs the loop at most one turn in
 #: ten 1 kHz cycles, and an exchange of two turns (a response in consecutive frames) still
 #: begins well within P2 (50 ms).
